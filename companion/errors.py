@@ -1,0 +1,20 @@
+"""One error root for the companion; each subclass says what to do."""
+
+from __future__ import annotations
+
+from cpgplan.errors import CpgError
+
+
+class CompanionError(Exception):
+    """Root of every error raised on purpose by :mod:`companion`."""
+
+
+class LinkError(CompanionError):
+    """A MAVLink connection cannot be opened or used."""
+
+
+class GraphMismatchError(CompanionError):
+    """The stored graph does not belong to the configured airspace: refuse to fly."""
+
+
+__all__ = ["CompanionError", "LinkError", "GraphMismatchError", "CpgError"]

@@ -1,0 +1,193 @@
+"""Typed MAVLink messages the companion reads and writes.
+
+These mirror the MAVLink common message set field for field (same names, same
+integer units) so that :mod:`companion.link` can convert them to and from
+pymavlink without judgement. Nothing outside ``link`` sees pymavlink objects.
+
+Units are the wire units: lat/lon degE7, altitudes mm, velocities cm/s (NED),
+``hdg`` cdeg (65535 = unknown), angles rad, times ms since boot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+# MAVLink enum values used by the project (common.xml / ardupilotmega.xml).
+MAV_TYPE_FIXED_WING = 1
+MAV_TYPE_QUADROTOR = 2
+MAV_TYPE_GCS = 6
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_INVALID = 8
+MAV_AUTOPILOT_PX4 = 12
+MAV_COMP_ID_AUTOPILOT1 = 1
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+MAV_STATE_ACTIVE = 4
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_FRAME_GLOBAL_INT = 5
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+MAV_FRAME_LOCAL_NED = 1
+MAV_CMD_DO_REPOSITION = 192
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_SET_MODE = 176
+MAV_SEVERITY_CRITICAL = 2
+MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_NOTICE = 5
+MAV_SEVERITY_INFO = 6
+UINT16_MAX = 65535
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int = MAV_STATE_ACTIVE
+    mavlink_version: int = 3
+
+
+@dataclass(frozen=True, slots=True)
+class GlobalPositionInt:
+    time_boot_ms: int
+    lat: int  # degE7
+    lon: int  # degE7
+    alt: int  # mm, MSL
+    relative_alt: int  # mm above home
+    vx: int  # cm/s, north
+    vy: int  # cm/s, east
+    vz: int  # cm/s, down
+    hdg: int  # cdeg, vehicle yaw (not course); UINT16_MAX = unknown
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    time_boot_ms: int
+    roll: float  # rad
+    pitch: float  # rad
+    yaw: float  # rad, from north, clockwise (NED)
+    rollspeed: float = 0.0
+    pitchspeed: float = 0.0
+    yawspeed: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class GpsGlobalOrigin:
+    latitude: int  # degE7
+    longitude: int  # degE7
+    altitude: int  # mm, MSL
+    time_usec: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class HomePosition:
+    latitude: int  # degE7
+    longitude: int  # degE7
+    altitude: int  # mm, MSL
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class SetPositionTargetLocalNed:
+    time_boot_ms: int
+    target_system: int
+    target_component: int
+    coordinate_frame: int  # MAV_FRAME_LOCAL_NED
+    type_mask: int
+    x: float  # m north of the EKF origin
+    y: float  # m east
+    z: float  # m down
+    vx: float = 0.0  # m/s
+    vy: float = 0.0
+    vz: float = 0.0
+    afx: float = 0.0  # m/s²
+    afy: float = 0.0
+    afz: float = 0.0
+    yaw: float = 0.0  # rad, from north, clockwise
+    yaw_rate: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class SetPositionTargetGlobalInt:
+    time_boot_ms: int
+    target_system: int
+    target_component: int
+    coordinate_frame: int  # MAV_FRAME_GLOBAL_INT / GLOBAL_RELATIVE_ALT_INT
+    type_mask: int
+    lat_int: int  # degE7
+    lon_int: int  # degE7
+    alt: float  # m
+    vx: float = 0.0  # m/s, north
+    vy: float = 0.0  # m/s, east
+    vz: float = 0.0  # m/s, down
+    afx: float = 0.0
+    afy: float = 0.0
+    afz: float = 0.0
+    yaw: float = 0.0
+    yaw_rate: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class CommandInt:
+    target_system: int
+    target_component: int
+    frame: int
+    command: int
+    current: int = 0
+    autocontinue: int = 0
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: int = 0  # degE7 latitude for global frames
+    y: int = 0  # degE7 longitude for global frames
+    z: float = 0.0  # m
+
+
+@dataclass(frozen=True, slots=True)
+class CommandLong:
+    target_system: int
+    target_component: int
+    command: int
+    confirmation: int = 0
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    param5: float = 0.0
+    param6: float = 0.0
+    param7: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    command: int
+    result: int
+
+
+@dataclass(frozen=True, slots=True)
+class SetMode:
+    target_system: int
+    base_mode: int
+    custom_mode: int
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    severity: int
+    text: str  # at most 50 characters on the wire
+
+
+@dataclass(frozen=True, slots=True)
+class Envelope:
+    """A message with where it came from and when it was received."""
+
+    msg: object
+    src_system: int
+    src_component: int
+    t_ns: int  # receive time on the loop's monotonic clock
+    raw: bytes = field(default=b"", repr=False)  # the wire frame, for recording

@@ -1,0 +1,67 @@
+"""Poses E = (s, ṡ) of the paper and the one place where headings are converted.
+
+Conventions
+-----------
+* ``east_m``, ``north_m``, ``up_m``: local ENU metres about the airspace origin.
+* ``psi``: the paper's direction angle ψ, radians, measured from the x (east)
+  axis, counter-clockwise, wrapped to (-π, π].
+* compass heading: degrees from north, clockwise, in [0, 360) — what pilots,
+  ground stations and MAVLink ``hdg`` use.
+
+``psi = π/2 - radians(compass)`` and back.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def wrap_angle(a):
+    """Wrap radians to (-π, π]; works on scalars and arrays."""
+    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+    w = np.where(w == -np.pi, np.pi, w)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def compass_deg_to_psi(hdg_deg):
+    """Compass heading (deg, from north, clockwise) → ψ (rad, from east, CCW)."""
+    return wrap_angle(np.pi / 2.0 - np.radians(hdg_deg))
+
+
+def psi_to_compass_deg(psi):
+    """ψ (rad, from east, CCW) → compass heading in degrees, [0, 360)."""
+    h = np.mod(90.0 - np.degrees(psi), 360.0)
+    return float(h) if np.ndim(h) == 0 else h
+
+
+@dataclass(frozen=True, slots=True)
+class Pose2D:
+    """A 2-D position-direction pair E = (s, ṡ/|ṡ|) in the local ENU frame."""
+
+    east_m: float
+    north_m: float
+    psi: float  # rad, from east, counter-clockwise
+
+    @classmethod
+    def from_compass(cls, east_m: float, north_m: float, heading_deg: float) -> "Pose2D":
+        return cls(float(east_m), float(north_m), compass_deg_to_psi(heading_deg))
+
+    @classmethod
+    def from_paper(cls, x_m: float, y_m: float, psi_deg: float) -> "Pose2D":
+        """From the paper's (x, y, ψ) with ψ in degrees from the x axis, CCW."""
+        return cls(float(x_m), float(y_m), wrap_angle(math.radians(psi_deg)))
+
+    @property
+    def heading_deg(self) -> float:
+        """Compass heading in degrees (from north, clockwise)."""
+        return psi_to_compass_deg(self.psi)
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.array([self.east_m, self.north_m])
+
+    def __str__(self) -> str:
+        return f"(E {self.east_m:.1f} m, N {self.north_m:.1f} m, hdg {self.heading_deg:.1f}°)"
