@@ -1,0 +1,185 @@
+"""The operational space Δ: a domain polygon minus (inflated) no-fly zones.
+
+Paper Sec. II: Δ ⊆ R² whose boundary ∂Δ is made by no-fly zones and obstacles.
+Here Δ = domain \\ ⋃ zones ⊕ margin, where
+
+* the domain is a shapely polygon (holes allowed) in local ENU metres;
+* zones are polygons (convex or not, holes allowed) and exact circles
+  (centre, radius): a circle is *not* approximated by a polygon;
+* the safety margin (m) inflates every zone (not the domain): a point is free
+  when its distance to every zone is greater than the margin.
+
+The central quantity is the signed *clearance* of a point (m): the distance
+to the nearest forbidden point when free, ≤ 0 otherwise. It is 1-Lipschitz,
+which is what lets :mod:`cpgplan.admissibility` certify whole arc stretches.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from shapely.geometry import Point, Polygon, mapping, shape
+from shapely.validation import explain_validity
+
+from cpgplan.errors import CpgError
+from cpgplan.geodesy import GeoOrigin
+
+
+@dataclass(frozen=True, slots=True)
+class CircleZone:
+    """An exact circular no-fly zone, centre in local ENU metres."""
+
+    east_m: float
+    north_m: float
+    radius_m: float
+    name: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class PolygonZone:
+    """A polygonal no-fly zone (local ENU metres; holes allowed)."""
+
+    polygon: Polygon
+    name: str = ""
+
+
+def _check_polygon(poly, what: str) -> Polygon:
+    if not isinstance(poly, Polygon):
+        raise CpgError(f"{what}: expected a Polygon, got {poly.geom_type}")
+    if poly.is_empty or poly.area <= 0.0:
+        raise CpgError(f"{what}: polygon is empty or has zero area")
+    if not poly.is_valid:
+        raise CpgError(f"{what}: invalid polygon ({explain_validity(poly)}); fix the ring order or self-intersection")
+    return poly
+
+
+@dataclass(frozen=True)
+class Airspace:
+    """Δ: domain, no-fly zones and safety margin, with its geodetic origin."""
+
+    origin: GeoOrigin
+    domain: Polygon
+    polygons: tuple[PolygonZone, ...] = ()
+    circles: tuple[CircleZone, ...] = ()
+    margin_m: float = 0.0
+    _zones_union: object = field(init=False, repr=False, compare=False)
+    _circle_arr: np.ndarray = field(init=False, repr=False, compare=False)
+    _domain_boundary: object = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        _check_polygon(self.domain, "domain")
+        for i, z in enumerate(self.polygons):
+            _check_polygon(z.polygon, f"zone {z.name or i}")
+        for i, c in enumerate(self.circles):
+            if not (np.isfinite(c.radius_m) and c.radius_m > 0):
+                raise CpgError(f"circle zone {c.name or i}: radius must be > 0 m, got {c.radius_m}")
+        if not (np.isfinite(self.margin_m) and self.margin_m >= 0):
+            raise CpgError(f"margin_m must be >= 0, got {self.margin_m}")
+        union = shapely.union_all([z.polygon for z in self.polygons]) if self.polygons else None
+        if union is not None:
+            shapely.prepare(union)
+        shapely.prepare(self.domain)
+        object.__setattr__(self, "_zones_union", union)
+        circ = np.array([[c.east_m, c.north_m, c.radius_m] for c in self.circles], float).reshape(-1, 3)
+        object.__setattr__(self, "_circle_arr", circ)
+        object.__setattr__(self, "_domain_boundary", self.domain.boundary)
+
+    # -- the one geometric primitive everything else builds on ---------------
+    def clearance(self, xy: np.ndarray) -> np.ndarray:
+        """Exact signed clearance (m) of points ``xy`` (n, 2) ENU metres → (n,).
+
+        Positive: distance to the nearest point that is outside the domain or
+        within ``margin_m`` of a zone. Zero or negative: not free.
+        """
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        x, y = xy[:, 0], xy[:, 1]
+        pts = shapely.points(x, y)
+        inside = shapely.contains_xy(self.domain, x, y)
+        d = shapely.distance(self._domain_boundary, pts)
+        d = np.where(inside, d, -d)
+        if self._zones_union is not None:
+            dz = shapely.distance(self._zones_union, pts) - self.margin_m
+            d = np.minimum(d, dz)
+        for cx, cy, r in self._circle_arr:
+            d = np.minimum(d, np.hypot(x - cx, y - cy) - (r + self.margin_m))
+        return d
+
+    def is_free(self, xy: np.ndarray) -> np.ndarray:
+        """Whether points ``xy`` (n, 2) are in Δ (strictly positive clearance)."""
+        return self.clearance(xy) > 0.0
+
+    # -- shapes for plotting and for independent checks ---------------------
+    def zone_shapes(self, inflated: bool = True, quad_segs: int = 64) -> list:
+        """Zones as shapely geometries (circles as fine polygons), optionally inflated."""
+        m = self.margin_m if inflated else 0.0
+        shapes = [z.polygon.buffer(m, quad_segs=quad_segs) if m > 0 else z.polygon for z in self.polygons]
+        shapes += [Point(c.east_m, c.north_m).buffer(c.radius_m + m, quad_segs=quad_segs) for c in self.circles]
+        return shapes
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(min_e, min_n, max_e, max_n) of the domain, metres."""
+        return tuple(self.domain.bounds)
+
+    @property
+    def n_zones(self) -> int:
+        return len(self.polygons) + len(self.circles)
+
+    def smallest_feature_m(self) -> float:
+        """A length scale of the finest zone detail (shortest edge, smallest radius), m."""
+        lengths = []
+        for z in self.polygons:
+            for ring in [z.polygon.exterior, *z.polygon.interiors]:
+                c = np.asarray(ring.coords)
+                lengths.append(np.min(np.hypot(*np.diff(c, axis=0).T)))
+        lengths += [c.radius_m for c in self.circles]
+        return float(min(lengths)) if lengths else float(np.sqrt(self.domain.area))
+
+    # -- storage -------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """A JSON-ready description in local metres (what graph files store)."""
+        return {
+            "origin": self.origin.as_list(),
+            "margin_m": float(self.margin_m),
+            "domain": mapping(self.domain),
+            "polygons": [{"name": z.name, "geometry": mapping(z.polygon)} for z in self.polygons],
+            "circles": [
+                {"name": c.name, "center": [c.east_m, c.north_m], "radius_m": c.radius_m} for c in self.circles
+            ],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Airspace":
+        return cls(
+            origin=GeoOrigin(*d["origin"]),
+            domain=shape(d["domain"]),
+            polygons=tuple(PolygonZone(shape(p["geometry"]), p.get("name", "")) for p in d["polygons"]),
+            circles=tuple(
+                CircleZone(c["center"][0], c["center"][1], c["radius_m"], c.get("name", "")) for c in d["circles"]
+            ),
+            margin_m=d["margin_m"],
+        )
+
+    def fingerprint(self) -> str:
+        """SHA-256 of the airspace rounded to millimetres: equal airspaces, equal hash."""
+        return hashlib.sha256(canonical_json(self.to_dict()).encode()).hexdigest()
+
+
+def _round(obj, nd=3):
+    if isinstance(obj, float):
+        r = round(obj, nd)
+        return 0.0 if r == 0 else r
+    if isinstance(obj, (list, tuple)):
+        return [_round(v, nd) for v in obj]
+    if isinstance(obj, dict):
+        return {k: _round(v, nd) for k, v in obj.items()}
+    return obj
+
+
+def canonical_json(obj) -> str:
+    """Deterministic JSON (sorted keys, floats rounded to 1e-3) for hashing."""
+    return json.dumps(_round(obj), sort_keys=True, separators=(",", ":"))

@@ -1,0 +1,228 @@
+"""Online CPG queries (paper Sec. III.B): enlargement with E0 and Ef, then Dijkstra.
+
+The stored graph is never modified. A :class:`Planner` owns the per-goal
+enlargement: arcs from every Σ-controllable node into the goal Ef, and one
+Dijkstra on the transposed graph that gives every node's distance to Ef
+(step 1). A replan from a measured pose E0 then costs only E0's own arcs and
+a minimum over its neighbours (steps 2–3):
+
+    cost(E0 → Ef) = min( W(E0 → Ef),  min_j W(E0 → E_j) + dist(E_j → Ef) ).
+
+Results are values (:class:`QueryResult`, falsy on failure); exceptions are
+kept for programmer errors.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from cpgplan.admissibility import admissible
+from cpgplan.arcs import ArcSettings, solve_arcs
+from cpgplan.graph import CoreGraph
+from cpgplan.nodes import segment_clear
+from cpgplan.polynomials import arc_length
+from cpgplan.poses import Pose2D
+from cpgplan.sigma import Sigma, compatible
+from cpgplan.trajectory import Trajectory
+
+
+class QueryStatus(enum.Enum):
+    OK = "ok"
+    START_BLOCKED = "start blocked"  # start not in Δ, or no admissible arc leaves it
+    GOAL_BLOCKED = "goal blocked"  # goal not in Δ, or no admissible arc reaches it
+    UNREACHABLE = "unreachable"  # arcs exist at both ends but the graph does not join them
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    """Outcome of a query: truthy only when a trajectory was found."""
+
+    status: QueryStatus
+    trajectory: Trajectory | None = None
+    nodes: tuple[int, ...] = ()  # CPG nodes visited, in order
+    reason: str = ""
+    query_ms: float = 0.0
+
+    def __bool__(self) -> bool:
+        return self.status is QueryStatus.OK
+
+    @property
+    def length_m(self) -> float:
+        return self.trajectory.length_m if self.trajectory is not None else float("inf")
+
+
+@dataclass(frozen=True)
+class _Arcs:
+    """Enlargement arcs (k,) between a pose and graph nodes."""
+
+    node: np.ndarray  # graph node at the other end
+    x0: np.ndarray
+    y0: np.ndarray
+    theta: np.ndarray
+    chord: np.ndarray
+    coef: np.ndarray
+    length: np.ndarray
+
+    def columns(self, k: int) -> tuple:
+        sl = slice(k, k + 1)
+        return self.x0[sl], self.y0[sl], self.theta[sl], self.chord[sl], self.coef[sl]
+
+
+@dataclass(frozen=True)
+class _Goal:
+    pose: Pose2D
+    arcs: _Arcs  # node → goal
+    arc_of_node: np.ndarray  # (N,) index into arcs, -1 if none
+    dist: np.ndarray  # (N,) distance to the goal, m (inf: cannot reach)
+    succ: np.ndarray  # (N,) next node towards the goal (N = the goal itself)
+    status: QueryStatus
+    reason: str
+
+
+class Planner:
+    """Queries on one stored graph; cache the goal once, replan from many starts."""
+
+    def __init__(self, graph: CoreGraph):
+        self.graph = graph
+        s = graph.settings
+        self.sigma = Sigma(**s["sigma"])
+        self.arc_settings = ArcSettings(**s["arcs"])
+        self.compat_distance_m = float(s["nodes"].get("compat_distance_m", 0.0))
+        self._tree = cKDTree(graph.nodes.positions)
+        self._pos_start = np.searchsorted(graph.nodes.pos, np.arange(len(graph.nodes.positions) + 1))
+        self._xy = graph.nodes.xy
+        self._psi = graph.nodes.psi
+        wt = graph.weights().T.tocsr()
+        wt.sort_indices()
+        self._wt = (wt.indptr, wt.indices, wt.data)
+        self._goal: _Goal | None = None
+
+    # -- enlargement -----------------------------------------------------------
+    def _pose_ok(self, pose: Pose2D) -> tuple[bool, str]:
+        xy = pose.xy[None, :]
+        c = float(self.graph.airspace.clearance(xy)[0])
+        if c <= 0:
+            inside = bool(shapely.contains_xy(self.graph.airspace.domain, pose.east_m, pose.north_m))
+            where = "inside a no-fly zone or its margin" if inside else "outside the operational domain"
+            return False, f"{pose} is {where} (clearance {c:.1f} m)"
+        if not segment_clear(self.graph.airspace, xy, np.array([pose.psi]), self.compat_distance_m)[0]:
+            return False, f"{pose} points into a zone or out of the domain within {self.compat_distance_m:.0f} m"
+        return True, ""
+
+    def _near_nodes(self, pose: Pose2D) -> np.ndarray:
+        p = np.asarray(self._tree.query_ball_point(pose.xy, self.sigma.max_chord_m), dtype=np.intp)
+        if len(p) == 0:
+            return p
+        a, b = self._pos_start[p], self._pos_start[p + 1]
+        n = b - a
+        return np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+
+    def _arcs(self, nodes: np.ndarray, pose: Pose2D, outgoing: bool) -> _Arcs:
+        """Admissible arcs pose → nodes (``outgoing``) or nodes → pose."""
+        px, py, pp = pose.east_m, pose.north_m, pose.psi
+        nx, ny, npsi = self._xy[nodes, 0], self._xy[nodes, 1], self._psi[nodes]
+        if outgoing:
+            mask, theta, chord, m0, m1 = compatible(self.sigma, px, py, pp, nx, ny, npsi)
+        else:
+            mask, theta, chord, m0, m1 = compatible(self.sigma, nx, ny, npsi, px, py, pp)
+        nodes, theta, chord, m0, m1 = nodes[mask], theta[mask], chord[mask], m0[mask], m1[mask]
+        coef, ok = solve_arcs(self.arc_settings, chord, m0, m1)
+        nodes, theta, chord, coef = nodes[ok], theta[ok], chord[ok], coef[ok]
+        x0 = np.full(len(nodes), px) if outgoing else self._xy[nodes, 0]
+        y0 = np.full(len(nodes), py) if outgoing else self._xy[nodes, 1]
+        good = admissible(self.graph.airspace, self.graph.grid, x0, y0, theta, chord, coef)
+        nodes, x0, y0, theta, chord, coef = nodes[good], x0[good], y0[good], theta[good], chord[good], coef[good]
+        return _Arcs(nodes, x0, y0, theta, chord, coef, arc_length(chord, coef))
+
+    def _direct(self, start: Pose2D, goal: Pose2D) -> _Arcs:
+        mask, theta, chord, m0, m1 = compatible(
+            self.sigma, np.array([start.east_m]), np.array([start.north_m]), np.array([start.psi]),
+            np.array([goal.east_m]), np.array([goal.north_m]), np.array([goal.psi]))
+        coef, ok = solve_arcs(self.arc_settings, chord, m0, m1)
+        ok &= mask
+        x0, y0 = np.array([start.east_m]), np.array([start.north_m])
+        if ok[0]:
+            ok &= admissible(self.graph.airspace, self.graph.grid, x0, y0, theta, chord, coef)
+        k = ok.astype(bool)
+        return _Arcs(np.full(int(k.sum()), -1), x0[k], y0[k], theta[k], chord[k], coef[k],
+                     arc_length(chord[k], coef[k]))
+
+    # -- the goal (step 1) -----------------------------------------------------
+    def set_goal(self, goal: Pose2D) -> QueryStatus:
+        """Enlarge with Ef and cache every node's distance to it; returns the goal's status."""
+        if self._goal is not None and self._goal.pose == goal:
+            return self._goal.status
+        N = self.graph.n_nodes
+        ok, why = self._pose_ok(goal)
+        arcs = self._arcs(self._near_nodes(goal), goal, outgoing=False) if ok else None
+        dist = np.full(N, np.inf)
+        succ = np.full(N, -1, np.int64)
+        arc_of_node = np.full(N, -1, np.int64)
+        status = QueryStatus.OK
+        if not ok:
+            status, arcs = QueryStatus.GOAL_BLOCKED, _Arcs(*(np.zeros(0),) * 6, np.zeros(0))
+        elif len(arcs.node) == 0:
+            status, why = QueryStatus.GOAL_BLOCKED, f"no admissible arc reaches the goal {goal}"
+        else:
+            arc_of_node[arcs.node] = np.arange(len(arcs.node))
+            indptr, indices, data = self._wt
+            nnz = len(indices)
+            wt = csr_matrix(
+                (np.concatenate([data, arcs.length]), np.concatenate([indices, arcs.node]),
+                 np.concatenate([indptr, [nnz + len(arcs.node)]])),
+                shape=(N + 1, N + 1))
+            d, pred = dijkstra(wt, directed=True, indices=N, return_predecessors=True)
+            dist, succ = d[:N], pred[:N].astype(np.int64)
+        self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
+        return status
+
+    # -- a start (steps 2–3) ---------------------------------------------------
+    def replan(self, start: Pose2D) -> QueryResult:
+        """Best trajectory from ``start`` to the cached goal (call :meth:`set_goal` first)."""
+        t0 = time.perf_counter()
+        g = self._goal
+        if g is None:
+            raise RuntimeError("Planner.replan needs a goal: call set_goal(goal) first")
+        done = lambda status, **kw: QueryResult(status, query_ms=(time.perf_counter() - t0) * 1e3, **kw)  # noqa: E731
+        if g.status is not QueryStatus.OK:
+            return done(g.status, reason=g.reason)
+        ok, why = self._pose_ok(start)
+        if not ok:
+            return done(QueryStatus.START_BLOCKED, reason=why)
+        arcs = self._arcs(self._near_nodes(start), start, outgoing=True)
+        direct = self._direct(start, g.pose)
+        if len(arcs.node) == 0 and len(direct.node) == 0:
+            return done(QueryStatus.START_BLOCKED, reason=f"no admissible arc leaves the start {start}")
+        total = arcs.length + g.dist[arcs.node]
+        best = int(np.argmin(total)) if len(total) else -1
+        best_cost = total[best] if best >= 0 else np.inf
+        if len(direct.node) and direct.length[0] <= best_cost:
+            return done(QueryStatus.OK, trajectory=Trajectory(*direct.columns(0)))
+        if not np.isfinite(best_cost):
+            return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {g.pose}")
+        N = self.graph.n_nodes
+        path = [int(arcs.node[best])]
+        while g.succ[path[-1]] != N:
+            path.append(int(g.succ[path[-1]]))
+        path_arr = np.asarray(path)
+        ids = self.graph.arc_ids(path_arr[:-1], path_arr[1:])
+        G, xy = self.graph, self._xy
+        mid = (xy[G.src[ids], 0], xy[G.src[ids], 1], G.theta[ids], G.chord[ids], G.coef[ids])
+        parts = [arcs.columns(best), mid, g.arcs.columns(int(g.arc_of_node[path[-1]]))]
+        traj = Trajectory(*(np.concatenate(col) for col in zip(*parts)))
+        return done(QueryStatus.OK, trajectory=traj, nodes=tuple(path))
+
+    def plan(self, start: Pose2D, goal: Pose2D) -> QueryResult:
+        """Full query: enlarge with both poses, then the minimum-cost path."""
+        t0 = time.perf_counter()
+        self.set_goal(goal)
+        r = self.replan(start)
+        return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3)
