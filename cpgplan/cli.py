@@ -1,0 +1,256 @@
+"""`cpgplan`: build a Core Paths Graph, plan on it, plot it.
+
+Poses on the command line are ``EAST,NORTH,HEADING``: local ENU metres about
+the airspace origin and a compass heading in degrees (from north, clockwise);
+with ``--geo`` they are ``LAT,LON,HEADING`` (WGS84 degrees).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cpgplan.errors import CpgError
+from cpgplan.poses import Pose2D
+
+POSE_FLAGS = ("--from", "--to", "--via")
+
+
+def parse_pose(text: str, geo: bool = False, origin=None) -> Pose2D:
+    """``E,N,HDG`` (m, m, compass deg) or, with ``geo``, ``LAT,LON,HDG`` → Pose2D."""
+    try:
+        a, b, h = (float(v) for v in text.split(","))
+    except ValueError:
+        what = "LAT,LON,HEADING" if geo else "EAST,NORTH,HEADING"
+        raise CpgError(f"pose {text!r}: expected {what} as three comma-separated numbers") from None
+    if not all(np.isfinite([a, b, h])):
+        raise CpgError(f"pose {text!r}: values must be finite numbers")
+    if geo:
+        if not (-90 <= a <= 90 and -180 <= b <= 180):
+            raise CpgError(f"pose {text!r}: latitude must be in [-90, 90] and longitude in [-180, 180]")
+        e, n, _ = origin.to_enu(a, b)
+        a, b = float(e), float(n)
+    return Pose2D.from_compass(a, b, h)
+
+
+def _fix_negative_values(argv: list[str]) -> list[str]:
+    """Let ``--from -2000,-1000,80`` through argparse, which takes it for an option."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in POSE_FLAGS and i + 1 < len(argv) and argv[i + 1].startswith("-") and "," in argv[i + 1]:
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
+# -- build --------------------------------------------------------------------
+def cmd_build(args) -> int:
+    from cpgplan.build import build_graph
+    from cpgplan.config import load_config
+
+    cfg = load_config(args.config, zones_files=args.zones)
+    cfg = _apply_overrides(cfg, args)
+    print(f"airspace: {cfg.airspace.n_zones} zones, margin {cfg.airspace.margin_m:g} m, "
+          f"hash {cfg.airspace.fingerprint()[:12]}")
+    graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=not args.no_progress,
+                             **_build_kwargs(args))
+    out = graph.save(args.output)
+    print(f"nodes: {rep.n_nodes} ({rep.n_positions} positions x {cfg.nodes.directions} directions, "
+          f"Δ-compatible only)")
+    print(f"candidate arcs: {rep.n_candidates}")
+    print(f"admissible arcs: {rep.n_admissible}")
+    print(f"time: {rep.total_s:.2f} s (" + ", ".join(f"{k} {v:.2f} s" for k, v in rep.seconds.items()) + ")")
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+def _apply_overrides(cfg, args):
+    """Command-line overrides of config settings (hook for later options)."""
+    return cfg
+
+
+def _build_kwargs(args) -> dict:
+    return {}
+
+
+# -- plan ---------------------------------------------------------------------
+def _plan(args):
+    from cpgplan.graph import CoreGraph
+    from cpgplan.query import Planner
+
+    graph = CoreGraph.load(args.graph)
+    if getattr(args, "config", None):
+        from cpgplan.config import load_config
+
+        cfg = load_config(args.config, zones_files=getattr(args, "zones", []) or [])
+        graph.check_airspace(cfg.airspace, source=str(args.config))
+    origin = graph.airspace.origin
+    start = parse_pose(args.from_, args.geo, origin)
+    goal = parse_pose(args.to, args.geo, origin)
+    planner = Planner(graph)
+    return graph, start, goal, planner.plan(start, goal)
+
+
+def cmd_plan(args) -> int:
+    graph, start, goal, res = _plan(args)
+    origin = graph.airspace.origin
+    if args.json:
+        out = {
+            "status": res.status.value,
+            "length_m": round(res.length_m, 3) if res else None,
+            "query_ms": round(res.query_ms, 3),
+            "origin": origin.as_list(),
+            "from": {"east_m": start.east_m, "north_m": start.north_m, "heading_deg": start.heading_deg},
+            "to": {"east_m": goal.east_m, "north_m": goal.north_m, "heading_deg": goal.heading_deg},
+            "reason": res.reason,
+            "path": [],
+            "path_geo": [],
+        }
+        if res:
+            pts = res.trajectory.sample(args.spacing)
+            lat, lon, _ = origin.to_geodetic(pts[:, 0], pts[:, 1], 0.0)
+            out["path"] = np.round(pts, 3).tolist()
+            out["path_geo"] = np.round(np.column_stack([lat, lon]), 8).tolist()
+        print(json.dumps(out))
+    else:
+        print(f"status: {res.status.value}")
+        if res:
+            print(f"length: {res.length_m:.1f} m ({res.trajectory.n_arcs} arcs)")
+        else:
+            print(f"reason: {res.reason}")
+        print(f"query: {res.query_ms:.1f} ms")
+    if res and args.csv:
+        Path(args.csv).write_text(res.trajectory.to_csv(origin, args.spacing))
+    if res and args.geojson:
+        Path(args.geojson).write_text(json.dumps(res.trajectory.to_geojson(origin, args.spacing)))
+    return 0 if res else 1
+
+
+# -- plot ---------------------------------------------------------------------
+def cmd_plot(args) -> int:
+    from cpgplan.graph import CoreGraph
+    from cpgplan.plotting import plot_graph
+    from cpgplan.query import Planner
+
+    graph = CoreGraph.load(args.graph)
+    paths = []
+    if args.from_ or args.to:
+        if not (args.from_ and args.to):
+            raise CpgError("plot: --from and --to go together")
+        origin = graph.airspace.origin
+        res = Planner(graph).plan(parse_pose(args.from_, args.geo, origin), parse_pose(args.to, args.geo, origin))
+        if not res:
+            print(f"no path: {res.status.value}: {res.reason}", file=sys.stderr)
+        else:
+            paths.append(("path", res.trajectory))
+    out = plot_graph(graph, args.output, paths=paths, arcs_from=args.arcs_from, show_arcs=args.arcs)
+    print(f"wrote {out}")
+    return 0
+
+
+# -- demo (the main job until the companion lands) ----------------------------
+def cmd_demo(args) -> int:
+    """Build the default graph if missing, plan the config's queries, write a PNG."""
+    from cpgplan.build import build_graph
+    from cpgplan.config import load_config
+    from cpgplan.graph import CoreGraph
+    from cpgplan.plotting import plot_graph
+    from cpgplan.query import Planner
+
+    cfg = load_config(args.config)
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    gpath = out_dir / (Path(args.config).stem + ".cpg.npz")
+    graph = None
+    if gpath.exists():
+        try:
+            graph = CoreGraph.load(gpath)
+            graph.check_airspace(cfg.airspace, source=str(args.config))
+        except CpgError as e:
+            print(f"rebuilding: {e}")
+            graph = None
+    if graph is None:
+        t = time.perf_counter()
+        graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=True)
+        graph.save(gpath)
+        print(f"built {gpath}: {rep.n_nodes} nodes, {rep.n_admissible} arcs in {time.perf_counter() - t:.1f} s")
+    planner = Planner(graph)
+    paths = []
+    for q in cfg.queries:
+        res = planner.plan(q.start, q.goal)
+        msg = f"{res.length_m:.1f} m" if res else f"{res.status.value} ({res.reason})"
+        print(f"{q.name}: {q.start} -> {q.goal}: {msg}, {res.query_ms:.1f} ms")
+        if res:
+            paths.append((q.name, res.trajectory))
+    png = plot_graph(graph, out_dir / (Path(args.config).stem + ".png"), paths=paths)
+    print(f"wrote {png}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cpgplan", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    b = sub.add_parser("build", help="build a graph from a config (offline part, Sec. III.A)")
+    b.add_argument("config", help="TOML config (see README: Configuration)")
+    b.add_argument("--zones", action="append", default=[], metavar="FILE",
+                   help="GeoJSON file whose zones (and domain, if it has one) replace the config's; repeatable")
+    b.add_argument("-o", "--output", required=True, help="graph file to write (.npz)")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b.set_defaults(func=cmd_build)
+
+    def pose_args(sp, required: bool):
+        sp.add_argument("--from", dest="from_", required=required, metavar="E,N,HDG",
+                        help="start pose: east m, north m, compass heading deg (with --geo: lat,lon,hdg)")
+        sp.add_argument("--to", required=required, metavar="E,N,HDG", help="goal pose, same form as --from")
+        sp.add_argument("--geo", action="store_true", help="poses are LAT,LON,HEADING (WGS84 deg)")
+
+    q = sub.add_parser("plan", help="plan a path on a stored graph (online part, Sec. III.B)")
+    q.add_argument("graph", help="graph file from `cpgplan build`")
+    pose_args(q, True)
+    q.add_argument("--json", action="store_true", help="print one JSON object")
+    q.add_argument("--config", help="refuse the graph unless it was built for this config's airspace")
+    q.add_argument("--zones", action="append", default=[], metavar="FILE", help="as for build, with --config")
+    q.add_argument("--spacing", type=float, default=5.0, help="path sample spacing in m (default 5)")
+    q.add_argument("--csv", metavar="FILE", help="write the path samples as CSV")
+    q.add_argument("--geojson", metavar="FILE", help="write the path as a GeoJSON LineString")
+    q.set_defaults(func=cmd_plan)
+
+    g = sub.add_parser("plot", help="draw zones, nodes, arcs and a path to a PNG")
+    g.add_argument("graph")
+    pose_args(g, False)
+    g.add_argument("--arcs-from", type=int, metavar="NODE", help="draw every arc leaving this node (Fig. 6)")
+    g.add_argument("--arcs", type=int, default=0, metavar="N", help="draw a random sample of N arcs")
+    g.add_argument("-o", "--output", required=True, help="PNG to write")
+    g.set_defaults(func=cmd_plot)
+
+    d = sub.add_parser("demo", help="build the default graph if missing, plan its queries, write a PNG")
+    d.add_argument("--config", default=str(Path("configs") / "paper_2d.toml"))
+    d.add_argument("--out", default="out", help="output folder (default ./out)")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = _fix_negative_values(list(sys.argv[1:] if argv is None else argv))
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except CpgError as e:
+        print(f"cpgplan: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cpgplan: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

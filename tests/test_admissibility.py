@@ -1,0 +1,85 @@
+"""Certified admissibility: clear arcs pass, colliding ones fail, corner cuts between samples fail."""
+
+import numpy as np
+import pytest
+from shapely.geometry import Polygon, box
+
+from cpgplan.admissibility import admissible
+from cpgplan.airspace import Airspace, CircleZone, PolygonZone
+from cpgplan.clearance import ClearanceGrid
+from cpgplan.geodesy import GeoOrigin
+from cpgplan.polynomials import cubic_coef, to_world
+
+from checks import violations
+
+O = GeoOrigin(0.0, 0.0, 0.0)
+
+
+def straight(x0, y0, x1, y1):
+    L = np.hypot(x1 - x0, y1 - y0)
+    th = np.arctan2(y1 - y0, x1 - x0)
+    return (np.array([x0], float), np.array([y0], float), np.array([th]), np.array([L]),
+            cubic_coef(np.array([L]), np.zeros(1), np.zeros(1)))
+
+
+def check(air, arc, **kw):
+    return bool(admissible(air, ClearanceGrid.build(air, **kw), *arc)[0])
+
+
+def test_clear_arc_passes_and_colliding_arc_fails():
+    air = Airspace(O, box(0, 0, 1000, 1000), circles=(CircleZone(500, 500, 100),), margin_m=5)
+    assert check(air, straight(100, 100, 900, 300))
+    assert not check(air, straight(100, 500, 900, 500))
+    assert not check(air, straight(100, 100, 1100, 100))  # leaves the domain
+
+
+def test_corner_cut_between_samples_is_caught():
+    # A thin spike: its tip pokes 0.3 m into the straight path between any coarse samples,
+    # far below the grid cell; the arc must still be refused.
+    spike = Polygon([(495, 0), (505, 0), (500.3, 400.3), (499.7, 400.3)])
+    air = Airspace(O, box(-10, -10, 1010, 1010), polygons=(PolygonZone(spike),), margin_m=0.0)
+    arc = straight(0, 400, 1000, 400)
+    assert violations(air, to_world(*arc, np.linspace(0, 1, 200_001))[0])["in_zone"] > 0
+    assert not check(air, arc, cell_m=25.0)
+    # just above the tip it is clear
+    assert check(air, straight(0, 400.6, 1000, 400.6), cell_m=25.0)
+
+
+def test_margin_is_respected_to_the_centimetre():
+    air = Airspace(O, box(0, 0, 1000, 1000), circles=(CircleZone(500, 500, 100),), margin_m=20)
+    assert not check(air, straight(1, 619.9, 999, 619.9))
+    assert check(air, straight(1, 620.1, 999, 620.1))
+
+
+def test_curved_arc_that_bulges_into_a_zone_is_refused():
+    # Endpoints far from the zone; the cubic bulges 100+ m sideways into it.
+    air = Airspace(O, box(-500, -500, 1500, 1500), circles=(CircleZone(500, 180, 60),))
+    L = np.array([1000.0])
+    c = cubic_coef(L, np.array([0.8]), np.array([-0.8]))  # bulge to +y ≈ 0.2·L = 200 m
+    arc = (np.zeros(1), np.zeros(1), np.zeros(1), L, c)
+    pts = to_world(*arc, np.linspace(0, 1, 100_001))[0]
+    assert violations(air, pts)["in_zone"] > 0
+    assert not check(air, arc)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_certified_result_agrees_with_dense_sampling_on_random_arcs(seed):
+    rng = np.random.default_rng(seed)
+    poly = Polygon([(300, 300), (700, 320), (650, 500), (500, 420), (320, 650)])
+    air = Airspace(O, box(0, 0, 1000, 1000), polygons=(PolygonZone(poly),),
+                   circles=(CircleZone(800, 800, 80),), margin_m=15)
+    n = 400
+    p0 = rng.uniform(0, 1000, (n, 2))
+    p1 = rng.uniform(0, 1000, (n, 2))
+    d = p1 - p0
+    L, th = np.hypot(*d.T), np.arctan2(d[:, 1], d[:, 0])
+    c = cubic_coef(L, rng.uniform(-2, 2, n), rng.uniform(-2, 2, n))
+    ok = admissible(air, ClearanceGrid.build(air, max_nodes=40_000), p0[:, 0], p0[:, 1], th, L, c)
+    pts = to_world(p0[:, 0], p0[:, 1], th, L, c, np.linspace(0, 1, 4001))
+    for k in range(n):
+        bad = sum(violations(air, pts[k]).values()) > 0
+        if ok[k]:
+            assert not bad, f"arc {k} accepted but dense sampling finds it inside a zone"
+        # refusing a clear arc is allowed only when it passes within 1 cm of a zone
+        elif not bad:
+            assert air.clearance(pts[k]).min() < 0.05

@@ -1,0 +1,69 @@
+"""Cubic arcs (eq. 14, l = 3), arc length and curvature against independent references."""
+
+import numpy as np
+import pytest
+
+from cpgplan.polynomials import arc_length, cubic_coef, curvature, polyder, polyval, to_world
+
+
+def test_cubic_meets_its_four_boundary_conditions():
+    rng = np.random.default_rng(1)
+    L = rng.uniform(10, 5000, 200)
+    m0, m1 = rng.uniform(-5, 5, (2, 200))
+    c = cubic_coef(L, m0, m1)
+    y = polyval(c, np.array([0.0, 1.0]))
+    dy = polyval(polyder(c), np.array([0.0, 1.0])) / L[:, None]  # dy'/dx'
+    assert (np.abs(y) <= 1e-9 * L[:, None]).all()
+    np.testing.assert_allclose(dy[:, 0], m0, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(dy[:, 1], m1, rtol=1e-12, atol=1e-12)
+
+
+def test_cubic_is_the_hermite_interpolant_in_world_frame():
+    # chord from (100, 200) at 30°, start heading along +45°, end along +10° (world)
+    L, th = 500.0, np.radians(30)
+    m0, m1 = np.tan(np.radians(45 - 30)), np.tan(np.radians(10 - 30))
+    c = cubic_coef(np.array([L]), np.array([m0]), np.array([m1]))
+    p = to_world(np.array([100.0]), np.array([200.0]), np.array([th]), np.array([L]), c, np.array([0.0, 1.0]))[0]
+    np.testing.assert_allclose(p[0], [100, 200], atol=1e-9)
+    np.testing.assert_allclose(p[1], [100 + L * np.cos(th), 200 + L * np.sin(th)], atol=1e-9)
+    # world tangent at the ends by finite differences
+    e = 1e-6
+    q = to_world(np.array([100.0]), np.array([200.0]), np.array([th]), np.array([L]), c, np.array([0, e, 1 - e, 1]))[0]
+    a0 = np.degrees(np.arctan2(*(q[1] - q[0])[::-1]))
+    a1 = np.degrees(np.arctan2(*(q[3] - q[2])[::-1]))
+    assert a0 == pytest.approx(45, abs=1e-4)
+    assert a1 == pytest.approx(10, abs=1e-4)
+
+
+def test_arc_length_matches_a_dense_polyline():
+    rng = np.random.default_rng(2)
+    L = rng.uniform(20, 5000, 50)
+    m0, m1 = rng.uniform(-5.6, 5.6, (2, 50))
+    c = cubic_coef(L, m0, m1)
+    u = np.linspace(0, 1, 200_001)
+    p = to_world(np.zeros(50), np.zeros(50), np.zeros(50), L, c, u)
+    ref = np.hypot(*np.diff(p, axis=1).transpose(2, 0, 1)).sum(axis=1)
+    # 32-point composite Gauss-Legendre: ~1e-6 relative at the steepest tangents Σ allows
+    # (80° off the chord, slope 5.7), far better for ordinary arcs.
+    np.testing.assert_allclose(arc_length(L, c), ref, rtol=5e-6)
+    g = cubic_coef(L, m0 / 5, m1 / 5)  # tangents within ±48° of the chord
+    pg = to_world(np.zeros(50), np.zeros(50), np.zeros(50), L, g, u)
+    ref_g = np.hypot(*np.diff(pg, axis=1).transpose(2, 0, 1)).sum(axis=1)
+    np.testing.assert_allclose(arc_length(L, g), ref_g, rtol=1e-9)
+    assert (arc_length(L, c) >= L - 1e-9).all()  # never shorter than the chord
+
+
+def test_straight_arc_length_is_the_chord_and_has_zero_curvature():
+    L = np.array([123.4])
+    c = cubic_coef(L, np.zeros(1), np.zeros(1))
+    assert arc_length(L, c)[0] == pytest.approx(123.4, rel=1e-12)
+    assert np.abs(curvature(L, c, np.linspace(0, 1, 11))).max() == 0.0
+
+
+def test_curvature_of_a_near_circle_matches_its_radius():
+    # a shallow symmetric cubic ≈ circular arc: y = -x(L-x)/(2R) has curvature ≈ 1/R at small slope
+    R, L = 10_000.0, 200.0
+    slope = L / (2 * R)
+    c = cubic_coef(np.array([L]), np.array([slope]), np.array([-slope]))
+    k = curvature(np.array([L]), c, np.array([0.5]))[0]
+    assert k == pytest.approx(-1 / R, rel=2e-3)
