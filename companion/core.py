@@ -1,0 +1,366 @@
+"""The companion's control loop as a pure state machine (paper Sec. III.B steps 1–5).
+
+Inputs are typed MAVLink messages with their receive time and the loop time;
+outputs are typed messages to send and :class:`Event` records. The same
+object runs beside a real autopilot (:mod:`companion.runner`), in lock step
+with the simulator, and in replay, so all three behave identically.
+
+Per tick (``setpoint_rate_hz``):
+
+1. telemetry older than ``stale_telemetry_s`` → HOLD (stop advancing) or
+   stop streaming, announced with STATUSTEXT;
+2. every ``replan_distance_m`` flown (and at start, and after a hold): the
+   measured pose, predicted forward by ``planning_latency_s``, is joined to the
+   cached goal through the stored graph (:meth:`cpgplan.query.Planner.replan`);
+   no admissible path → HOLD at a point outside every margin, retry;
+3. a setpoint sampled from the trajectory is checked against the airspace and
+   sent through the output profile (copter: position+velocity+acceleration
+   targets; plane: a DO_REPOSITION carrot ahead on the path);
+4. within ``target_tolerance_m`` of the target → HOLD at the target.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion import frames
+from companion import messages as M
+from companion import link as L
+from companion.errors import FrameError
+from companion.profile import SpeedLimits
+from companion.settings import CompanionSettings
+from companion.streamer import Setpoint, Streamer, hold_setpoint
+from cpgplan.airspace import Airspace
+from cpgplan.geodesy import GeoOrigin
+from cpgplan.poses import Pose2D
+from cpgplan.query import Planner, QueryStatus
+
+log = logging.getLogger("companion")
+
+# type_mask for position + velocity + acceleration + yaw (ignore yaw rate): 2048.
+MASK_POS_VEL_ACC_YAW = M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+# hold: position + zero velocity, no acceleration feed-forward.
+MASK_POS_VEL_YAW = MASK_POS_VEL_ACC_YAW | 64 | 128 | 256
+OFFBOARD_PRESTREAM_S = 1.0
+
+
+class State(enum.Enum):
+    WAITING = "waiting"  # no telemetry, graph origin or autopilot yet
+    FLYING = "flying"
+    HOLD = "hold"
+    STOPPED = "stopped"  # streaming stopped (stale telemetry with stale_action = stop)
+    ARRIVED = "arrived"
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Something the log and the recorder should know about; ``t_ns`` loop time."""
+
+    t_ns: int
+    kind: str  # 'replan' | 'state' | 'status' | 'setpoint_blocked' | 'mode'
+    text: str
+    data: dict = field(default_factory=dict)
+
+
+class Companion:
+    """One flight towards one target pose on one stored graph."""
+
+    def __init__(self, planner: Planner, target: Pose2D, settings: CompanionSettings = CompanionSettings(),
+                 replanning: bool = True):
+        self.planner = planner
+        self.airspace: Airspace = planner.graph.airspace
+        self.origin: GeoOrigin = self.airspace.origin
+        self.target = target
+        self.s = settings
+        self.replanning = replanning
+        self.streamer = Streamer(SpeedLimits(settings.cruise_speed_mps, settings.accel_max_mps2,
+                                             settings.lat_accel_max_mps2))
+        self.state = State.WAITING
+        self.events: list[Event] = []
+        self.autopilot: L.AutopilotState | None = None
+        self.ekf_origin: GeoOrigin | None = None
+        self.pose: frames.MeasuredPose | None = None
+        self._attitude: M.Attitude | None = None
+        self._t_pose_ns: int | None = None
+        self._flown_since_replan = 0.0
+        self._last_xy: np.ndarray | None = None
+        self._next_tick_ns = 0
+        self._next_retry_ns = 0
+        self._hold: Setpoint | None = None
+        self._hold_reason = ""
+        self._up_m: float | None = settings.altitude_m
+        self._carrot_sent: np.ndarray | None = None
+        self._carrot_t_ns = 0
+        self._stream_start_ns: int | None = None
+        self._mode_requested = False
+        self._armed_requested = False
+        self.replans = 0
+        self.sent_setpoints = 0
+        goal_status = planner.set_goal(target)
+        if goal_status is not QueryStatus.OK:
+            raise ValueError(f"target {target} cannot be planned to: {planner._goal.reason}")
+
+    # -- inputs ------------------------------------------------------------------
+    def on_message(self, env: M.Envelope) -> None:
+        """Take one received message (only the configured target's are used)."""
+        if env.src_system != self.s.target_system or env.src_component != self.s.target_component:
+            return
+        msg = env.msg
+        if isinstance(msg, M.Heartbeat):
+            prev = self.autopilot
+            self.autopilot = L.AutopilotState.from_heartbeat(msg, env.src_system, env.src_component, env.t_ns)
+            if prev is None or prev.mode != self.autopilot.mode or prev.armed != self.autopilot.armed:
+                self._event(env.t_ns, "mode", f"autopilot {self.autopilot.autopilot} {self.autopilot.vehicle}: "
+                            f"mode {self.autopilot.mode}, {'armed' if self.autopilot.armed else 'disarmed'}")
+        elif isinstance(msg, M.GpsGlobalOrigin):
+            new = frames.origin_from_gps_global_origin(msg)
+            if self.ekf_origin != new:
+                self.ekf_origin = new
+                self._event(env.t_ns, "status", f"EKF origin {new.lat_deg:.7f}, {new.lon_deg:.7f}, {new.alt_m:.1f} m")
+        elif isinstance(msg, M.Attitude):
+            self._attitude = msg
+        elif isinstance(msg, M.GlobalPositionInt):
+            try:
+                pose = frames.measured_pose(msg, self.origin, attitude=self._attitude,
+                                            min_course_speed_mps=self.s.min_course_speed_mps)
+            except FrameError as e:
+                self._event(env.t_ns, "status", f"position dropped: {e}")
+                return
+            xy = np.array([pose.east_m, pose.north_m])
+            if self._last_xy is not None:
+                self._flown_since_replan += float(np.hypot(*(xy - self._last_xy)))
+            self._last_xy = xy
+            self.pose = pose
+            self._t_pose_ns = env.t_ns
+            if self._up_m is None:
+                self._up_m = pose.up_m
+
+    # -- the loop ----------------------------------------------------------------
+    def due(self, t_ns: int) -> bool:
+        return t_ns >= self._next_tick_ns
+
+    def tick(self, t_ns: int) -> list:
+        """Run one loop step at loop time ``t_ns``; returns the messages to send."""
+        period = int(1e9 / self.s.setpoint_rate_hz)
+        self._next_tick_ns = max(self._next_tick_ns + period, t_ns) if self._next_tick_ns else t_ns + period
+        if self.pose is None or self.autopilot is None:
+            return []
+        out: list = []
+        out += self._mode_requests(t_ns)
+        stale = (t_ns - self._t_pose_ns) * 1e-9 > self.s.stale_telemetry_s
+        if stale:
+            return out + self._on_stale(t_ns)
+        if self.state is State.STOPPED:
+            self._set_state(t_ns, State.HOLD, "telemetry is back: replanning")
+            self._hold = None
+        if self.state is State.ARRIVED:
+            return out + self._emit(t_ns, self._hold)
+        if self._distance_to_target() <= self.s.target_tolerance_m:
+            return out + self._arrive(t_ns)
+        need = (self.state in (State.WAITING, State.HOLD) and t_ns >= self._next_retry_ns) or (
+            self.replanning and self._flown_since_replan >= self.s.replan_distance_m)
+        if need:
+            out += self._replan(t_ns)
+        if self.state is State.FLYING:
+            if self.streamer.remaining_m() <= 0.5 and self.streamer.last is not None:
+                return out + self._arrive(t_ns) if self._distance_to_target() <= 3 * self.s.target_tolerance_m \
+                    else out + self._enter_hold(t_ns, "end of trajectory short of the target: replanning")
+            sp = self.streamer.sample(t_ns, self._up())
+            return out + self._emit(t_ns, sp)
+        if self.state is State.HOLD and self._hold is not None:
+            return out + self._emit(t_ns, self._hold)
+        return out
+
+    # -- steps -------------------------------------------------------------------
+    def _replan(self, t_ns: int) -> list:
+        p = self.pose
+        lat = self.s.planning_latency_s
+        start = Pose2D(p.east_m + p.v_east_mps * lat, p.north_m + p.v_north_mps * lat, p.psi)
+        t0 = time.perf_counter()
+        res = self.planner.replan(start)
+        ms = (time.perf_counter() - t0) * 1e3
+        self._flown_since_replan = 0.0
+        self.replans += 1
+        data = {"start": [start.east_m, start.north_m, start.heading_deg], "status": res.status.value,
+                "length_m": res.length_m if res else None, "latency_ms": ms, "reason": res.reason,
+                "path": res.trajectory.sample(10.0).round(2).tolist() if res else []}
+        self._event(t_ns, "replan", f"replan #{self.replans} from {start}: {res.status.value}"
+                    + (f", {res.length_m:.0f} m" if res else f" ({res.reason})") + f", {ms:.1f} ms", data)
+        if res:
+            v0 = p.ground_speed_mps if self.state is not State.FLYING else None
+            self.streamer.set_trajectory(res.trajectory, t_ns, v0)
+            if self.state is not State.FLYING:
+                self._set_state(t_ns, State.FLYING, "path found: flying")
+            return []
+        self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
+        return self._enter_hold(t_ns, f"no admissible path ({res.status.value}): holding")
+
+    def _on_stale(self, t_ns: int) -> list:
+        if self.s.stale_action == "stop":
+            if self.state is not State.STOPPED:
+                self._set_state(t_ns, State.STOPPED, "telemetry stale: setpoints stopped")
+                return [self._statustext(M.MAV_SEVERITY_CRITICAL, "CPG: telemetry stale, setpoints stopped")]
+            return []
+        if self.state is not State.HOLD or self._hold_reason != "stale":
+            last = self.streamer.last
+            if last is not None and not last.hold:
+                hold = hold_setpoint(t_ns, last.east_m, last.north_m, last.up_m, last.psi)
+            else:
+                hold = self._hold or self._hold_at_vehicle(t_ns)
+            self._hold, self._hold_reason = hold, "stale"
+            self.streamer.last = None
+            self._set_state(t_ns, State.HOLD, "telemetry stale: holding")
+            return [self._statustext(M.MAV_SEVERITY_CRITICAL, "CPG: telemetry stale, holding")] \
+                + self._emit(t_ns, self._hold)
+        return self._emit(t_ns, self._hold)
+
+    def _enter_hold(self, t_ns: int, why: str) -> list:
+        first = self.state is not State.HOLD or self._hold_reason != why
+        self._hold = self._hold_at_vehicle(t_ns)
+        self._hold_reason = why
+        self.streamer.clear()
+        self.streamer.last = None
+        out = []
+        if first:
+            self._set_state(t_ns, State.HOLD, why)
+            out.append(self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: {why}"))
+        return out + self._emit(t_ns, self._hold)
+
+    def _arrive(self, t_ns: int) -> list:
+        if self.state is not State.ARRIVED:
+            tg = self.target
+            self._hold = hold_setpoint(t_ns, tg.east_m, tg.north_m, self._up(), tg.psi)
+            self._set_state(t_ns, State.ARRIVED, f"target reached ({self._distance_to_target():.1f} m): holding")
+            return [self._statustext(M.MAV_SEVERITY_NOTICE, "CPG: target reached, holding")] \
+                + self._emit(t_ns, self._hold)
+        return self._emit(t_ns, self._hold)
+
+    def _hold_at_vehicle(self, t_ns: int) -> Setpoint:
+        """Hold at the vehicle, or at the nearest point outside every margin if it is inside one."""
+        xy = np.array([self.pose.east_m, self.pose.north_m])
+        xy = escape_point(self.airspace, xy, self.s.escape_clearance_m)
+        return hold_setpoint(t_ns, float(xy[0]), float(xy[1]), self._up(), self.pose.psi)
+
+    # -- output ------------------------------------------------------------------
+    def _emit(self, t_ns: int, sp: Setpoint | None) -> list:
+        """Check a setpoint against the airspace, then encode it for the autopilot."""
+        if sp is None:
+            return []
+        if self.airspace.clearance(sp.xy[None, :])[0] <= 0:
+            self._event(t_ns, "setpoint_blocked", f"setpoint ({sp.east_m:.1f}, {sp.north_m:.1f}) is inside a "
+                        "zone margin or outside the domain: not sent")
+            safe = escape_point(self.airspace, sp.xy, self.s.escape_clearance_m)
+            sp = hold_setpoint(t_ns, float(safe[0]), float(safe[1]), sp.up_m, sp.psi)
+            if self.airspace.clearance(sp.xy[None, :])[0] <= 0:
+                return []
+        if self._stream_start_ns is None:
+            self._stream_start_ns = t_ns
+        self.sent_setpoints += 1
+        if self._profile() == "plane":
+            return self._carrot(t_ns, sp)
+        return [self._copter_target(sp)]
+
+    def _copter_target(self, sp: Setpoint):
+        mask = MASK_POS_VEL_YAW if sp.hold else MASK_POS_VEL_ACC_YAW
+        tb = self.pose.t_ms if self.pose else 0
+        ap = self.autopilot
+        if self.ekf_origin is not None:
+            msg = frames.setpoint_local_ned(
+                (sp.east_m, sp.north_m, sp.up_m), self.origin, self.ekf_origin,
+                velocity_enu=(sp.v_east_mps, sp.v_north_mps, 0.0),
+                acceleration_enu=None if sp.hold else (sp.a_east_mps2, sp.a_north_mps2, 0.0),
+                psi=sp.psi, time_boot_ms=tb, target_system=ap.system_id, target_component=ap.component_id)
+            return msg
+        lat, lon, alt = frames.enu_to_global_int(sp.east_m, sp.north_m, sp.up_m, self.origin)
+        vn, ve, vd = frames.enu_to_ned(sp.v_east_mps, sp.v_north_mps, 0.0)
+        an, ae, ad = frames.enu_to_ned(sp.a_east_mps2, sp.a_north_mps2, 0.0)
+        return M.SetPositionTargetGlobalInt(
+            tb, ap.system_id, ap.component_id, M.MAV_FRAME_GLOBAL_INT, mask, lat, lon, alt,
+            float(vn), float(ve), float(vd), float(an), float(ae), float(ad),
+            float(frames.psi_to_mavlink_yaw(sp.psi)), 0.0)
+
+    def _carrot(self, t_ns: int, sp: Setpoint) -> list:
+        if sp.hold or not self.streamer.active:
+            xy = sp.xy
+        else:
+            s_vehicle = self.streamer.nearest_s(np.array([self.pose.east_m, self.pose.north_m]))
+            xy = self.streamer.point_ahead(s_vehicle + self.s.carrot_lookahead_m)
+            if self.airspace.clearance(xy[None, :])[0] <= 0:
+                xy = sp.xy
+        moved = self._carrot_sent is None or np.hypot(*(xy - self._carrot_sent)) >= self.s.carrot_min_step_m
+        if not moved and t_ns - self._carrot_t_ns < 1e9:
+            return []
+        self._carrot_sent, self._carrot_t_ns = xy, t_ns
+        lat, lon, alt = frames.enu_to_global_int(float(xy[0]), float(xy[1]), sp.up_m, self.origin)
+        return [L.reposition_command(self.autopilot, lat, lon, alt, frame=M.MAV_FRAME_GLOBAL_INT)]
+
+    def _mode_requests(self, t_ns: int) -> list:
+        ap = self.autopilot
+        if not self.s.request_mode or ap is None:
+            return []
+        out = []
+        want = "OFFBOARD" if ap.autopilot == "px4" and self._profile() == "copter" else "GUIDED"
+        if ap.autopilot == "px4" and want == "OFFBOARD":
+            ready = self._stream_start_ns is not None and (t_ns - self._stream_start_ns) * 1e-9 >= OFFBOARD_PRESTREAM_S
+        else:
+            ready = True
+        if ready and ap.mode != want and not self._mode_requested:
+            out.append(L.set_mode_command(ap, want))
+            self._mode_requested = True
+            self._event(t_ns, "mode", f"requested mode {want}")
+        if self.s.arm and not ap.armed and not self._armed_requested and ap.mode == want:
+            out.append(L.arm_command(ap, True))
+            if self._profile() == "copter":
+                out.append(L.takeoff_command(ap, self.s.takeoff_alt_m))
+            self._armed_requested = True
+            self._event(t_ns, "mode", "requested arm and takeoff")
+        return out
+
+    # -- helpers -----------------------------------------------------------------
+    def _profile(self) -> str:
+        if self.s.profile != "auto":
+            return self.s.profile
+        return "plane" if self.autopilot is not None and self.autopilot.vehicle == "plane" else "copter"
+
+    def _up(self) -> float:
+        return self._up_m if self._up_m is not None else 0.0
+
+    def _distance_to_target(self) -> float:
+        return float(math.hypot(self.pose.east_m - self.target.east_m, self.pose.north_m - self.target.north_m))
+
+    def _statustext(self, severity: int, text: str) -> M.StatusText:
+        return M.StatusText(severity, text[:50])
+
+    def _set_state(self, t_ns: int, state: State, why: str) -> None:
+        if state is not self.state:
+            self._event(t_ns, "state", f"{self.state.value} -> {state.value}: {why}",
+                        {"from": self.state.value, "to": state.value, "reason": why})
+            self.state = state
+
+    def _event(self, t_ns: int, kind: str, text: str, data: dict | None = None) -> None:
+        ev = Event(t_ns, kind, text, data or {})
+        self.events.append(ev)
+        log.info("%s %s", kind, text)
+
+
+def escape_point(airspace: Airspace, xy: np.ndarray, clearance_m: float) -> np.ndarray:
+    """``xy`` if its clearance is at least ``clearance_m``, else the nearest such point found
+    on rings of growing radius (m) around it."""
+    if airspace.clearance(xy[None, :])[0] >= clearance_m:
+        return xy
+    ang = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    ring = np.stack([np.cos(ang), np.sin(ang)], -1)
+    for r in np.geomspace(0.5, 4 * (airspace.margin_m + clearance_m) + 50, 24):
+        pts = xy + r * ring
+        c = airspace.clearance(pts)
+        ok = c >= clearance_m
+        if ok.any():
+            return pts[ok][np.argmax(c[ok])]
+    return xy
+

@@ -1,0 +1,85 @@
+"""Speed profile along a trajectory: cruise, curvature and acceleration limits.
+
+The setpoints follow v(s) instead of a speed step, so that an autopilot with
+its own acceleration and jerk limits does not lag tens of metres behind:
+
+* v(s) ≤ cruise speed;
+* v(s)²·|κ(s)| ≤ ``lat_accel_max`` (slow down in tight turns);
+* |dv/dt| = |v dv/ds| ≤ ``accel_max`` (forward pass from the start speed,
+  backward pass into the end speed: 0 when the path ends at the target).
+
+Everything is sampled on a uniform grid of arc length (m); pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cpgplan.trajectory import Trajectory
+
+
+@dataclass(frozen=True, slots=True)
+class SpeedLimits:
+    """Speeds m/s, accelerations m/s²."""
+
+    cruise_mps: float = 10.0
+    accel_max_mps2: float = 2.0
+    lat_accel_max_mps2: float = 3.0
+    min_speed_mps: float = 0.5  # never plan to stop before the end
+
+
+@dataclass(frozen=True, eq=False)
+class SpeedProfile:
+    """v(s) on a grid: ``s`` (n,) m, ``v`` (n,) m/s, ``t`` (n,) s from the profile start."""
+
+    s: np.ndarray
+    v: np.ndarray
+    t: np.ndarray
+
+    def speed(self, s) -> np.ndarray:
+        return np.interp(s, self.s, self.v)
+
+    def accel(self, s) -> np.ndarray:
+        """Longitudinal acceleration dv/dt = v·dv/ds (m/s²) at ``s``."""
+        dv = np.gradient(self.v, self.s) if len(self.s) > 1 else np.zeros(1)
+        return np.interp(s, self.s, self.v * dv)
+
+    def s_at(self, t) -> np.ndarray:
+        """Arc length reached after ``t`` seconds."""
+        return np.interp(t, self.t, self.s)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1])
+
+
+def speed_profile(traj: Trajectory, limits: SpeedLimits, v_start: float, v_end: float | None = 0.0,
+                  s_start: float = 0.0, ds: float = 1.0) -> SpeedProfile:
+    """Profile from ``s_start`` to the end of ``traj``, starting at ``v_start`` m/s.
+
+    ``v_end`` is the speed at the end of the trajectory (None: no constraint).
+    """
+    n = max(2, int(np.ceil((traj.length_m - s_start) / ds)) + 1)
+    s = np.linspace(s_start, traj.length_m, n)
+    h = s[1] - s[0]
+    kappa = np.abs(traj.curvature(s))
+    with np.errstate(divide="ignore"):
+        v_curve = np.where(kappa > 1e-9, np.sqrt(limits.lat_accel_max_mps2 / np.maximum(kappa, 1e-12)), np.inf)
+    cap = np.minimum(limits.cruise_mps, v_curve)
+    cap = np.maximum(cap, limits.min_speed_mps)
+    v = cap.copy()
+    v[0] = min(max(v_start, 0.0), cap[0])
+    a2h = 2 * limits.accel_max_mps2 * h
+    k = np.arange(n) * a2h
+    # forward pass v²[i] = min_j≤i (v²[j] + 2a·h·(i-j)), as a running minimum
+    v2 = np.minimum.accumulate(v**2 - k) + k
+    if v_end is not None:  # backward pass, the same from the end
+        v2[-1] = min(v2[-1], v_end**2)
+        v2 = (np.minimum.accumulate((v2 - k[::-1])[::-1]) + k)[::-1]
+    v = np.sqrt(np.maximum(v2, 0.0))
+    # time by trapezoidal 1/v; a zero end speed makes the last step finite with the mean speed
+    vm = np.maximum((v[1:] + v[:-1]) / 2, 1e-3)
+    t = np.concatenate([[0.0], np.cumsum(h / vm)])
+    return SpeedProfile(s, v, t)

@@ -1,0 +1,140 @@
+"""Drive a :class:`~companion.core.Companion` from a link: live, or in lock step with the simulator.
+
+Clocks (``--clock``):
+
+* ``wall``: the monotonic clock, for a real autopilot flying in real time;
+* ``autopilot``: the autopilot's ``time_boot_ms``, extrapolated with the
+  monotonic clock between messages, so the loop keeps pace with a simulator
+  or SITL running faster than real time. Staleness is measured on this clock
+  too: when telemetry stops, it advances at wall-clock rate.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+from companion import messages as M
+from companion.core import Companion, State
+
+
+class Observer(Protocol):
+    """What a recorder implements: every message in and out, and every event."""
+
+    def on_received(self, env: M.Envelope) -> None: ...
+    def on_sent(self, msg, raw: bytes, t_ns: int) -> None: ...
+    def on_event(self, event) -> None: ...
+
+
+class AutopilotClock:
+    """Loop time from the target's time_boot_ms, extrapolated on the monotonic clock (ns)."""
+
+    def __init__(self, monotonic: Callable[[], int] = time.monotonic_ns):
+        self._mono = monotonic
+        self._base_ap_ns: int | None = None
+        self._base_wall_ns = 0
+
+    def observe(self, env: M.Envelope) -> None:
+        tb = getattr(env.msg, "time_boot_ms", None)
+        if tb is not None and env.from_target:
+            ap = int(tb) * 1_000_000
+            if self._base_ap_ns is None or ap >= self.now():
+                self._base_ap_ns, self._base_wall_ns = ap, self._mono()
+
+    def now(self) -> int:
+        if self._base_ap_ns is None:
+            return 0
+        return self._base_ap_ns + (self._mono() - self._base_wall_ns)
+
+
+@dataclass
+class RunStats:
+    received: int = 0
+    sent: int = 0
+    ticks: int = 0
+    tick_times_ns: list = field(default_factory=list)  # loop time of each tick, for jitter
+
+
+def _deliver(companion: Companion, link, envs, t_ns: int, observer, stats: RunStats) -> None:
+    for env in envs:
+        stats.received += 1
+        if observer is not None:
+            observer.on_received(env)
+        companion.on_message(env)
+
+
+def _send(companion: Companion, link, msgs, t_ns: int, observer, stats: RunStats, n_events: int) -> int:
+    for m in msgs:
+        raw = link.send(m)
+        stats.sent += 1
+        if observer is not None:
+            observer.on_sent(m, raw, t_ns)
+    if observer is not None:
+        for ev in companion.events[n_events:]:
+            observer.on_event(ev)
+    return len(companion.events)
+
+
+def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: float | None = None,
+             stop: threading.Event | None = None, observer: Observer | None = None,
+             until_arrived: bool = False) -> RunStats:
+    """Run the loop on ``link`` until ``duration_s`` (loop clock), ``stop``, or arrival."""
+    stats = RunStats()
+    ap_clock = AutopilotClock() if clock == "autopilot" else None
+    now = ap_clock.now if ap_clock else time.monotonic_ns
+    t_start = None
+    n_events = 0
+    period_s = 1.0 / companion.s.setpoint_rate_hz
+    while stop is None or not stop.is_set():
+        link.wait_readable(min(period_s, 0.02))
+        envs = link.drain()
+        if ap_clock:
+            for env in envs:
+                ap_clock.observe(env)
+        t = now()
+        if ap_clock and t == 0:
+            _deliver(companion, link, envs, t, observer, stats)
+            continue
+        t_start = t if t_start is None else t_start
+        _deliver(companion, link, envs, t, observer, stats)
+        hb = link.heartbeat_tick(t)
+        if hb and observer is not None:
+            observer.on_sent(link.heartbeat_message, hb, t)
+        if companion.due(t):
+            stats.ticks += 1
+            stats.tick_times_ns.append(time.monotonic_ns())
+            n_events = _send(companion, link, companion.tick(t), t, observer, stats, n_events)
+        if duration_s is not None and (t - t_start) * 1e-9 >= duration_s:
+            break
+        if until_arrived and companion.state is State.ARRIVED:
+            break
+    return stats
+
+
+def run_lockstep(companion: Companion, link, sim, *, dt_s: float = 0.01, duration_s: float = 120.0,
+                 observer: Observer | None = None, until_arrived: bool = True,
+                 on_step: Callable[[float], None] | None = None) -> RunStats:
+    """Alternate ``sim.step(dt_s)`` and one loop turn in this thread: deterministic.
+
+    ``link`` must stamp envelopes with the simulated clock (``open_link(clock=...)``).
+    """
+    stats = RunStats()
+    n_events = 0
+    steps = int(round(duration_s / dt_s))
+    for _ in range(steps):
+        sim.step(dt_s)
+        t = int(round(sim.t_s * 1e9))
+        _deliver(companion, link, link.drain(), t, observer, stats)
+        hb = link.heartbeat_tick(t)
+        if hb and observer is not None:
+            observer.on_sent(link.heartbeat_message, hb, t)
+        if companion.due(t):
+            stats.ticks += 1
+            n_events = _send(companion, link, companion.tick(t), t, observer, stats, n_events)
+        if on_step is not None:
+            on_step(sim.t_s)
+        if until_arrived and companion.state is State.ARRIVED:
+            break
+    return stats

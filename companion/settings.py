@@ -1,0 +1,77 @@
+"""Companion settings: the ``[companion]`` section of a config, with units in every name."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from cpgplan.errors import ConfigError
+
+PROFILES = ("auto", "copter", "plane")
+CLOCKS = ("wall", "autopilot")
+STALE_ACTIONS = ("hold", "stop")
+
+
+@dataclass(frozen=True, slots=True)
+class CompanionSettings:
+    """How the companion flies a plan. Distances m, speeds m/s, times s, rates Hz."""
+
+    cruise_speed_mps: float = 10.0
+    accel_max_mps2: float = 2.0
+    lat_accel_max_mps2: float = 3.0
+    replan_distance_m: float = 50.0  # the paper's feedback period (Sec. V.B)
+    setpoint_rate_hz: float = 10.0
+    planning_latency_s: float = 0.05  # the measured pose is predicted forward by this much
+    stale_telemetry_s: float = 1.0
+    stale_action: str = "hold"  # 'hold' | 'stop' (stop streaming)
+    target_tolerance_m: float = 5.0
+    min_course_speed_mps: float = 2.0
+    altitude_m: float | None = None  # flight altitude, m above the graph origin (ENU up); None: as measured
+    profile: str = "auto"  # 'auto' (from HEARTBEAT) | 'copter' | 'plane'
+    carrot_lookahead_m: float = 150.0  # plane profile: the DO_REPOSITION point ahead on the path
+    carrot_min_step_m: float = 10.0  # plane profile: resend the carrot when it moved this far
+    escape_clearance_m: float = 2.0  # hold point when blown into a margin: this far outside it
+    retry_s: float = 1.0  # retry period of a failed replan while holding
+    request_mode: bool = False  # ask the autopilot for GUIDED/OFFBOARD
+    arm: bool = False  # arm and take off if disarmed (needs request_mode)
+    takeoff_alt_m: float = 30.0
+    target_system: int = 1
+    target_component: int = 1
+    system_id: int = 1  # our MAVLink system id (component is always 191)
+    clock: str = "wall"  # 'wall' (monotonic) | 'autopilot' (time_boot_ms)
+
+    def __post_init__(self):
+        if self.stale_action not in STALE_ACTIONS:
+            raise ValueError(f"stale_action must be one of {STALE_ACTIONS}")
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "config") -> "CompanionSettings":
+        """Validate a ``[companion]`` table: unknown keys and wrong types are ConfigErrors."""
+        known = {f.name: f for f in fields(cls)}
+        kw = {}
+        for key, value in d.items():
+            field = f"companion.{key}"
+            if key not in known:
+                raise ConfigError(source, field, f"unknown key; known keys: {', '.join(sorted(known))}")
+            default = known[key].default
+            if isinstance(default, bool):
+                if not isinstance(value, bool):
+                    raise ConfigError(source, field, f"must be true or false, got {value!r}")
+            elif isinstance(default, int) and not isinstance(default, bool):
+                if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                    raise ConfigError(source, field, f"must be a whole number >= 0, got {value!r}")
+            elif isinstance(default, float) or default is None:
+                if not isinstance(value, (int, float)) or isinstance(value, bool) or value != value:
+                    raise ConfigError(source, field, f"must be a number, got {value!r}")
+                value = float(value)
+                if default is not None and value < 0:
+                    raise ConfigError(source, field, f"must be >= 0, got {value}")
+            elif isinstance(default, str):
+                choices = {"profile": PROFILES, "clock": CLOCKS, "stale_action": STALE_ACTIONS}[key]
+                if value not in choices:
+                    raise ConfigError(source, field, f"must be one of {', '.join(choices)}, got {value!r}")
+            kw[key] = value
+        for key in ("cruise_speed_mps", "setpoint_rate_hz", "replan_distance_m", "accel_max_mps2",
+                    "lat_accel_max_mps2", "stale_telemetry_s"):
+            if key in kw and kw[key] <= 0:
+                raise ConfigError(source, f"companion.{key}", f"must be > 0, got {kw[key]}")
+        return cls(**kw)

@@ -1,0 +1,108 @@
+"""Setpoints sampled from the current trajectory by arc length, on a speed profile.
+
+The streamer owns "where along which trajectory are we": given the loop time
+it returns a :class:`Setpoint` (graph ENU). A new trajectory from a replan is
+taken over *without a jump*: the streamer continues from the point of the new
+trajectory nearest to its last setpoint, at its last commanded speed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.profile import SpeedLimits, SpeedProfile, speed_profile
+from cpgplan.trajectory import Trajectory
+
+HANDOVER_WINDOW_M = 60.0
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """A commanded state in graph ENU: m, m/s, m/s²; ``psi`` rad from east, CCW."""
+
+    t_ns: int
+    east_m: float
+    north_m: float
+    up_m: float
+    v_east_mps: float
+    v_north_mps: float
+    a_east_mps2: float
+    a_north_mps2: float
+    psi: float
+    s_m: float  # arc length along the current trajectory
+    speed_mps: float
+    hold: bool = False
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.array([self.east_m, self.north_m])
+
+
+def hold_setpoint(t_ns: int, east_m: float, north_m: float, up_m: float, psi: float) -> Setpoint:
+    return Setpoint(t_ns, east_m, north_m, up_m, 0.0, 0.0, 0.0, 0.0, psi, 0.0, 0.0, hold=True)
+
+
+class Streamer:
+    """Samples one trajectory at a time; ``up_m`` is the constant flight altitude (2-D plan)."""
+
+    def __init__(self, limits: SpeedLimits):
+        self.limits = limits
+        self.traj: Trajectory | None = None
+        self.profile: SpeedProfile | None = None
+        self._t0_ns = 0
+        self.last: Setpoint | None = None
+
+    def set_trajectory(self, traj: Trajectory, t_ns: int, v_start: float | None = None) -> float:
+        """Take over ``traj`` at loop time ``t_ns``; returns the arc length where it starts (m)."""
+        s0 = 0.0
+        if self.last is not None and not self.last.hold:
+            s = np.linspace(0.0, min(traj.length_m, HANDOVER_WINDOW_M), 241)
+            d = np.hypot(*(traj.position(s) - self.last.xy).T)
+            s0 = float(s[np.argmin(d)])
+            v_start = self.last.speed_mps if v_start is None else v_start
+        v_start = 0.0 if v_start is None else v_start
+        self.traj = traj
+        self.profile = speed_profile(traj, self.limits, v_start, 0.0, s_start=s0)
+        self._t0_ns = t_ns
+        return s0
+
+    def clear(self) -> None:
+        self.traj = self.profile = None
+
+    @property
+    def active(self) -> bool:
+        return self.traj is not None
+
+    def remaining_m(self) -> float:
+        if self.traj is None or self.last is None:
+            return 0.0
+        return self.traj.length_m - self.last.s_m
+
+    def sample(self, t_ns: int, up_m: float) -> Setpoint:
+        """Setpoint at loop time ``t_ns`` along the current trajectory."""
+        tr, pr = self.traj, self.profile
+        s = float(pr.s_at((t_ns - self._t0_ns) * 1e-9))
+        p = tr.position([s])[0]
+        t = tr.tangent([s])[0]
+        v = float(pr.speed(s))
+        a_long = float(pr.accel(s))
+        kappa = float(tr.curvature([s])[0])
+        normal = np.array([-t[1], t[0]])
+        a = a_long * t + v * v * kappa * normal
+        sp = Setpoint(t_ns, float(p[0]), float(p[1]), up_m, v * t[0], v * t[1], float(a[0]), float(a[1]),
+                      float(np.arctan2(t[1], t[0])), s, v)
+        self.last = sp
+        return sp
+
+    def point_ahead(self, s_m: float) -> np.ndarray:
+        """ENU point (2,) at arc length ``s_m`` (clipped to the trajectory)."""
+        return self.traj.position([min(max(s_m, 0.0), self.traj.length_m)])[0]
+
+    def nearest_s(self, xy: np.ndarray, window_m: float = 200.0) -> float:
+        """Arc length of the trajectory point nearest ``xy`` near the current setpoint."""
+        s_now = self.last.s_m if self.last is not None else 0.0
+        s = np.linspace(max(0.0, s_now - window_m), min(self.traj.length_m, s_now + window_m), 401)
+        d = np.hypot(*(self.traj.position(s) - xy).T)
+        return float(s[np.argmin(d)])
