@@ -1,0 +1,496 @@
+"""Planner configuration: one TOML file → a validated :class:`PlannerConfig`.
+
+The schema is data: :data:`SECTIONS` maps each top-level table to a
+:class:`Table` of typed :class:`Key` s, so a new section (or key) is added by
+declaring it, and the one validator walks it. Unknown keys are rejected at
+every level; every missing or mistyped value raises
+:class:`~cpgplan.errors.ConfigError` naming the file and the dotted field,
+with 0-based indices for arrays::
+
+    configs/x.toml: airspace.circle[1].radius_m: must be a number > 0, got -5
+
+Geometry (rings, polygons, the domain) and the example queries are checked
+before the :class:`~cpgplan.airspace.Airspace` is built, so that the error
+names the field rather than the zone's rank.
+
+Units: positions are local ENU metres about ``[origin]``; query headings are
+compass degrees (from north, clockwise), converted by
+:meth:`Pose2D.from_compass`.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+from shapely.geometry import Point, Polygon
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+from cpgplan.airspace import Airspace, CircleZone, PolygonZone
+from cpgplan.arcs import ArcSettings
+from cpgplan.errors import ConfigError, CpgError
+from cpgplan.geodesy import GeoOrigin
+from cpgplan.geojson import GeoZones, read_zones
+from cpgplan.nodes import NodeRules
+from cpgplan.poses import Pose2D
+from cpgplan.shapecheck import polygon_problem, ring_problem
+from cpgplan.sigma import Sigma
+from cpgplan.textfile import read_text
+
+# -- the result ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class NamedQuery:
+    """An example planning request from the ``[[query]]`` tables."""
+
+    name: str
+    start: Pose2D
+    goal: Pose2D
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Everything a build or a query needs, validated."""
+
+    path: Path
+    airspace: Airspace
+    nodes: NodeRules
+    sigma: Sigma
+    arcs: ArcSettings
+    queries: tuple[NamedQuery, ...] = ()
+    companion: dict = field(default_factory=dict)  # [companion], passed through unvalidated
+
+    @property
+    def origin(self) -> GeoOrigin:
+        return self.airspace.origin
+
+
+# -- the schema language ------------------------------------------------------------------
+
+_MISSING = object()
+
+
+class _Ctx:
+    """Where errors go: the file being validated."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, field: str, problem: str) -> NoReturn:
+        raise ConfigError(self.source, field or "(top level)", problem)
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _show(v, limit: int = 60) -> str:
+    """A value as it would look in TOML (strings double-quoted), shortened."""
+    if isinstance(v, bool):
+        s = "true" if v else "false"
+    elif isinstance(v, str):
+        s = '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    elif isinstance(v, dict):
+        s = "a table {" + ", ".join(map(str, v)) + "}"
+    elif isinstance(v, list):
+        s = "[" + ", ".join(_show(x, limit) for x in v[:8]) + (", ..." if len(v) > 8 else "") + "]"
+    else:
+        s = repr(v)
+    return s if len(s) <= limit else s[: limit - 3] + "..."
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+class Spec:
+    """A value type: ``what`` reads after "must be", ``check`` returns the converted value."""
+
+    what = "a value"
+
+    def check(self, v, path: str, ctx: _Ctx):
+        raise NotImplementedError
+
+
+class Num(Spec):
+    """A finite real number within optional bounds; returns float."""
+
+    def __init__(self, lo=None, hi=None, lo_open=False, hi_open=False):
+        self.lo, self.hi, self.lo_open, self.hi_open = lo, hi, lo_open, hi_open
+        if lo is not None and hi is not None:
+            self.what = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+        elif lo is not None:
+            self.what = f"a number {'>' if lo_open else '>='} {lo:g}"
+        elif hi is not None:
+            self.what = f"a number {'<' if hi_open else '<='} {hi:g}"
+        else:
+            self.what = "a finite number"
+
+    def ok(self, f: float) -> bool:
+        if not math.isfinite(f):
+            return False
+        if self.lo is not None and not (f > self.lo if self.lo_open else f >= self.lo):
+            return False
+        return self.hi is None or (f < self.hi if self.hi_open else f <= self.hi)
+
+    def check(self, v, path, ctx):
+        if not _is_number(v) or not self.ok(float(v)):
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        return float(v)
+
+
+class Int(Spec):
+    """An integer (not a float, not a boolean) >= ``lo``."""
+
+    def __init__(self, lo=None):
+        self.lo = lo
+        self.what = "an integer" + (f" >= {lo}" if lo is not None else "")
+
+    def check(self, v, path, ctx):
+        if not isinstance(v, int) or isinstance(v, bool) or (self.lo is not None and v < self.lo):
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        return v
+
+
+class Str(Spec):
+    what = "a string"
+
+    def check(self, v, path, ctx):
+        if not isinstance(v, str):
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        return v
+
+
+class Vec(Spec):
+    """A fixed-length array of finite numbers, e.g. ``[east_m, north_m]``; returns a tuple of floats."""
+
+    def __init__(self, *names: str):
+        self.names = names
+        self.what = f"[{', '.join(names)}] ({len(names)} finite numbers)"
+
+    def check(self, v, path, ctx):
+        if not isinstance(v, list) or len(v) != len(self.names) or not all(
+                _is_number(x) and math.isfinite(x) for x in v):
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        return tuple(float(x) for x in v)
+
+
+class ListOf(Spec):
+    """An array whose items all match ``item``; returns a tuple."""
+
+    def __init__(self, item: Spec, what: str, min_len: int = 0):
+        self.item, self.what, self.min_len = item, what, min_len
+
+    def check(self, v, path, ctx):
+        if not isinstance(v, list):
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        if len(v) < self.min_len:
+            ctx.fail(path, f"must be {self.what}, got only {len(v)}")
+        return tuple(self.item.check(x, f"{path}[{i}]", ctx) for i, x in enumerate(v))
+
+
+class Ring(Spec):
+    """A polygon ring in ENU metres, closed or not: >= 3 distinct vertices, simple, positive area."""
+
+    what = "a list of at least 3 [east_m, north_m] points"
+    _point = Vec("east_m", "north_m")
+
+    def check(self, v, path, ctx):
+        if not isinstance(v, list):
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        pts = tuple(self._point.check(p, f"{path}[{i}]", ctx) for i, p in enumerate(v))
+        problem = ring_problem(np.asarray(pts, float).reshape(-1, 2))
+        if problem:
+            ctx.fail(path, problem)
+        return pts
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of a table: its type, whether it is required, its default and a hint."""
+
+    spec: Spec
+    required: bool = False
+    default: Any = None
+
+
+class Table(Spec):
+    """A TOML table with declared keys; unknown keys are an error; returns a dict with defaults filled."""
+
+    def __init__(self, keys: dict[str, Key], what: str = "a table"):
+        self.keys, self.what = keys, what
+
+    def check(self, v, path, ctx):
+        if not isinstance(v, dict):
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        for k in v:
+            if k not in self.keys:
+                ctx.fail(_join(path, k), f"unknown key; allowed {'in ' + path if path else 'at the top level'}: "
+                                         + ", ".join(self.keys))
+        out = {}
+        for k, key in self.keys.items():
+            p = _join(path, k)
+            if k in v:
+                out[k] = key.spec.check(v[k], p, ctx)
+            elif key.required:
+                ctx.fail(p, f"missing; must be {key.spec.what}")
+            else:
+                out[k] = copy.deepcopy(key.default)
+        return out
+
+
+class TableArray(Spec):
+    """An array of tables (``[[name]]`` in TOML); returns a tuple of dicts."""
+
+    def __init__(self, table: Table, header: str):
+        self.table, self.header = table, header
+        self.what = f"an array of tables ([[{header}]])"
+
+    def check(self, v, path, ctx):
+        if not isinstance(v, list):
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        return tuple(self.table.check(t, f"{path}[{i}]", ctx) for i, t in enumerate(v))
+
+
+class AnyTable(Spec):
+    """A table whose content another component validates; returned as a plain (deep-copied) dict."""
+
+    what = "a table"
+
+    def check(self, v, path, ctx):
+        if not isinstance(v, dict):
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        return copy.deepcopy(v)
+
+
+# -- the schema ---------------------------------------------------------------------------
+
+_XY = Vec("east_m", "north_m")
+_POSE = Vec("east_m", "north_m", "heading_deg")
+_FILES = ListOf(Str(), "a list of file names (relative to this file)")
+
+SECTIONS: dict[str, Key] = {
+    "origin": Key(Table({
+        "lat_deg": Key(Num(-90, 90), required=True),
+        "lon_deg": Key(Num(-180, 180), required=True),
+        "alt_m": Key(Num(), default=0.0),
+    }, "a table with lat_deg, lon_deg and optionally alt_m"), required=True),
+    "airspace": Key(Table({
+        "margin_m": Key(Num(0), default=0.0),
+        "domain": Key(Ring()),
+        "domain_geojson": Key(Str()),
+        "zones_geojson": Key(_FILES, default=()),
+        "circle": Key(TableArray(Table({
+            "name": Key(Str(), default=""),
+            "center": Key(_XY, required=True),
+            "radius_m": Key(Num(0, lo_open=True), required=True),
+        }), "airspace.circle"), default=()),
+        "polygon": Key(TableArray(Table({
+            "name": Key(Str(), default=""),
+            "exterior": Key(Ring(), required=True),
+            "holes": Key(ListOf(Ring(), "a list of rings"), default=()),
+        }), "airspace.polygon"), default=()),
+    }), required=True),
+    "nodes": Key(Table({
+        "directions": Key(Int(1), required=True),
+        "grid_spacing_m": Key(Num(0, lo_open=True)),
+        "contour_offset_m": Key(Num(0)),
+        "contour_spacing_m": Key(Num(0, lo_open=True)),
+        "explicit": Key(ListOf(_XY, "a list of [east_m, north_m] points"), default=()),
+        "min_separation_m": Key(Num(0), default=0.0),
+        "compat_distance_m": Key(Num(0), default=0.0),
+    }), required=True),
+    "sigma": Key(Table({
+        "max_chord_m": Key(Num(0, lo_open=True), required=True),
+        "max_turn_deg": Key(Num(0, 180, lo_open=True), default=70.0),
+        "tangent_margin_deg": Key(Num(0, 90, hi_open=True), default=10.0),
+    }), required=True),
+    "arcs": Key(Table({
+        "order": Key(Int(3), default=3),
+    }), default={}),
+    "query": Key(TableArray(Table({
+        "name": Key(Str()),
+        "from": Key(_POSE, required=True),
+        "to": Key(_POSE, required=True),
+    }), "query"), default=()),
+    # Defined by the companion package; only its being a table is checked here.
+    "companion": Key(AnyTable(), default={}),
+}
+
+SCHEMA = Table(SECTIONS)
+
+
+# -- loading ------------------------------------------------------------------------------
+
+_TOML_POS = re.compile(r"\s*\(at line (\d+), column (\d+)\)\s*$")
+_TOML_END = re.compile(r"\s*\(at end of document\)\s*$")
+
+
+def read_toml(path) -> dict:
+    """The TOML document in ``path``; a syntax error becomes ConfigError on ``line L, column C``."""
+    text = read_text(path)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        msg = str(e)
+        m = _TOML_POS.search(msg)
+        if m:
+            where, msg = f"line {m.group(1)}, column {m.group(2)}", msg[: m.start()]
+        elif _TOML_END.search(msg):
+            where, msg = "end of file", msg[: _TOML_END.search(msg).start()]
+        else:
+            where = "file"
+        raise ConfigError(str(path), where, f"TOML syntax error: {msg}") from None
+
+
+def load_config(path, zones_files=()) -> PlannerConfig:
+    """Read and validate a planner TOML file.
+
+    ``zones_files`` (the CLI's repeatable ``--zones FILE``, relative to the
+    working directory) replace the configuration's zones (``circle``,
+    ``polygon`` and ``zones_geojson``) with those of the given files, and its
+    domain too when one of them has a ``role = "domain"`` feature.
+    """
+    path = Path(path)
+    ctx = _Ctx(str(path))
+    d = SCHEMA.check(read_toml(path), "", ctx)
+    origin = GeoOrigin(d["origin"]["lat_deg"], d["origin"]["lon_deg"], d["origin"]["alt_m"])
+    airspace = _airspace(d["airspace"], origin, path, tuple(zones_files), ctx)
+    return PlannerConfig(
+        path=path,
+        airspace=airspace,
+        nodes=_node_rules(d["nodes"], ctx),
+        sigma=Sigma(**d["sigma"]),
+        arcs=ArcSettings(**d["arcs"]),
+        queries=_queries(d["query"], airspace, ctx),
+        companion=d["companion"],
+    )
+
+
+def _polygon(ext, holes, path: str, ctx: _Ctx) -> Polygon:
+    poly = Polygon(ext, list(holes))
+    problem = polygon_problem(poly)
+    if problem:
+        ctx.fail(path, problem)
+    return poly
+
+
+def _zones_file(base: Path, name: str, path: str, ctx: _Ctx, origin: GeoOrigin) -> GeoZones:
+    f = base / name  # an absolute name stays absolute
+    if not f.is_file():
+        ctx.fail(path, f"no such file: {f} (relative paths are relative to the configuration file)")
+    return read_zones(f, origin)
+
+
+def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _Ctx) -> Airspace:
+    base = cfg.parent
+    if a["domain"] is not None and a["domain_geojson"] is not None:
+        ctx.fail("airspace.domain_geojson", "give either airspace.domain or airspace.domain_geojson, not both")
+
+    polygons: list[PolygonZone] = []
+    circles: list[CircleZone] = []
+    domain: Polygon | None = None
+    if zones_files:
+        # --zones replaces every zone of the configuration, and its domain if a file has one.
+        domain_from = None
+        for zf in zones_files:
+            gz = read_zones(zf, origin)
+            if gz.domain is not None:
+                if domain is not None:
+                    raise ConfigError(str(zf), "features", f"has a role=domain feature, and so has {domain_from}; "
+                                                          "give the domain in one --zones file only")
+                domain, domain_from = gz.domain, zf
+            polygons += gz.polygons
+            circles += gz.circles
+    else:
+        for i, c in enumerate(a["circle"]):
+            circles.append(CircleZone(c["center"][0], c["center"][1], c["radius_m"], c["name"]))
+        for i, p in enumerate(a["polygon"]):
+            polygons.append(PolygonZone(_polygon(p["exterior"], p["holes"], f"airspace.polygon[{i}]", ctx),
+                                        p["name"]))
+        domain_file = (base / a["domain_geojson"]).resolve() if a["domain_geojson"] is not None else None
+        zone_paths = set()
+        for i, name in enumerate(a["zones_geojson"]):
+            at = f"airspace.zones_geojson[{i}]"
+            gz = _zones_file(base, name, at, ctx, origin)
+            zone_paths.add((base / name).resolve())
+            if gz.domain is not None and (base / name).resolve() != domain_file:
+                ctx.fail(at, f"{name} has a role=domain feature; name it in airspace.domain_geojson "
+                             "to use it as the domain (zones_geojson only adds zones)")
+            polygons += gz.polygons
+            circles += gz.circles
+
+    if domain is None:
+        if a["domain"] is not None:
+            domain = _polygon(a["domain"], (), "airspace.domain", ctx)
+        elif a["domain_geojson"] is not None:
+            at = "airspace.domain_geojson"
+            gz = _zones_file(base, a["domain_geojson"], at, ctx, origin)
+            if gz.domain is None:
+                ctx.fail(at, f'{a["domain_geojson"]} has no feature with properties.role = "domain"')
+            if gz.n_zones and not zones_files and (base / a["domain_geojson"]).resolve() not in zone_paths:
+                ctx.fail(at, f'{a["domain_geojson"]} also holds {gz.n_zones} no-fly zone(s), which domain_geojson '
+                             "does not read; list the file in airspace.zones_geojson too so that they are used")
+            domain = gz.domain
+        else:
+            ctx.fail("airspace.domain", "missing; give airspace.domain = [[east_m, north_m], ...] "
+                                        "or airspace.domain_geojson = FILE (or a --zones file with a domain)")
+    try:
+        return Airspace(origin=origin, domain=domain, polygons=tuple(polygons), circles=tuple(circles),
+                        margin_m=a["margin_m"])
+    except CpgError as e:  # the checks above should have caught it; still name the section
+        ctx.fail("airspace", str(e))
+
+
+def _node_rules(n: dict, ctx: _Ctx) -> NodeRules:
+    if (n["contour_offset_m"] is None) != (n["contour_spacing_m"] is None):
+        given, other = (("contour_offset_m", "contour_spacing_m") if n["contour_offset_m"] is not None
+                        else ("contour_spacing_m", "contour_offset_m"))
+        ctx.fail(f"nodes.{other}", f"missing; nodes.{given} needs nodes.{other} too")
+    if n["grid_spacing_m"] is None and n["contour_offset_m"] is None and not n["explicit"]:
+        ctx.fail("nodes", "no node positions: give grid_spacing_m, contour_offset_m with contour_spacing_m, "
+                          "or explicit")
+    return NodeRules(**n)
+
+
+def _why_blocked(airspace: Airspace, xy: np.ndarray) -> str:
+    p = Point(*xy)
+    if not airspace.domain.contains(p):
+        return "outside the domain" if not airspace.domain.touches(p) else "on the domain boundary"
+    m = airspace.margin_m
+    within = f" (inflated by margin_m = {m:g} m)" if m > 0 else ""
+    for z in airspace.polygons:
+        if z.polygon.distance(p) <= m:
+            return f"inside no-fly zone {z.name!r}{within}" if z.name else f"inside a no-fly polygon{within}"
+    for c in airspace.circles:
+        if math.hypot(xy[0] - c.east_m, xy[1] - c.north_m) <= c.radius_m + m:
+            return f"inside no-fly zone {c.name!r}{within}" if c.name else f"inside a no-fly circle{within}"
+    return "not in free airspace"
+
+
+def _queries(qs: tuple, airspace: Airspace, ctx: _Ctx) -> tuple[NamedQuery, ...]:
+    out, seen = [], {}
+    for i, q in enumerate(qs):
+        name = q["name"] if q["name"] is not None else f"query[{i}]"
+        if name in seen:
+            ctx.fail(f"query[{i}].name", f"duplicate name {_show(name)} (also query[{seen[name]}])")
+        seen[name] = i
+        poses = {}
+        for key, what in (("from", "start"), ("to", "goal")):
+            e, n, hdg = q[key]
+            xy = np.array([e, n])
+            if not airspace.clearance(xy[None, :])[0] > 0.0:
+                ctx.fail(f"query[{i}].{key}", f"{what} ({e:g}, {n:g}) is {_why_blocked(airspace, xy)}")
+            poses[key] = Pose2D.from_compass(e, n, hdg)
+        out.append(NamedQuery(name, poses["from"], poses["to"]))
+    return tuple(out)
