@@ -250,6 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("cpgplan: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into `head` and the like
+        return 0
 
 
 if __name__ == "__main__":
