@@ -17,4 +17,12 @@ class GraphMismatchError(CompanionError):
     """The stored graph does not belong to the configured airspace: refuse to fly."""
 
 
-__all__ = ["CompanionError", "LinkError", "GraphMismatchError", "CpgError"]
+class FrameError(CompanionError):
+    """Telemetry cannot be turned into a pose or setpoint (missing or unknown fields)."""
+
+
+class SimError(CompanionError):
+    """The simulator was configured with values it cannot fly."""
+
+
+__all__ = ["CompanionError", "LinkError", "GraphMismatchError", "FrameError", "SimError", "CpgError"]

@@ -37,6 +37,42 @@ MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_NOTICE = 5
 MAV_SEVERITY_INFO = 6
 UINT16_MAX = 65535
+MAV_TYPE_HELICOPTER = 4
+MAV_TYPE_HEXAROTOR = 13
+MAV_TYPE_OCTOROTOR = 14
+MAV_STATE_STANDBY = 3
+MAV_MODE_FLAG_GUIDED_ENABLED = 8
+MAV_MODE_FLAG_STABILIZE_ENABLED = 16
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
+MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_DO_REPOSITION_FLAGS_CHANGE_MODE = 1
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+MAVLINK_MSG_ID_SET_MODE = 11  # ArduPilot acks SET_MODE with COMMAND_ACK(command=11)
+ARM_FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: force (skip checks)
+
+# POSITION_TARGET_TYPEMASK: a set bit means "ignore this field".
+POSITION_TARGET_TYPEMASK_X_IGNORE = 1
+POSITION_TARGET_TYPEMASK_Y_IGNORE = 2
+POSITION_TARGET_TYPEMASK_Z_IGNORE = 4
+POSITION_TARGET_TYPEMASK_VX_IGNORE = 8
+POSITION_TARGET_TYPEMASK_VY_IGNORE = 16
+POSITION_TARGET_TYPEMASK_VZ_IGNORE = 32
+POSITION_TARGET_TYPEMASK_AX_IGNORE = 64
+POSITION_TARGET_TYPEMASK_AY_IGNORE = 128
+POSITION_TARGET_TYPEMASK_AZ_IGNORE = 256
+POSITION_TARGET_TYPEMASK_FORCE_SET = 512
+POSITION_TARGET_TYPEMASK_YAW_IGNORE = 1024
+POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE = 2048
+TYPEMASK_POS_IGNORE = 0b000000000111
+TYPEMASK_VEL_IGNORE = 0b000000111000
+TYPEMASK_ACC_IGNORE = 0b000111000000
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,7 +202,11 @@ class CommandLong:
 @dataclass(frozen=True, slots=True)
 class CommandAck:
     command: int
-    result: int
+    result: int  # MAV_RESULT
+    progress: int = 0
+    result_param2: int = 0
+    target_system: int = 0  # who the ack answers (MAVLink 2 extension)
+    target_component: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -183,11 +223,30 @@ class StatusText:
 
 
 @dataclass(frozen=True, slots=True)
+class Unmodelled:
+    """A valid MAVLink message of a type this module does not model.
+
+    ``name`` is the MAVLink message name (``"VFR_HUD"``); ``fields`` maps the
+    MAVLink field names to their wire values (char arrays decoded to ``str``,
+    arrays as lists). Kept so that a recorder can store everything it saw.
+    """
+
+    name: str
+    fields: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
 class Envelope:
-    """A message with where it came from and when it was received."""
+    """A message with where it came from and when it was received.
+
+    ``from_target`` is False when the sender is not the configured target
+    autopilot (another vehicle, a GCS, a gimbal): such messages are kept for
+    recording but must not be used as telemetry.
+    """
 
     msg: object
     src_system: int
     src_component: int
     t_ns: int  # receive time on the loop's monotonic clock
     raw: bytes = field(default=b"", repr=False)  # the wire frame, for recording
+    from_target: bool = True
