@@ -1,0 +1,927 @@
+"""A kinematic stand-in for SITL that speaks real MAVLink over UDP.
+
+The simulator is the autopilot (system 1, component 1, ArduPilot copter or
+plane). It talks through :mod:`companion.link` like any other peer, so the
+companion under test cannot tell it from SITL at the message level.
+
+Frames and units
+----------------
+* Truth state is kept in ENU metres about ``SimConfig.origin`` (the planner's
+  graph origin when the two are the same), velocities m/s, ``psi`` rad from
+  east CCW. Home is the start point at ground level (``origin.alt_m``).
+* The EKF origin (GPS_GLOBAL_ORIGIN, the frame of SET_POSITION_TARGET_LOCAL_NED)
+  is ``SimConfig.ekf_origin`` and may differ from ``origin``; local NED is
+  converted with :func:`companion.frames.ekf_ned_to_geodetic` using
+  ``SimConfig.ned_model`` ("wgs84" exact tangent plane, or "ardupilot").
+* Telemetry: GLOBAL_POSITION_INT vx/vy/vz are the ground velocity in NED axes
+  at the vehicle; hdg is the yaw (nose), not the course.
+
+Vehicle models
+--------------
+* copter: velocity command = feed-forward + ``pos_gain`` · position error (on
+  the true position), limited to ``max_speed_mps`` horizontally and the climb /
+  descent rates; the controlled velocity follows it with time constant
+  ``vel_time_const_s`` and acceleration limit ``max_accel_mps2``. Targets are
+  propagated between messages with their velocity/acceleration (as ArduCopter's
+  position controller does); velocity/acceleration targets time out after
+  ``guided_timeout_s`` (ArduCopter GUID_TIMEOUT) and the copter stops. type_mask
+  handling follows ArduCopter's GCS_Mavlink.cpp: pos+vel(+acc), vel(+acc), acc,
+  pos; anything else (or FORCE_SET with acceleration) makes it hold position.
+  The GLOBAL_INT variant drops the acceleration of a pos+vel target, as
+  ArduCopter does. Hold modes (LOITER, POSHOLD, BRAKE, ALT_HOLD, AUTO, ...) hold
+  the position where the mode was entered; RTL flies home at its altitude; LAND
+  descends at 1 m/s and disarms on the ground.
+* plane: constant airspeed, coordinated turn ω = g·tan(bank)/V with bank ≤
+  ``max_bank_deg`` and roll rate ≤ ``roll_rate_dps``. One guidance law for
+  carrot and loiter: circle the centre clockwise at ``loiter_radius_m``, with a
+  radial correction that points straight at the centre when far away; the
+  heading is crabbed into the wind so that the ground course follows the law.
+  GUIDED circles the DO_REPOSITION carrot (initially the point of entry);
+  LOITER/CIRCLE/AUTO circle the entry point, RTL circles home, other modes fly
+  straight.
+
+Wind
+----
+* ``paper_drift_per_m`` (the paper's disturbance, -0.1): with v_nom the ground
+  velocity the vehicle model produces, the truth position additionally moves
+  with drift velocity k·|v_nom,horizontal| on *each* of east and north. After
+  flying a distance d the vehicle is therefore displaced by (k·d, k·d) from
+  where control alone would have put it (k = -0.1: 10 cm south-west per metre).
+  The velocity loop does not see this drift; the copter's position loop does.
+* ``constant_enu_mps``: a steady wind (east, north) m/s. The plane drifts with
+  it fully (ground = air + wind); the copter's velocity loop rejects it with an
+  integrator of time constant ``wind_comp_time_s`` (a transient displacement).
+* gusts: ``gust_sigma_mps`` per axis, a sum of 6 sinusoids per axis (0.02-0.5 Hz)
+  with phases from ``numpy.random.default_rng(gust_seed)``: a function of the
+  simulated time only, so any step sequence yields the same gusts.
+* ``push(east_m, north_m, at_s)``: a one-off displacement of the truth position.
+
+Time
+----
+``step(dt_s)`` processes received commands, integrates in substeps of at most
+``max_substep_s`` and sends every message that falls due inside the step at its
+exact time. time_boot_ms comes from the simulated clock (integer µs inside).
+``run_realtime(time_scale)`` paces ``step`` on the monotonic clock.
+
+Lock-step: on Linux, loopback UDP ``sendto`` puts the datagram into the
+receiver's socket buffer before it returns, so in one thread
+``sim.step(dt); envelopes = companion_link.drain()`` sees exactly what the step
+sent, and commands the companion sent are seen by the next ``step``: the run is
+deterministic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from companion import frames as F
+from companion import link as L
+from companion import messages as M
+from companion.errors import CompanionError, SimError
+from cpgplan.geodesy import GeoOrigin
+from cpgplan.poses import compass_deg_to_psi, wrap_angle
+
+G = 9.80665
+_COPTER_HOLD_MODES = frozenset({"LOITER", "POSHOLD", "BRAKE", "ALT_HOLD", "AUTO", "STABILIZE", "CIRCLE",
+                                "SMART_RTL", "FOLLOW", "ZIGZAG", "GUIDED_NOGPS", "SPORT", "DRIFT", "ACRO"})
+_PLANE_CIRCLE_MODES = frozenset({"LOITER", "CIRCLE", "AUTO", "TAKEOFF", "QLOITER", "QHOVER", "GUIDED"})
+_GUIDED_FLAG_MODES = frozenset({"GUIDED", "AUTO", "RTL", "LOITER", "CIRCLE", "LAND", "SMART_RTL", "TAKEOFF"})
+DEFAULT_ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
+
+
+# ------------------------------------------------------------------ configuration
+
+
+@dataclass(frozen=True, slots=True)
+class WindConfig:
+    """Disturbances. ``paper_drift_per_m`` m of error per m flown, on each of E and N."""
+
+    paper_drift_per_m: float = 0.0
+    constant_enu_mps: tuple[float, float] = (0.0, 0.0)
+    gust_sigma_mps: float = 0.0
+    gust_seed: int = 0
+
+    @classmethod
+    def paper(cls) -> "WindConfig":
+        """The paper's disturbance: -0.1 m per metre flown on both east and north."""
+        return cls(paper_drift_per_m=-0.1)
+
+
+@dataclass(frozen=True, slots=True)
+class CopterParams:
+    max_speed_mps: float = 10.0
+    max_climb_mps: float = 2.5
+    max_descent_mps: float = 1.5
+    max_accel_mps2: float = 4.0
+    pos_gain: float = 1.0  # 1/s, position error → velocity
+    vel_time_const_s: float = 0.4
+    yaw_rate_dps: float = 90.0
+    wind_comp_time_s: float = 2.0
+    guided_timeout_s: float = 3.0
+    land_speed_mps: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class PlaneParams:
+    airspeed_mps: float = 20.0
+    max_bank_deg: float = 30.0
+    roll_rate_dps: float = 60.0
+    heading_gain: float = 1.0  # 1/s, heading error → turn rate
+    loiter_radius_m: float = 80.0
+    climb_rate_mps: float = 3.0
+    alt_gain: float = 0.3  # 1/s
+
+
+@dataclass(frozen=True, slots=True)
+class SimConfig:
+    """Everything the simulator needs; positions ENU m about ``origin``, headings compass deg."""
+
+    vehicle: str = "copter"  # 'copter' | 'plane'
+    origin: GeoOrigin = DEFAULT_ORIGIN
+    ekf_origin: GeoOrigin | None = None  # None: same as origin
+    start_east_m: float = 0.0
+    start_north_m: float = 0.0
+    start_heading_deg: float = 0.0
+    start_alt_m: float = 50.0  # above home; 0 = on the ground
+    armed: bool = True
+    mode: str = "GUIDED"
+    position_rate_hz: float = 20.0  # GLOBAL_POSITION_INT and ATTITUDE
+    heartbeat_rate_hz: float = 1.0
+    origin_rate_hz: float = 1.0  # GPS_GLOBAL_ORIGIN and HOME_POSITION
+    wind: WindConfig = field(default_factory=WindConfig)
+    copter: CopterParams = field(default_factory=CopterParams)
+    plane: PlaneParams = field(default_factory=PlaneParams)
+    ned_model: str = "wgs84"
+    max_substep_s: float = 0.01
+    system_id: int = 1
+    component_id: int = 1
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Truth snapshot: ENU m / m/s about the sim origin, psi rad (nose), bank rad."""
+
+    t_s: float
+    east_m: float
+    north_m: float
+    up_m: float
+    v_east_mps: float
+    v_north_mps: float
+    v_up_mps: float
+    psi: float
+    bank_rad: float
+    mode: str
+    armed: bool
+    flown_m: float  # horizontal distance flown by the model (without the paper drift)
+
+
+@dataclass(slots=True)
+class _Target:
+    kind: str  # 'hold' | 'pos' | 'posvel' | 'vel' | 'accel'
+    pos: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    vel: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    acc: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    yaw: float | None = None  # psi rad
+    yaw_rate: float | None = None  # rad/s CCW
+    t_us: int = 0
+
+
+def _stream_period_us(rate_hz: float) -> int:
+    if rate_hz <= 0:
+        raise SimError(f"message rates must be > 0 Hz (got {rate_hz}); to silence telemetry use telemetry_pause")
+    return max(1, int(round(1e6 / rate_hz)))
+
+
+# ------------------------------------------------------------------ gusts
+
+
+class _Gusts:
+    """Deterministic gusts: per axis Σ a·sin(2πft+φ), seeded; a function of t only."""
+
+    def __init__(self, sigma: float, seed: int, n: int = 6) -> None:
+        rng = np.random.default_rng(seed)
+        self.f = np.geomspace(0.02, 0.5, n)
+        self.phase = rng.uniform(0.0, 2.0 * np.pi, size=(2, n))
+        self.amp = sigma * math.sqrt(2.0 / n)
+        self.on = sigma > 0.0
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        if not self.on:
+            return 0.0, 0.0
+        s = np.sin(2.0 * np.pi * self.f * t_s + self.phase).sum(axis=1) * self.amp
+        return float(s[0]), float(s[1])
+
+
+# ------------------------------------------------------------------ the simulator
+
+
+class Simulator:
+    """Kinematic copter/plane behind a MAVLink link. Drive it with ``step`` or ``run_realtime``."""
+
+    def __init__(self, link: L.MavlinkLink, config: SimConfig = SimConfig()) -> None:
+        if config.vehicle not in ("copter", "plane"):
+            raise SimError(f"unknown vehicle {config.vehicle!r}; use 'copter' or 'plane'")
+        if config.ned_model not in F.NED_MODELS:
+            raise SimError(f"unknown ned_model {config.ned_model!r}; use one of {', '.join(F.NED_MODELS)}")
+        self.link = link
+        self.cfg = config
+        self.ekf_origin = config.ekf_origin or config.origin
+        self._ap = L.AutopilotState(system_id=config.system_id, component_id=config.component_id,
+                                    vehicle=config.vehicle,
+                                    mav_type=M.MAV_TYPE_QUADROTOR if config.vehicle == "copter" else M.MAV_TYPE_FIXED_WING)
+        self.mode = ""
+        self._mode_number = 0
+        try:
+            self._set_mode_name(config.mode)
+        except CompanionError as e:
+            raise SimError(f"SimConfig.mode: {e}") from e
+        self.armed = config.armed
+        self._t_us = 0
+        e, n = config.start_east_m, config.start_north_m
+        self.home = (e, n, 0.0)
+        self._home_geo = tuple(float(c) for c in config.origin.to_geodetic(e, n, 0.0))
+        self.pos = [e, n, max(0.0, config.start_alt_m)]
+        self.psi = compass_deg_to_psi(config.start_heading_deg)
+        speed = config.plane.airspeed_mps if config.vehicle == "plane" and self.pos[2] > 0 else 0.0
+        self.vel = [speed * math.cos(self.psi), speed * math.sin(self.psi), 0.0]  # controlled / air velocity
+        self.v_ground = list(self.vel)
+        self.acc = [0.0, 0.0, 0.0]
+        self.bank = 0.0
+        self.yaw_rate = 0.0
+        self.flown_m = 0.0
+        self._wind_comp = [0.0, 0.0]
+        self._gusts = _Gusts(config.wind.gust_sigma_mps, config.wind.gust_seed)
+        self._pushes: list[tuple[int, float, float]] = []
+        self._pauses: list[tuple[int, int, bool]] = []
+        self.target = self._hold_here()
+        self.centre = (self.pos[0], self.pos[1])  # plane loiter centre / carrot
+        self.centre_alt = self.pos[2]
+        self.radius = config.plane.loiter_radius_m
+        self._period = {"position": _stream_period_us(config.position_rate_hz),
+                        "heartbeat": _stream_period_us(config.heartbeat_rate_hz),
+                        "origin": _stream_period_us(config.origin_rate_hz)}
+        self._next = dict.fromkeys(self._period, 0)
+        self.acks: list[M.CommandAck] = []
+        self.sent = 0
+        self._snap()
+
+    # ---------------------------------------------------------------- construction
+
+    @classmethod
+    def open(cls, conn: str, config: SimConfig = SimConfig(), *, companion_system: int = 1,
+             companion_component: int = M.MAV_COMP_ID_ONBOARD_COMPUTER) -> "Simulator":
+        """Open the sim's own link (e.g. ``udpout:127.0.0.1:14550``) and build the simulator."""
+        link = L.open_link(conn, source_system=config.system_id, source_component=config.component_id,
+                           target_system=companion_system, target_component=companion_component)
+        return cls(link, config)
+
+    def close(self) -> None:
+        self.link.close()
+
+    def __enter__(self) -> "Simulator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- public controls
+
+    @property
+    def t_s(self) -> float:
+        return self._t_us / 1e6
+
+    @property
+    def time_boot_ms(self) -> int:
+        return self._t_us // 1000
+
+    @property
+    def state(self) -> VehicleState:
+        """Truth at the end of the last step (safe to read from another thread)."""
+        return self._snapshot
+
+    def _snap(self) -> None:
+        p, v = self.pos, self.v_ground
+        self._snapshot = VehicleState(self.t_s, p[0], p[1], p[2], v[0], v[1], v[2], self.psi, self.bank,
+                                      self.mode, self.armed, self.flown_m)
+
+    def push(self, east_m: float, north_m: float, at_s: float | None = None) -> None:
+        """Displace the truth position by (east, north) m once, at sim time ``at_s`` (None = now)."""
+        at_us = self._t_us if at_s is None else int(round(at_s * 1e6))
+        self._pushes.append((at_us, float(east_m), float(north_m)))
+        self._pushes.sort()
+
+    def telemetry_pause(self, start_s: float, duration_s: float, *, heartbeat: bool = True) -> None:
+        """Send no position/attitude/origin messages in [start, start+duration) s (heartbeats go on)."""
+        s = int(round(start_s * 1e6))
+        self._pauses.append((s, s + int(round(duration_s * 1e6)), heartbeat))
+
+    def set_mode(self, name: str) -> bool:
+        """Change mode as a pilot would; False if the name is unknown for this vehicle."""
+        try:
+            self._set_mode_name(name)
+        except CompanionError:
+            return False
+        return True
+
+    # ---------------------------------------------------------------- stepping
+
+    def step(self, dt_s: float) -> None:
+        """Process received commands, advance ``dt_s`` simulated seconds, send what fell due."""
+        if dt_s < 0:
+            raise SimError(f"step(dt_s={dt_s}): time only goes forward; pass dt_s >= 0")
+        self._handle_inbound()
+        end_us = self._t_us + int(round(dt_s * 1e6))
+        max_us = max(1, int(round(self.cfg.max_substep_s * 1e6)))
+        self._send_due()
+        while self._t_us < end_us:
+            nxt = min(end_us, self._t_us + max_us, min(self._next.values()), self._next_push_us())
+            nxt = max(nxt, self._t_us + 1)
+            self._integrate((nxt - self._t_us) / 1e6)
+            self._t_us = nxt
+            self._apply_pushes()
+            self._send_due()
+        self._snap()
+
+    def run_realtime(self, time_scale: float = 1.0, duration_s: float | None = None,
+                     stop: threading.Event | None = None) -> None:
+        """Pace ``step`` on the monotonic clock: ``time_scale`` simulated seconds per real second.
+
+        Runs until ``duration_s`` simulated seconds have passed or ``stop`` is set.
+        If the CPU cannot keep up, it runs as fast as it can (steps of at most 0.25 s).
+        """
+        if time_scale <= 0:
+            raise SimError(f"time_scale must be > 0 (got {time_scale})")
+        t0, sim0 = time.monotonic(), self.t_s
+        end = None if duration_s is None else sim0 + duration_s
+        while not (stop is not None and stop.is_set()):
+            target = sim0 + (time.monotonic() - t0) * time_scale
+            if end is not None:
+                target = min(target, end)
+            if target > self.t_s:
+                self.step(min(target - self.t_s, 0.25))
+            if end is not None and self.t_s >= end:
+                return
+            wait = (min(self._next.values()) / 1e6 - self.t_s) / time_scale
+            self.link.wait_readable(min(max(wait, 0.0), 0.05))
+
+    # ---------------------------------------------------------------- inbound
+
+    def _handle_inbound(self) -> None:
+        for env in self.link.drain():
+            handler = _HANDLERS.get(type(env.msg))
+            if handler is not None:
+                handler(self, env)
+
+    def _for_me(self, target_system: int, target_component: int | None = None) -> bool:
+        if target_system not in (0, self.cfg.system_id):
+            return False
+        return target_component is None or target_component in (0, self.cfg.component_id)
+
+    def _ack(self, env: M.Envelope, command: int, result: int) -> None:
+        ack = M.CommandAck(command, result, target_system=env.src_system, target_component=env.src_component)
+        self.acks.append(ack)
+        self._send(ack)
+
+    def _on_set_mode(self, env: M.Envelope) -> None:
+        m: M.SetMode = env.msg
+        if not self._for_me(m.target_system):
+            return
+        self._ack(env, M.MAVLINK_MSG_ID_SET_MODE, self._mode_from_numbers(m.base_mode, m.custom_mode))
+
+    def _on_command_long(self, env: M.Envelope) -> None:
+        c: M.CommandLong = env.msg
+        if not self._for_me(c.target_system, c.target_component):
+            return
+        self._ack(env, c.command, self._command(c.command, c.param1, c.param2, c.param7, c.param3))
+
+    def _on_command_int(self, env: M.Envelope) -> None:
+        c: M.CommandInt = env.msg
+        if not self._for_me(c.target_system, c.target_component):
+            return
+        if c.command == M.MAV_CMD_DO_REPOSITION:
+            result = self._reposition(c)
+        elif c.command == M.MAV_CMD_DO_SET_MODE:
+            result = self._mode_from_numbers(int(c.param1), int(c.param2))
+        else:
+            result = M.MAV_RESULT_UNSUPPORTED
+        self._ack(env, c.command, result)
+
+    def _command(self, cmd: int, p1: float, p2: float, p7: float, p3: float) -> int:
+        if cmd == M.MAV_CMD_DO_SET_MODE:
+            return self._mode_from_numbers(int(p1), int(p2))
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self._arm(p1 > 0.5, int(p2) == M.ARM_FORCE_MAGIC)
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:
+            return self._takeoff(p7)
+        if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._message_interval(int(p1), p2)
+        return M.MAV_RESULT_UNSUPPORTED
+
+    def _mode_from_numbers(self, base_mode: int, custom_mode: int) -> int:
+        if not base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return M.MAV_RESULT_UNSUPPORTED
+        name = L.mode_name(M.Heartbeat(self._ap.mav_type, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                       M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode))
+        if name.startswith("Mode("):
+            return M.MAV_RESULT_FAILED
+        self._set_mode_name(name)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _set_mode_name(self, name: str) -> None:
+        _, number = L.custom_mode_for(self._ap, name)
+        name = name.upper()
+        entering = name != self.mode
+        self.mode, self._mode_number = name, number
+        if entering and hasattr(self, "pos"):
+            self.target = self._hold_here()
+            self.centre, self.centre_alt = (self.pos[0], self.pos[1]), self.pos[2]
+            self.radius = self.cfg.plane.loiter_radius_m
+            if name == "RTL":
+                self.centre = self.home[:2]
+
+    def _arm(self, arm: bool, force: bool) -> int:
+        if arm:
+            self.armed = True
+            return M.MAV_RESULT_ACCEPTED
+        if self.pos[2] <= 0.0 or force:
+            self.armed = False
+            return M.MAV_RESULT_ACCEPTED
+        return M.MAV_RESULT_FAILED  # ArduPilot refuses to disarm in flight without force
+
+    def _takeoff(self, alt_above_home_m: float) -> int:
+        if self.cfg.vehicle != "copter":
+            return M.MAV_RESULT_UNSUPPORTED
+        if self.mode != "GUIDED" or not self.armed or self.pos[2] > 0.0 or alt_above_home_m <= 0:
+            return M.MAV_RESULT_FAILED
+        self.target = _Target("pos", [self.pos[0], self.pos[1], float(alt_above_home_m)], t_us=self._t_us)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _message_interval(self, msg_id: int, interval_us: float) -> int:
+        stream = {L.message_id("GLOBAL_POSITION_INT"): "position", L.message_id("ATTITUDE"): "position",
+                  L.message_id("HEARTBEAT"): "heartbeat", L.message_id("GPS_GLOBAL_ORIGIN"): "origin",
+                  L.message_id("HOME_POSITION"): "origin"}.get(msg_id)
+        if stream is None or interval_us <= 0:
+            return M.MAV_RESULT_UNSUPPORTED
+        self._period[stream] = max(1, int(interval_us))
+        self._next[stream] = self._t_us
+        return M.MAV_RESULT_ACCEPTED
+
+    def _reposition(self, c: M.CommandInt) -> int:
+        if self.mode != "GUIDED":
+            if not int(c.param2) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+                return M.MAV_RESULT_FAILED
+            self._set_mode_name("GUIDED")
+        point = self._global_to_enu(c.x, c.y, c.z, c.frame)
+        if point is None:
+            return M.MAV_RESULT_UNSUPPORTED
+        if self.cfg.vehicle == "plane":
+            self.centre, self.centre_alt = (point[0], point[1]), point[2]
+            if c.param3 > 0:
+                self.radius = float(c.param3)
+        else:
+            self.target = _Target("pos", list(point), t_us=self._t_us)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _global_to_enu(self, lat_e7: int, lon_e7: int, alt_m: float, frame: int):
+        if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+            alt_msl = alt_m
+        elif frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            alt_msl = alt_m + self.cfg.origin.alt_m
+        else:
+            return None  # terrain frames: no terrain model
+        e, n, u = self.cfg.origin.to_enu(lat_e7 / F.DEG_E7, lon_e7 / F.DEG_E7, alt_msl)
+        return float(e), float(n), float(u)
+
+    def _on_local_ned(self, env: M.Envelope) -> None:
+        m: M.SetPositionTargetLocalNed = env.msg
+        if not self._for_me(m.target_system, m.target_component):
+            return
+        if self.cfg.vehicle != "copter" or self.mode != "GUIDED":
+            return
+        if m.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
+            self.target = self._hold_here()
+            return
+        lat, lon, alt = F.ekf_ned_to_geodetic(m.x, m.y, m.z, self.ekf_origin, self.cfg.ned_model)
+        e, n, u = self.cfg.origin.to_enu(lat, lon, alt)
+        self._set_guided(m.type_mask, (float(e), float(n), float(u)), (m.vx, m.vy, m.vz), (m.afx, m.afy, m.afz),
+                         m.yaw, m.yaw_rate, keep_acc_with_pos=True)
+
+    def _on_global_int(self, env: M.Envelope) -> None:
+        m: M.SetPositionTargetGlobalInt = env.msg
+        if not self._for_me(m.target_system, m.target_component) or self.mode != "GUIDED":
+            return
+        pos = None
+        if not m.type_mask & M.TYPEMASK_POS_IGNORE:
+            pos = self._global_to_enu(m.lat_int, m.lon_int, m.alt, m.coordinate_frame)
+            if pos is None:
+                self.target = self._hold_here()
+                return
+        if self.cfg.vehicle == "plane":
+            if pos is not None:
+                self.centre, self.centre_alt = (pos[0], pos[1]), pos[2]
+            return
+        self._set_guided(m.type_mask, pos, (m.vx, m.vy, m.vz), (m.afx, m.afy, m.afz), m.yaw, m.yaw_rate,
+                         keep_acc_with_pos=False)
+
+    def _set_guided(self, mask: int, pos, vel_ned, acc_ned, yaw: float, yaw_rate: float, *,
+                    keep_acc_with_pos: bool) -> None:
+        pos_ok = not mask & M.TYPEMASK_POS_IGNORE
+        vel_ok = not mask & M.TYPEMASK_VEL_IGNORE
+        acc_ok = not mask & M.TYPEMASK_ACC_IGNORE
+        if mask & M.POSITION_TARGET_TYPEMASK_FORCE_SET and acc_ok:
+            self.target = self._hold_here()  # ArduCopter: force inputs not supported → stop
+            return
+        lat, lon, _ = self._geodetic()
+        vel = [float(c) for c in F.ned_vector_at_to_enu(*vel_ned, lat, lon, self.cfg.origin)] if vel_ok else [0.0] * 3
+        acc = [float(c) for c in F.ned_vector_at_to_enu(*acc_ned, lat, lon, self.cfg.origin)] if acc_ok else [0.0] * 3
+        if pos_ok and vel_ok:
+            kind = "posvel"
+            if not keep_acc_with_pos:
+                acc = [0.0] * 3
+        elif vel_ok:
+            kind = "vel"
+        elif acc_ok and not pos_ok:
+            kind = "accel"
+        elif pos_ok:
+            kind = "pos"
+        else:
+            self.target = self._hold_here()
+            return
+        t = _Target(kind, list(pos) if pos_ok else list(self.pos), vel, acc, t_us=self._t_us)
+        if not mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE:
+            t.yaw = float(F.mavlink_yaw_to_psi(yaw))
+        if not mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE:
+            t.yaw_rate = -float(yaw_rate)  # MAVLink yaw rate is clockwise-positive
+        self.target = t
+
+    # ---------------------------------------------------------------- dynamics
+
+    def _hold_here(self) -> _Target:
+        return _Target("hold", list(self.pos), t_us=self._t_us)
+
+    def _wind(self) -> tuple[float, float]:
+        w = self.cfg.wind
+        ge, gn = self._gusts.at(self.t_s)
+        return w.constant_enu_mps[0] + ge, w.constant_enu_mps[1] + gn
+
+    def _integrate(self, dt: float) -> None:
+        on_ground = self.pos[2] <= 0.0 and not self.armed
+        if on_ground:
+            self.vel, self.v_ground, self.acc = [0.0] * 3, [0.0] * 3, [0.0] * 3
+            return
+        wind = self._wind()
+        if self.cfg.vehicle == "copter":
+            v_nom = self._copter(dt, wind)
+        else:
+            v_nom = self._plane(dt, wind)
+        speed = math.hypot(v_nom[0], v_nom[1])
+        k = self.cfg.wind.paper_drift_per_m
+        v_g = [v_nom[0] + k * speed, v_nom[1] + k * speed, v_nom[2]]
+        self.flown_m += speed * dt
+        for i in range(3):
+            self.pos[i] += v_g[i] * dt
+        if self.pos[2] < 0.0:
+            self.pos[2], v_g[2] = 0.0, max(0.0, v_g[2])
+            if self.mode == "LAND" and self.cfg.vehicle == "copter":
+                self.armed = False
+        self.v_ground = v_g
+
+    # -- copter
+
+    def _copter_command(self, dt: float) -> tuple[list[float] | None, tuple]:
+        """(velocity command m/s ENU or None for acceleration-only, acceleration feed-forward m/s²)."""
+        p = self.cfg.copter
+        t = self.target
+        if self.mode == "GUIDED" and t.kind in ("vel", "accel", "posvel") and \
+                self._t_us - t.t_us > p.guided_timeout_s * 1e6:
+            if t.kind == "posvel":  # ArduCopter keeps the position, drops the feed-forward
+                t.vel, t.acc = [0.0] * 3, [0.0] * 3
+            else:
+                self.target = t = self._hold_here()
+        if self.mode == "LAND":
+            return [p.pos_gain * (t.pos[0] - self.pos[0]), p.pos_gain * (t.pos[1] - self.pos[1]),
+                    -p.land_speed_mps], (0.0, 0.0, 0.0)
+        if self.mode == "RTL":
+            t = _Target("pos", [self.home[0], self.home[1], t.pos[2]])
+        if t.kind in ("posvel", "vel", "accel"):  # propagate the target like AC_PosControl
+            for i in range(3):
+                t.pos[i] += t.vel[i] * dt + 0.5 * t.acc[i] * dt * dt
+                t.vel[i] += t.acc[i] * dt
+        if t.kind == "accel":
+            return None, tuple(t.acc)
+        if t.kind == "vel":
+            return list(t.vel), tuple(t.acc)
+        ff = t.vel if t.kind == "posvel" else (0.0, 0.0, 0.0)
+        acc = tuple(t.acc) if t.kind == "posvel" else (0.0, 0.0, 0.0)
+        ce, cn = _sqrt_controller(t.pos[0] - self.pos[0], t.pos[1] - self.pos[1], p.pos_gain, p.max_accel_mps2)
+        return [ff[0] + ce, ff[1] + cn, ff[2] + p.pos_gain * (t.pos[2] - self.pos[2])], acc
+
+    def _copter(self, dt: float, wind: tuple[float, float]) -> list[float]:
+        p = self.cfg.copter
+        cmd, ff_acc = self._copter_command(dt)
+        if cmd is None:
+            a = list(ff_acc)
+        else:
+            h = math.hypot(cmd[0], cmd[1])
+            if h > p.max_speed_mps:
+                cmd[0], cmd[1] = cmd[0] * p.max_speed_mps / h, cmd[1] * p.max_speed_mps / h
+            cmd[2] = min(max(cmd[2], -p.max_descent_mps), p.max_climb_mps)
+            a = [(cmd[i] - self.vel[i]) / p.vel_time_const_s + ff_acc[i] for i in range(3)]
+        ah = math.hypot(a[0], a[1])
+        if ah > p.max_accel_mps2:
+            a[0], a[1] = a[0] * p.max_accel_mps2 / ah, a[1] * p.max_accel_mps2 / ah
+        a[2] = min(max(a[2], -p.max_accel_mps2), p.max_accel_mps2)
+        for i in range(3):
+            self.vel[i] += a[i] * dt
+        vh = math.hypot(self.vel[0], self.vel[1])
+        if vh > p.max_speed_mps:
+            self.vel[0], self.vel[1] = self.vel[0] * p.max_speed_mps / vh, self.vel[1] * p.max_speed_mps / vh
+        self.acc = a
+        self._copter_yaw(dt, self.vel if cmd is None else cmd)
+        resid = [wind[0] - self._wind_comp[0], wind[1] - self._wind_comp[1]]
+        for i in range(2):
+            self._wind_comp[i] += resid[i] * dt / p.wind_comp_time_s
+        return [self.vel[0] + resid[0], self.vel[1] + resid[1], self.vel[2]]
+
+    def _copter_yaw(self, dt: float, cmd: list[float]) -> None:
+        rate_max = math.radians(self.cfg.copter.yaw_rate_dps)
+        t = self.target
+        if self.mode == "GUIDED" and t.yaw_rate is not None and t.yaw is None:
+            rate = max(-rate_max, min(rate_max, t.yaw_rate))
+        else:
+            goal = t.yaw if self.mode == "GUIDED" and t.yaw is not None else None
+            if goal is None and math.hypot(cmd[0], cmd[1]) > 2.0:
+                goal = math.atan2(cmd[1], cmd[0])  # auto-yaw: face the direction of travel
+            err = 0.0 if goal is None else wrap_angle(goal - self.psi)
+            rate = max(-rate_max, min(rate_max, 2.0 * err))
+        self.yaw_rate = rate
+        self.psi = wrap_angle(self.psi + rate * dt)
+
+    # -- plane
+
+    def _plane_course_goal(self) -> float | None:
+        if self.mode in _PLANE_CIRCLE_MODES or self.mode == "RTL":
+            cx, cy = self.centre
+            dx, dy = self.pos[0] - cx, self.pos[1] - cy
+            r = math.hypot(dx, dy)
+            bearing_out = math.atan2(dy, dx)  # psi of the centre → vehicle ray
+            # clockwise circle: tangent = outward ray turned 90° clockwise
+            correction = math.atan2(r - self.radius, 0.5 * self.radius)
+            return wrap_angle(bearing_out - math.pi / 2.0 - correction)
+        return None  # other modes: fly straight
+
+    def _plane(self, dt: float, wind: tuple[float, float]) -> list[float]:
+        p = self.cfg.plane
+        va = p.airspeed_mps
+        course = self._plane_course_goal()
+        if course is None:
+            heading_goal = self.psi
+        else:
+            w_perp = -wind[0] * math.sin(course) + wind[1] * math.cos(course)
+            heading_goal = course - math.asin(max(-1.0, min(1.0, w_perp / va)))
+        bank_max = math.radians(p.max_bank_deg)
+        omega_max = G * math.tan(bank_max) / va
+        omega_goal = max(-omega_max, min(omega_max, p.heading_gain * wrap_angle(heading_goal - self.psi)))
+        bank_goal = math.atan(omega_goal * va / G)
+        dbank = math.radians(p.roll_rate_dps) * dt
+        self.bank += max(-dbank, min(dbank, bank_goal - self.bank))
+        self.yaw_rate = G * math.tan(self.bank) / va
+        self.psi = wrap_angle(self.psi + self.yaw_rate * dt)
+        alt_goal = self.centre_alt if course is not None else self.pos[2]
+        climb = max(-p.climb_rate_mps, min(p.climb_rate_mps, p.alt_gain * (alt_goal - self.pos[2])))
+        self.vel = [va * math.cos(self.psi), va * math.sin(self.psi), climb]
+        return [self.vel[0] + wind[0], self.vel[1] + wind[1], climb]
+
+    # ---------------------------------------------------------------- pushes
+
+    def _next_push_us(self) -> int:
+        return self._pushes[0][0] if self._pushes else 1 << 62
+
+    def _apply_pushes(self) -> None:
+        while self._pushes and self._pushes[0][0] <= self._t_us:
+            _, de, dn = self._pushes.pop(0)
+            self.pos[0] += de
+            self.pos[1] += dn
+
+    # ---------------------------------------------------------------- outbound
+
+    def _send(self, msg) -> None:
+        if self.link.send(msg):
+            self.sent += 1
+
+    def _paused(self, heartbeat: bool = False) -> bool:
+        for s, e, hb_goes_on in self._pauses:
+            if s <= self._t_us < e and not (heartbeat and hb_goes_on):
+                return True
+        return False
+
+    def _send_due(self) -> None:
+        t = self._t_us
+        for stream in ("heartbeat", "origin", "position"):
+            if self._next[stream] > t:
+                continue
+            self._next[stream] = t + self._period[stream]
+            if self._paused(heartbeat=stream == "heartbeat"):
+                continue
+            for msg in getattr(self, "_msgs_" + stream)():
+                self._send(msg)
+
+    def _geodetic(self) -> tuple[float, float, float]:
+        lat, lon, alt = self.cfg.origin.to_geodetic(*self.pos)
+        return float(lat), float(lon), float(alt)
+
+    def _msgs_heartbeat(self):
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.mode in _GUIDED_FLAG_MODES:
+            base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.armed:
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
+        return (M.Heartbeat(self._ap.mav_type, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self._mode_number, status),)
+
+    def _msgs_origin(self):
+        o = self.ekf_origin
+        home_lat, home_lon, home_alt = self._home_geo
+        hx, hy, hz = F.geodetic_to_ekf_ned(home_lat, home_lon, home_alt, o, self.cfg.ned_model)
+        return (
+            M.GpsGlobalOrigin(round(o.lat_deg * F.DEG_E7), round(o.lon_deg * F.DEG_E7), round(o.alt_m * 1000),
+                              self._t_us),
+            M.HomePosition(round(float(home_lat) * F.DEG_E7), round(float(home_lon) * F.DEG_E7),
+                           round(float(home_alt) * 1000), float(hx), float(hy), float(hz)),
+        )
+
+    def _msgs_position(self):
+        lat, lon, alt = self._geodetic()
+        vn, ve, vd = F.enu_vector_to_ned_at(*self.v_ground, self.cfg.origin, lat, lon)
+        hdg = F.psi_to_hdg_cdeg(self.psi)
+        yaw = float(F.psi_to_mavlink_yaw(self.psi))
+        pitch = 0.0 if self.cfg.vehicle == "plane" else self._copter_pitch()
+        roll = self.bank if self.cfg.vehicle == "plane" else self._copter_roll()
+        ms = self.time_boot_ms
+        return (
+            M.GlobalPositionInt(ms, round(lat * F.DEG_E7), round(lon * F.DEG_E7), round(alt * 1000),
+                                round((alt - self._home_geo[2]) * 1000), _cms(vn), _cms(ve), _cms(vd), hdg),
+            M.Attitude(ms, roll, pitch, yaw, 0.0, 0.0, -self.yaw_rate),
+        )
+
+    def _copter_pitch(self) -> float:
+        fwd = self.acc[0] * math.cos(self.psi) + self.acc[1] * math.sin(self.psi)
+        return -math.atan2(fwd, G)
+
+    def _copter_roll(self) -> float:
+        right = self.acc[0] * math.sin(self.psi) - self.acc[1] * math.cos(self.psi)
+        return math.atan2(right, G)
+
+
+def _sqrt_controller(ex: float, ey: float, gain: float, accel: float) -> tuple[float, float]:
+    """ArduPilot's sqrt controller: P near the target, sqrt(2·a·d) far away (no overshoot at a)."""
+    d = math.hypot(ex, ey)
+    if d < 1e-9:
+        return 0.0, 0.0
+    linear = accel / (gain * gain)
+    speed = gain * d if d <= linear else math.sqrt(2.0 * accel * (d - 0.5 * linear))
+    return ex / d * speed, ey / d * speed
+
+
+def _cms(v_mps) -> int:
+    return max(-32768, min(32767, int(round(float(v_mps) * 100.0))))
+
+
+_HANDLERS = {
+    M.SetMode: Simulator._on_set_mode,
+    M.CommandLong: Simulator._on_command_long,
+    M.CommandInt: Simulator._on_command_int,
+    M.SetPositionTargetLocalNed: Simulator._on_local_ned,
+    M.SetPositionTargetGlobalInt: Simulator._on_global_int,
+}
+
+
+# ------------------------------------------------------------------ background runner
+
+
+class SimThread:
+    """``run_realtime`` in a daemon thread; ``stop()`` ends it and joins."""
+
+    def __init__(self, sim: Simulator, time_scale: float = 1.0, duration_s: float | None = None) -> None:
+        self.sim = sim
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(time_scale, duration_s), daemon=True,
+                                        name="companion-sim")
+        self._thread.start()
+
+    def _run(self, time_scale: float, duration_s: float | None) -> None:
+        try:
+            self.sim.run_realtime(time_scale, duration_s, self._stop)
+        except BaseException as e:  # surfaced by stop()
+            self._error = e
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout_s)
+        if self._error is not None:
+            raise self._error
+
+    def __enter__(self) -> "SimThread":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+# ------------------------------------------------------------------ CLI
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != n:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers, got {text!r}")
+    return vals
+
+
+def _wind_arg(text: str) -> WindConfig:
+    if text == "paper":
+        return WindConfig.paper()
+    if text == "none":
+        return WindConfig()
+    e, n = _floats(text, 2, "--wind")
+    return WindConfig(constant_enu_mps=(e, n))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="companion sim", description=(
+        "Kinematic ArduPilot copter/plane that speaks MAVLink 2 over UDP (system 1, component 1)."))
+    p.add_argument("--connect", default="udpout:127.0.0.1:14550",
+                   help="where to send MAVLink (default udpout:127.0.0.1:14550; the companion listens with udpin)")
+    p.add_argument("--vehicle", choices=("copter", "plane"), default="copter", help="vehicle model")
+    p.add_argument("--origin", default=f"{DEFAULT_ORIGIN.lat_deg},{DEFAULT_ORIGIN.lon_deg},{DEFAULT_ORIGIN.alt_m}",
+                   help="local frame origin LAT,LON,ALT (deg, deg, m MSL); home is at its altitude")
+    p.add_argument("--ekf-origin", default=None,
+                   help="EKF origin LAT,LON,ALT (deg, deg, m MSL) sent as GPS_GLOBAL_ORIGIN (default: --origin)")
+    p.add_argument("--start", default="0,0,0",
+                   help="start E,N,HDG: metres east and north of the origin, compass heading in degrees")
+    p.add_argument("--alt", type=float, default=50.0, help="start altitude above home, m (0 = on the ground)")
+    p.add_argument("--mode", default="GUIDED", help="initial flight mode name (ArduCopter/ArduPlane), e.g. GUIDED")
+    p.add_argument("--disarmed", action="store_true", help="start disarmed (default: armed)")
+    p.add_argument("--wind", default="none",
+                   help="paper (-0.1 m per m flown on E and N) | none | E,N constant wind in m/s (ENU)")
+    p.add_argument("--gust-seed", type=int, default=None, help="enable seeded gusts with this seed (deterministic)")
+    p.add_argument("--gust-sigma", type=float, default=1.0, help="gust RMS per axis in m/s (with --gust-seed)")
+    p.add_argument("--rate", type=float, default=20.0, help="GLOBAL_POSITION_INT and ATTITUDE rate, Hz (>= 10)")
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="simulated seconds per real second (> 1 runs faster than real time)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--airspeed", type=float, default=PlaneParams.airspeed_mps, help="plane airspeed, m/s")
+    p.add_argument("--max-bank", type=float, default=PlaneParams.max_bank_deg, help="plane bank limit, degrees")
+    p.add_argument("--ned-model", choices=F.NED_MODELS, default="wgs84",
+                   help="how LOCAL_NED maps to lat/lon: wgs84 tangent plane or ardupilot's spherical model")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> SimConfig:
+    origin = GeoOrigin(*_floats(args.origin, 3, "--origin"))
+    ekf = GeoOrigin(*_floats(args.ekf_origin, 3, "--ekf-origin")) if args.ekf_origin else None
+    e, n, hdg = _floats(args.start, 3, "--start")
+    wind = _wind_arg(args.wind)
+    if args.gust_seed is not None:
+        wind = replace(wind, gust_sigma_mps=args.gust_sigma, gust_seed=args.gust_seed)
+    return SimConfig(vehicle=args.vehicle, origin=origin, ekf_origin=ekf, start_east_m=e, start_north_m=n,
+                     start_heading_deg=hdg, start_alt_m=args.alt, armed=not args.disarmed, mode=args.mode.upper(),
+                     position_rate_hz=args.rate, wind=wind, ned_model=args.ned_model,
+                     plane=PlaneParams(airspeed_mps=args.airspeed, max_bank_deg=args.max_bank))
+
+
+def sim_main(argv: list[str] | None = None) -> int:
+    """Entry point for ``companion sim``; returns the process exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        cfg = config_from_args(args)
+    except argparse.ArgumentTypeError as e:
+        parser.error(str(e))
+    try:
+        with Simulator.open(args.connect, cfg) as sim:
+            print(f"sim: {cfg.vehicle} in {cfg.mode} at E{cfg.start_east_m:.0f} N{cfg.start_north_m:.0f} "
+                  f"alt {cfg.start_alt_m:.0f} m, sending to {args.connect} (x{args.time_scale} real time)",
+                  file=sys.stderr)
+            sim.run_realtime(args.time_scale, args.duration)
+    except KeyboardInterrupt:
+        return 0
+    except CompanionError as e:
+        print(f"companion sim: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+__all__ = ["Simulator", "SimConfig", "WindConfig", "CopterParams", "PlaneParams", "VehicleState", "SimThread",
+           "sim_main", "build_parser", "config_from_args", "DEFAULT_ORIGIN"]
