@@ -73,6 +73,7 @@ deterministic.
 from __future__ import annotations
 
 import argparse
+import collections
 import math
 import sys
 import threading
@@ -89,8 +90,6 @@ from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import compass_deg_to_psi, wrap_angle
 
 G = 9.80665
-_COPTER_HOLD_MODES = frozenset({"LOITER", "POSHOLD", "BRAKE", "ALT_HOLD", "AUTO", "STABILIZE", "CIRCLE",
-                                "SMART_RTL", "FOLLOW", "ZIGZAG", "GUIDED_NOGPS", "SPORT", "DRIFT", "ACRO"})
 _PLANE_CIRCLE_MODES = frozenset({"LOITER", "CIRCLE", "AUTO", "TAKEOFF", "QLOITER", "QHOVER", "GUIDED"})
 _GUIDED_FLAG_MODES = frozenset({"GUIDED", "AUTO", "RTL", "LOITER", "CIRCLE", "LAND", "SMART_RTL", "TAKEOFF"})
 DEFAULT_ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -268,7 +267,7 @@ class Simulator:
                         "heartbeat": _stream_period_us(config.heartbeat_rate_hz),
                         "origin": _stream_period_us(config.origin_rate_hz)}
         self._next = dict.fromkeys(self._period, 0)
-        self.acks: list[M.CommandAck] = []
+        self.acks: collections.deque = collections.deque(maxlen=100)  # last acks sent, for tests
         self.sent = 0
         self._snap()
 
@@ -280,7 +279,11 @@ class Simulator:
         """Open the sim's own link (e.g. ``udpout:127.0.0.1:14550``) and build the simulator."""
         link = L.open_link(conn, source_system=config.system_id, source_component=config.component_id,
                            target_system=companion_system, target_component=companion_component)
-        return cls(link, config)
+        try:
+            return cls(link, config)
+        except BaseException:
+            link.close()
+            raise
 
     def close(self) -> None:
         self.link.close()
@@ -601,10 +604,11 @@ class Simulator:
         t = self.target
         if self.mode == "GUIDED" and t.kind in ("vel", "accel", "posvel") and \
                 self._t_us - t.t_us > p.guided_timeout_s * 1e6:
-            if t.kind == "posvel":  # ArduCopter keeps the position, drops the feed-forward
-                t.vel, t.acc = [0.0] * 3, [0.0] * 3
-            else:
-                self.target = t = self._hold_here()
+            # ArduCopter zeroes velocity and acceleration: posvel holds its position target,
+            # vel/accel decelerate to a stop where they are (no return to an old point)
+            t.vel, t.acc = [0.0] * 3, [0.0] * 3
+            if t.kind == "accel":
+                t.kind = "vel"
         if self.mode == "LAND":
             return [p.pos_gain * (t.pos[0] - self.pos[0]), p.pos_gain * (t.pos[1] - self.pos[1]),
                     -p.land_speed_mps], (0.0, 0.0, 0.0)
@@ -881,8 +885,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="simulated seconds per real second (> 1 runs faster than real time)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
-    p.add_argument("--airspeed", type=float, default=PlaneParams.airspeed_mps, help="plane airspeed, m/s")
-    p.add_argument("--max-bank", type=float, default=PlaneParams.max_bank_deg, help="plane bank limit, degrees")
+    p.add_argument("--airspeed", type=float, default=PlaneParams().airspeed_mps, help="plane airspeed, m/s")
+    p.add_argument("--max-bank", type=float, default=PlaneParams().max_bank_deg, help="plane bank limit, degrees")
     p.add_argument("--ned-model", choices=F.NED_MODELS, default="wgs84",
                    help="how LOCAL_NED maps to lat/lon: wgs84 tangent plane or ardupilot's spherical model")
     return p
