@@ -198,8 +198,12 @@ def measured_pose(gpi: M.GlobalPositionInt, origin: GeoOrigin, *, attitude: M.At
     """GLOBAL_POSITION_INT (+ optional ATTITUDE) → MeasuredPose in graph ENU.
 
     ATTITUDE is used only if its time_boot_ms is within ``max_attitude_age_ms``
-    of the position's.
+    of the position's. lat = lon = 0 is ArduPilot's "no position" (no GPS /
+    no EKF origin) and raises FrameError rather than a pose thousands of km away.
     """
+    if gpi.lat == 0 and gpi.lon == 0:
+        raise FrameError("GLOBAL_POSITION_INT has lat = lon = 0: the autopilot has no position estimate yet; "
+                         "wait for a GPS fix and GPS_GLOBAL_ORIGIN before planning")
     e, n, u = global_position_to_enu(gpi.lat, gpi.lon, gpi.alt, origin)
     ve, vn, vu = global_velocity_to_enu(gpi.vx, gpi.vy, gpi.vz, gpi.lat, gpi.lon, origin)
     yaw = None

@@ -41,6 +41,7 @@ import os
 import re
 import select
 import socket
+import struct
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterable
@@ -279,7 +280,7 @@ def to_pymavlink(msg) -> object:
 def _pack(obj, mav) -> bytes:
     try:
         return bytes(obj.pack(mav))
-    except (Exception,) as e:  # struct.error, TypeError, OverflowError from pymavlink
+    except (struct.error, TypeError, ValueError, OverflowError) as e:
         raise LinkError(
             f"cannot encode {obj.get_type()}: {e}; integer fields must hold ints in range "
             "(lat/lon as int degE7, hdg as int cdeg) and char fields at most their MAVLink length"
@@ -762,7 +763,11 @@ class MavlinkLink:
     # ---- receiving -------------------------------------------------------
 
     def recv(self, timeout_s: float) -> M.Envelope | Timeout:
-        """Next message, waiting up to ``timeout_s`` seconds (0 = poll)."""
+        """Next message, waiting up to ``timeout_s`` seconds (0 = poll); a falsy Timeout if none.
+
+        Bad bytes never raise (they are counted in ``stats``); a TCP peer that
+        closes the connection raises LinkError.
+        """
         if self._pending:
             return self._pending.popleft()
         deadline = time.monotonic() + max(0.0, timeout_s)

@@ -908,8 +908,10 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 def sim_main(argv: list[str] | None = None) -> int:
     """Entry point for ``companion sim``; returns the process exit code."""
     parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.rate < 10.0:
+        parser.error(f"--rate {args.rate} Hz is too slow: the replanner needs GLOBAL_POSITION_INT at >= 10 Hz")
     try:
-        args = parser.parse_args(argv)
         cfg = config_from_args(args)
     except argparse.ArgumentTypeError as e:
         parser.error(str(e))

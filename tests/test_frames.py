@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pymap3d
@@ -11,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion import frames as F
+from companion import link as L
 from companion import messages as M
 from companion.errors import FrameError
 from cpgplan.geodesy import GeoOrigin
@@ -69,6 +71,17 @@ def test_slow_vehicle_uses_hdg_then_attitude_then_refuses():
         F.measured_pose(no_hdg, ORIGIN, attitude=M.Attitude(5000, 0, 0, 0))  # 4 s stale
     with pytest.raises(FrameError, match="fly faster"):
         F.measured_pose(no_hdg, ORIGIN)
+
+
+def test_no_position_fix_is_refused_not_placed_at_null_island():
+    path = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "tlog" / \
+        "real_ardusub_no_gps_corrupt_packets.tlog"
+    if not path.exists():
+        pytest.skip(f"shared test data {path} is absent (expected beside the project as ../shared/data)")
+    real = next(m for m in L.decode(path.read_bytes()[:200_000]) if isinstance(m, M.GlobalPositionInt))
+    assert real.lat == 0 and real.lon == 0  # an ROV without GPS
+    with pytest.raises(FrameError, match="no position estimate"):
+        F.measured_pose(real, ORIGIN)
 
 
 def test_threshold_is_configurable():

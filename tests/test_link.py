@@ -345,3 +345,23 @@ def test_arm_takeoff_reposition_interval_commands():
     for cmd in (r, i):  # all of them survive the wire
         [back] = L.decode(L.encode(cmd))
         assert dataclasses.astuple(back)[:4] == dataclasses.astuple(cmd)[:4]
+
+
+def test_tcp_stream_reassembles_frames_split_across_reads():
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    with L.open_link(f"tcp:127.0.0.1:{server.getsockname()[1]}") as comp:
+        peer, _ = server.accept()
+        a, b = L.encode(SAMPLES[1], src_system=1, src_component=1), L.encode(SAMPLES[0], src_system=1, src_component=1)
+        peer.sendall(b"\x01\x02" + a[:7])
+        assert not comp.recv(0.05)  # half a frame: nothing yet, nothing dropped but the 2 junk bytes
+        peer.sendall(a[7:] + b)
+        got = [comp.recv(1.0).msg, comp.recv(1.0).msg]
+        assert got == [SAMPLES[1], SAMPLES[0]] and comp.stats.bytes_dropped == 2
+        comp.send(SAMPLES[10])
+        assert L.decode(peer.recv(1000)) == [SAMPLES[10]]
+        peer.close()
+        with pytest.raises(LinkError, match="closed"):
+            comp.recv(1.0)
+    server.close()

@@ -321,7 +321,7 @@ def test_sim_main_cli_runs_for_its_duration():
     assert (first.east_m, first.north_m) == pytest.approx((10.0, 20.0), abs=0.05)
 
 
-@pytest.mark.parametrize("argv", [["--wind", "storm"], ["--start", "1,2"], ["--vehicle", "boat"]])
+@pytest.mark.parametrize("argv", [["--wind", "storm"], ["--start", "1,2"], ["--vehicle", "boat"], ["--rate", "5"]])
 def test_sim_main_rejects_bad_arguments(argv, capsys):
     with pytest.raises(SystemExit) as ex:
         S.sim_main(argv + ["--duration", "0"])
