@@ -99,6 +99,7 @@ class Companion:
         self._carrot_t_ns = 0
         self._stream_start_ns: int | None = None
         self._mode_requested = False
+        self._replanned_in_margin = False
         self._armed_requested = False
         self.replans = 0
         self.sent_setpoints = 0
@@ -163,38 +164,55 @@ class Companion:
             return out + self._emit(t_ns, self._hold)
         if self._distance_to_target() <= self.s.target_tolerance_m:
             return out + self._arrive(t_ns)
-        need = (self.state in (State.WAITING, State.HOLD) and t_ns >= self._next_retry_ns) or (
-            self.replanning and self._flown_since_replan >= self.s.replan_distance_m)
+        need = (self.state is State.WAITING and t_ns >= self._next_retry_ns) or (self.replanning and (
+            (self.state is State.HOLD and t_ns >= self._next_retry_ns)
+            or self._flown_since_replan >= self.s.replan_distance_m))
         if need:
-            out += self._replan(t_ns)
+            trigger = "distance" if self.state is State.FLYING else ("start" if self.state is State.WAITING else "retry")
+            out += self._replan(t_ns, trigger=trigger)
+        if self.state is State.FLYING:
+            c = float(self.airspace.clearance(np.array([[self.pose.east_m, self.pose.north_m]]))[0])
+            if c <= 0 and (c < -self.airspace.margin_m / 2 or self._replanned_in_margin):
+                self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
+                return out + self._enter_hold(t_ns, "blown deep into a zone margin: holding outside it")
+            if c <= 0:  # shallow: rejoin from the nearest free point without stopping
+                self._replanned_in_margin = True
+                out += self._replan(t_ns, from_escape=True, trigger="margin")
+            else:
+                self._replanned_in_margin = False
         if self.state is State.FLYING:
             if self.streamer.remaining_m() <= 0.5 and self.streamer.last is not None:
                 return out + self._arrive(t_ns) if self._distance_to_target() <= 3 * self.s.target_tolerance_m \
                     else out + self._enter_hold(t_ns, "end of trajectory short of the target: replanning")
-            sp = self.streamer.sample(t_ns, self._up())
+            sp = self.streamer.sample(t_ns, self._up(), np.array([self.pose.east_m, self.pose.north_m]))
             return out + self._emit(t_ns, sp)
         if self.state is State.HOLD and self._hold is not None:
             return out + self._emit(t_ns, self._hold)
         return out
 
     # -- steps -------------------------------------------------------------------
-    def _replan(self, t_ns: int) -> list:
+    def _replan(self, t_ns: int, from_escape: bool = False, trigger: str = "distance") -> list:
         p = self.pose
         lat = self.s.planning_latency_s
         start = Pose2D(p.east_m + p.v_east_mps * lat, p.north_m + p.v_north_mps * lat, p.psi)
+        if from_escape:
+            xy = escape_point(self.airspace, start.xy, self.s.escape_clearance_m)
+            start = Pose2D(float(xy[0]), float(xy[1]), p.psi)
+            self._event(t_ns, "status", "inside a zone margin: replanning from the nearest free point")
         t0 = time.perf_counter()
         res = self.planner.replan(start)
         ms = (time.perf_counter() - t0) * 1e3
-        self._flown_since_replan = 0.0
+        flown, self._flown_since_replan = self._flown_since_replan, 0.0
         self.replans += 1
-        data = {"start": [start.east_m, start.north_m, start.heading_deg], "status": res.status.value,
+        data = {"trigger": trigger, "flown_m": flown,
+                "start": [start.east_m, start.north_m, start.heading_deg], "status": res.status.value,
                 "length_m": res.length_m if res else None, "latency_ms": ms, "reason": res.reason,
                 "path": res.trajectory.sample(10.0).round(2).tolist() if res else []}
         self._event(t_ns, "replan", f"replan #{self.replans} from {start}: {res.status.value}"
                     + (f", {res.length_m:.0f} m" if res else f" ({res.reason})") + f", {ms:.1f} ms", data)
         if res:
             v0 = p.ground_speed_mps if self.state is not State.FLYING else None
-            self.streamer.set_trajectory(res.trajectory, t_ns, v0)
+            self.streamer.set_trajectory(res.trajectory, t_ns, np.array([p.east_m, p.north_m]), v0)
             if self.state is not State.FLYING:
                 self._set_state(t_ns, State.FLYING, "path found: flying")
             return []

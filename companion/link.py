@@ -851,6 +851,11 @@ class MavlinkLink:
         t = self._clock() if t_ns is None else t_ns
         return self.send_heartbeat(t) if self.heartbeat_due(t) else b""
 
+    @property
+    def heartbeat_message(self) -> M.Heartbeat:
+        """The HEARTBEAT this link sends (for recorders)."""
+        return self._heartbeat
+
     # ---- state -----------------------------------------------------------
 
     @property

@@ -30,7 +30,7 @@ class CompanionSettings:
     carrot_lookahead_m: float = 150.0  # plane profile: the DO_REPOSITION point ahead on the path
     carrot_min_step_m: float = 10.0  # plane profile: resend the carrot when it moved this far
     escape_clearance_m: float = 2.0  # hold point when blown into a margin: this far outside it
-    retry_s: float = 1.0  # retry period of a failed replan while holding
+    retry_s: float = 0.5  # retry period of a failed replan while holding
     request_mode: bool = False  # ask the autopilot for GUIDED/OFFBOARD
     arm: bool = False  # arm and take off if disarmed (needs request_mode)
     takeoff_alt_m: float = 30.0

@@ -120,6 +120,10 @@ class CopterParams:
     max_descent_mps: float = 1.5
     max_accel_mps2: float = 4.0
     pos_gain: float = 1.0  # 1/s, position error → velocity
+    # 1/s, the same while the target moves (velocity feed-forward ≠ 0); None = pos_gain.
+    # 0 models the paper's tracker, which does not compensate the disturbance along the
+    # path (Sec. V.B): the error then grows until the next replan. Holds keep pos_gain.
+    moving_pos_gain: float | None = None
     vel_time_const_s: float = 0.4
     yaw_rate_dps: float = 90.0
     wind_comp_time_s: float = 2.0
@@ -624,7 +628,9 @@ class Simulator:
             return list(t.vel), tuple(t.acc)
         ff = t.vel if t.kind == "posvel" else (0.0, 0.0, 0.0)
         acc = tuple(t.acc) if t.kind == "posvel" else (0.0, 0.0, 0.0)
-        ce, cn = _sqrt_controller(t.pos[0] - self.pos[0], t.pos[1] - self.pos[1], p.pos_gain, p.max_accel_mps2)
+        moving = t.kind == "posvel" and math.hypot(t.vel[0], t.vel[1]) > 0.05
+        gain = p.moving_pos_gain if moving and p.moving_pos_gain is not None else p.pos_gain
+        ce, cn = _sqrt_controller(t.pos[0] - self.pos[0], t.pos[1] - self.pos[1], gain, p.max_accel_mps2)
         return [ff[0] + ce, ff[1] + cn, ff[2] + p.pos_gain * (t.pos[2] - self.pos[2])], acc
 
     def _copter(self, dt: float, wind: tuple[float, float]) -> list[float]:
@@ -787,7 +793,7 @@ class Simulator:
 def _sqrt_controller(ex: float, ey: float, gain: float, accel: float) -> tuple[float, float]:
     """ArduPilot's sqrt controller: P near the target, sqrt(2·a·d) far away (no overshoot at a)."""
     d = math.hypot(ex, ey)
-    if d < 1e-9:
+    if d < 1e-9 or gain <= 0.0:  # gain 0: no position loop (velocity tracking only)
         return 0.0, 0.0
     linear = accel / (gain * gain)
     speed = gain * d if d <= linear else math.sqrt(2.0 * accel * (d - 0.5 * linear))

@@ -15,7 +15,7 @@ import numpy as np
 from companion.profile import SpeedLimits, SpeedProfile, speed_profile
 from cpgplan.trajectory import Trajectory
 
-HANDOVER_WINDOW_M = 60.0
+MAX_LEAD_M = 10.0  # how far the setpoint may run ahead of a lagging vehicle, m
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,21 +51,29 @@ class Streamer:
         self.limits = limits
         self.traj: Trajectory | None = None
         self.profile: SpeedProfile | None = None
-        self._t0_ns = 0
+        self._t_ns = 0
+        self._s = 0.0
         self.last: Setpoint | None = None
 
-    def set_trajectory(self, traj: Trajectory, t_ns: int, v_start: float | None = None) -> float:
-        """Take over ``traj`` at loop time ``t_ns``; returns the arc length where it starts (m)."""
+    def set_trajectory(self, traj: Trajectory, t_ns: int, vehicle_xy: np.ndarray | None = None,
+                       v_start: float | None = None) -> float:
+        """Take over ``traj`` (which starts at the vehicle) at loop time ``t_ns``.
+
+        No jump: the new setpoint keeps the along-track lead the last one had over
+        the vehicle (at most ``MAX_LEAD_M``) and its speed; the cross-track error
+        is what the replan removes. Returns the arc length where streaming starts (m).
+        """
         s0 = 0.0
-        if self.last is not None and not self.last.hold:
-            s = np.linspace(0.0, min(traj.length_m, HANDOVER_WINDOW_M), 241)
-            d = np.hypot(*(traj.position(s) - self.last.xy).T)
-            s0 = float(s[np.argmin(d)])
+        if self.last is not None and not self.last.hold and self.traj is not None:
+            if vehicle_xy is not None:
+                lead = self.last.s_m - self.nearest_s(np.asarray(vehicle_xy, float))
+                s0 = float(np.clip(lead, 0.0, min(MAX_LEAD_M, traj.length_m)))
             v_start = self.last.speed_mps if v_start is None else v_start
         v_start = 0.0 if v_start is None else v_start
         self.traj = traj
         self.profile = speed_profile(traj, self.limits, v_start, 0.0, s_start=s0)
-        self._t0_ns = t_ns
+        self._t_ns = t_ns
+        self._s = s0
         return s0
 
     def clear(self) -> None:
@@ -80,10 +88,15 @@ class Streamer:
             return 0.0
         return self.traj.length_m - self.last.s_m
 
-    def sample(self, t_ns: int, up_m: float) -> Setpoint:
-        """Setpoint at loop time ``t_ns`` along the current trajectory."""
+    def sample(self, t_ns: int, up_m: float, vehicle_xy: np.ndarray | None = None) -> Setpoint:
+        """Setpoint at loop time ``t_ns``: advanced by the profile speed, never more than
+        ``MAX_LEAD_M`` ahead of the vehicle's projection on the trajectory."""
         tr, pr = self.traj, self.profile
-        s = float(pr.s_at((t_ns - self._t0_ns) * 1e-9))
+        dt = max(0.0, (t_ns - self._t_ns) * 1e-9)
+        s = float(pr.s_at(np.interp(self._s, pr.s, pr.t) + dt))  # the profile's own s(t)
+        if vehicle_xy is not None:
+            s = max(self._s, min(s, self.nearest_s(np.asarray(vehicle_xy, float)) + MAX_LEAD_M))
+        self._s, self._t_ns = s, t_ns
         p = tr.position([s])[0]
         t = tr.tangent([s])[0]
         v = float(pr.speed(s))
