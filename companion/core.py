@@ -172,7 +172,7 @@ class Companion:
             out += self._replan(t_ns, trigger=trigger)
         if self.state is State.FLYING:
             c = float(self.airspace.clearance(np.array([[self.pose.east_m, self.pose.north_m]]))[0])
-            if c <= 0 and (c < -self.airspace.margin_m / 2 or self._replanned_in_margin):
+            if c <= 0 and (c < -self.airspace.margin_m / 2 or self._replanned_in_margin or not self.replanning):
                 self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
                 return out + self._enter_hold(t_ns, "blown deep into a zone margin: holding outside it")
             if c <= 0:  # shallow: rejoin from the nearest free point without stopping

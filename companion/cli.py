@@ -1,0 +1,255 @@
+"""`companion`: fly CPG trajectories beside an autopilot over MAVLink.
+
+* ``companion run``: beside a real autopilot (or SITL) on a MAVLink link;
+* ``companion sim``: the internal kinematic simulator (a SITL stand-in);
+* ``companion demo``: both on loopback, the paper's wind-disturbed urban mission (Fig. 9).
+
+Targets are ``EAST,NORTH,HEADING`` (local ENU metres, compass degrees) or,
+with ``--target-geo``, ``LAT,LON,HEADING`` (WGS84 degrees).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from companion.errors import CompanionError, GraphMismatchError
+from cpgplan.cli import _fix_negative_values, parse_pose
+from cpgplan.errors import AirspaceMismatchError, CpgError
+
+log = logging.getLogger("companion")
+DEFAULT_CONFIG = Path("configs") / "urban.toml"
+
+
+def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path | None = None):
+    """Config, settings and a graph that matches the config's airspace (built if asked)."""
+    from companion.settings import CompanionSettings
+    from cpgplan.config import load_config
+    from cpgplan.graph import CoreGraph
+
+    cfg = load_config(config, zones_files=zones)
+    settings = CompanionSettings.from_dict(cfg.companion, source=str(config))
+    if graph_path is None:  # demo: build the default graph once
+        gpath = out_dir / (Path(config).stem + ".cpg.npz")
+        graph = None
+        if gpath.exists():
+            try:
+                graph = CoreGraph.load(gpath)
+                graph.check_airspace(cfg.airspace, str(config))
+            except CpgError as e:
+                print(f"rebuilding the graph: {e}")
+                graph = None
+        if graph is None:
+            from cpgplan.build import build_graph
+
+            t = time.perf_counter()
+            graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=True)
+            graph.save(gpath)
+            print(f"built {gpath}: {rep.n_nodes} nodes, {rep.n_admissible} arcs, {time.perf_counter() - t:.1f} s")
+        return cfg, settings, graph
+    graph = CoreGraph.load(graph_path)
+    try:
+        graph.check_airspace(cfg.airspace, str(config))
+    except AirspaceMismatchError as e:
+        raise GraphMismatchError(f"refusing to fly: {e}") from None
+    return cfg, settings, graph
+
+
+def _target(args, origin):
+    if args.target_geo:
+        return parse_pose(args.target_geo, True, origin)
+    if args.target:
+        return parse_pose(args.target, False, origin)
+    raise CompanionError("give the target with --target E,N,HDG or --target-geo LAT,LON,HDG")
+
+
+# -- run -------------------------------------------------------------------------
+def cmd_run(args) -> int:
+    from companion.core import Companion
+    from companion.link import open_link
+    from companion.runner import run_live
+    from cpgplan.query import Planner
+
+    cfg, settings, graph = _load(args.config, args.zones, args.graph)
+    if args.clock:
+        settings = _replace(settings, clock=args.clock)
+    if args.request_mode:
+        settings = _replace(settings, request_mode=True)
+    if args.arm:
+        settings = _replace(settings, arm=True, request_mode=True)
+    target = _target(args, graph.airspace.origin)
+    comp = Companion(Planner(graph), target, settings)
+    link = open_link(args.connect, source_system=settings.system_id, target_system=settings.target_system,
+                     target_component=settings.target_component)
+    print(f"companion: {args.connect}, target {target}, clock {settings.clock}; Ctrl-C to stop")
+    try:
+        run_live(comp, link, clock=settings.clock, duration_s=args.duration, until_arrived=args.exit_on_arrival)
+    except KeyboardInterrupt:
+        print("stopped")
+    finally:
+        link.close()
+    print(f"state {comp.state.value}, {comp.replans} replans, {comp.sent_setpoints} setpoints")
+    return 0
+
+
+def _replace(settings, **kw):
+    from dataclasses import replace
+
+    return replace(settings, **kw)
+
+
+# -- demo ------------------------------------------------------------------------
+def cmd_demo(args) -> int:
+    """The simulator and the companion on UDP loopback; writes the Fig. 9 style PNG."""
+    from companion.core import Companion, State
+    from companion.link import open_link
+    from companion.runner import run_live
+    from companion.sim import CopterParams, SimConfig, Simulator, SimThread, WindConfig
+    from cpgplan.query import Planner
+
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cfg, settings, graph = _load(args.config, [], None, out_dir)
+    if not cfg.queries:
+        raise CompanionError(f"{args.config}: the demo flies its first [[query]]; the config has none")
+    q = cfg.queries[0]
+    comp = Companion(Planner(graph), q.goal, settings, replanning=not args.no_replan)
+    link = open_link("udpin:127.0.0.1:0", target_system=settings.target_system)
+    port = link.local_address[1]
+    wind = WindConfig.paper() if args.wind == "paper" else WindConfig()
+    sim_cfg = SimConfig(vehicle="copter", origin=graph.airspace.origin, start_east_m=q.start.east_m,
+                        start_north_m=q.start.north_m, start_heading_deg=q.start.heading_deg, start_alt_m=30.0,
+                        wind=wind, copter=CopterParams(moving_pos_gain=0.0 if args.wind == "paper" else None))
+    sim = Simulator.open(f"udpout:127.0.0.1:{port}", sim_cfg)
+    track = []
+    thread = SimThread(sim, time_scale=args.time_scale)
+    print(f"demo: {q.name} from {q.start} to {q.goal}, wind {args.wind}, x{args.time_scale:g} real time")
+    t0 = time.perf_counter()
+    stop_at = t0 + args.timeout / args.time_scale
+
+    import threading
+
+    stop = threading.Event()
+
+    def sample():
+        while not stop.is_set():
+            s = sim.state
+            track.append((s.t_s, s.east_m, s.north_m))
+            time.sleep(0.05 / args.time_scale)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    try:
+        while comp.state is not State.ARRIVED and time.perf_counter() < stop_at:
+            run_live(comp, link, clock="autopilot", duration_s=1.0)
+    finally:
+        stop.set()
+        thread.stop()
+        sim.close()
+        link.close()
+    tr = np.array(track)[:, 1:]
+    d_end = float(np.hypot(*(tr[-1] - q.goal.xy)))
+    clear = graph.airspace.clearance(tr)
+    from shapely import distance, points, union_all
+
+    zones = union_all(graph.airspace.zone_shapes(inflated=False))
+    to_zones = float(distance(zones, points(tr)).min())
+    first = next((e for e in comp.events if e.kind == "replan" and e.data.get("path")), None)
+    png = out_dir / "demo_flight.png"
+    _plot_flight(graph, tr, np.array(first.data["path"]) if first else None, comp, png,
+                 f"{q.name}: {comp.replans} replans, {d_end:.1f} m from target")
+    print(f"outcome: {comp.state.value}, {d_end:.1f} m from the target, {comp.replans} replans, "
+          f"min clearance to zone margins {clear.min():.1f} m, to zones {to_zones:.1f} m, "
+          f"{time.perf_counter() - t0:.1f} s wall")
+    print(f"wrote {png}")
+    return 0 if comp.state is State.ARRIVED else 1
+
+
+def _plot_flight(graph, track, first_plan, comp, out: Path, title: str) -> None:
+    from cpgplan.plotting import _plt, draw_airspace
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(10, 7.5))
+    draw_airspace(ax, graph.airspace)
+    if first_plan is not None:
+        ax.plot(first_plan[:, 0], first_plan[:, 1], "k--", lw=1.2, label="nominal trajectory (first plan)")
+    ax.plot(track[:, 0], track[:, 1], "tab:red", lw=1.6, label="flown (replanned every 50 m)")
+    rp = np.array([e.data["start"][:2] for e in comp.events if e.kind == "replan" and "start" in e.data])
+    if len(rp):
+        ax.plot(rp[:, 0], rp[:, 1], ".", color="tab:blue", ms=4, label="replans")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="companion", description=__doc__.split("\n\n")[0])
+    p.add_argument("-v", "--verbose", action="store_true", help="log every event")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    r = sub.add_parser("run", help="fly beside an autopilot over MAVLink")
+    r.add_argument("--config", required=True, help="TOML config (airspace, [companion] settings)")
+    r.add_argument("--zones", action="append", default=[], metavar="FILE", help="as for `cpgplan build`")
+    r.add_argument("--graph", required=True, help="graph file built for the same airspace")
+    r.add_argument("--connect", default="udpin:127.0.0.1:14550",
+                   help="udpin:HOST:PORT | udpout:HOST:PORT | tcp:HOST:PORT | /dev/ttyX[,BAUD]")
+    r.add_argument("--target", metavar="E,N,HDG", help="target pose: east m, north m, compass heading deg")
+    r.add_argument("--target-geo", metavar="LAT,LON,HDG", help="target pose in WGS84 degrees")
+    r.add_argument("--clock", choices=("wall", "autopilot"), help="loop clock (default: the config's, wall)")
+    r.add_argument("--request-mode", action="store_true", help="ask for GUIDED (ArduPilot) / OFFBOARD (PX4)")
+    r.add_argument("--arm", action="store_true", help="arm and take off if disarmed (implies --request-mode)")
+    r.add_argument("--duration", type=float, help="stop after this many seconds of loop time")
+    r.add_argument("--exit-on-arrival", action="store_true", help="exit once the target is reached")
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("sim", help="the internal kinematic simulator (SITL stand-in)", add_help=False)
+    s.set_defaults(func=None)
+
+    d = sub.add_parser("demo", help="simulator + companion on loopback: the wind-disturbed urban mission")
+    d.add_argument("--config", default=str(DEFAULT_CONFIG))
+    d.add_argument("--out", default="out", help="output folder (default ./out)")
+    d.add_argument("--wind", choices=("paper", "none"), default="paper",
+                   help="paper: -0.1 m per metre flown on east and north, uncompensated along the path")
+    d.add_argument("--time-scale", type=float, default=10.0, help="simulated seconds per wall second")
+    d.add_argument("--timeout", type=float, default=400.0, help="give up after this many simulated seconds")
+    d.add_argument("--no-replan", action="store_true", help="fly the first plan only (shows the drift)")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["sim"]:
+        from companion.sim import sim_main
+
+        return sim_main(argv[1:])
+    fixed = []
+    i = 0
+    while i < len(argv):  # allow --target -20,-30,90
+        if argv[i] in ("--target",) and i + 1 < len(argv) and argv[i + 1].startswith("-"):
+            fixed.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            fixed.append(argv[i])
+            i += 1
+    args = build_parser().parse_args(_fix_negative_values(fixed))
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(message)s")
+    try:
+        return args.func(args)
+    except (CpgError, CompanionError) as e:
+        print(f"companion: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

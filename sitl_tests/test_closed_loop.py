@@ -1,0 +1,107 @@
+"""Closed loop: the companion and the simulator over real UDP on 127.0.0.1 (lock step).
+
+The paper's Fig. 9 set-up: urban layout, 10 m/s, a replan every 50 m, and the
+disturbance of -0.1 m per metre on east and north that the tracker does not
+compensate along the path (moving_pos_gain = 0).
+"""
+
+import numpy as np
+import pytest
+
+from companion.core import State
+from companion.settings import CompanionSettings
+from companion.sim import CopterParams, WindConfig
+
+from conftest import fly, in_zone, statustexts
+
+PAPER = dict(wind=WindConfig.paper(), copter=CopterParams(moving_pos_gain=0.0))
+
+
+def test_fig9_feedback_flight_reaches_the_target_and_never_enters_a_zone(urban):
+    cfg, graph = urban
+    f = fly(cfg, graph, **PAPER, duration_s=300)
+    goal = cfg.queries[0].goal
+    assert f.companion.state is State.ARRIVED
+    assert np.hypot(*(f.track[-1, 1:] - goal.xy)) <= CompanionSettings().target_tolerance_m + 1.0
+    assert in_zone(graph.airspace, f.track[:, 1:]) == 0
+    # replans triggered by distance come every 50 m (one 10 Hz tick of flight late at most)
+    flown = [e.data["flown_m"] for e in f.events("replan") if e.data["trigger"] == "distance"]
+    assert len(flown) >= 6  # the others were margin rejoins, which restart the 50 m count
+    assert min(flown) >= 50.0 and max(flown) <= 50.0 + 10.0 * 0.1 * 1.5
+    assert "CPG: target reached, holding" in statustexts(f)
+
+
+def test_without_replanning_the_disturbance_drives_the_vehicle_off(urban):
+    cfg, graph = urban
+    f = fly(cfg, graph, **PAPER, replanning=False, duration_s=200)
+    goal = cfg.queries[0].goal
+    miss = np.hypot(*(f.track[-1, 1:] - goal.xy))
+    margin_entries = int((graph.airspace.clearance(f.track[:, 1:]) <= 0).sum())
+    assert f.companion.replans == 1
+    assert f.companion.state is not State.ARRIVED
+    assert miss > 50.0 or in_zone(graph.airspace, f.track[:, 1:]) > 0 or margin_entries > 0
+
+
+def test_stale_telemetry_leads_to_a_hold_then_the_flight_resumes(urban):
+    cfg, graph = urban
+    f = fly(cfg, graph, setup=lambda sim: sim.telemetry_pause(20.0, 4.0), duration_s=200)
+    assert "CPG: telemetry stale, holding" in statustexts(f)
+    states = [e.data.get("to") for e in f.events("state")]
+    assert "hold" in states
+    hold_t = next(e.t_ns for e in f.events("state") if "stale" in e.text) * 1e-9
+    assert 21.0 <= hold_t <= 21.5  # 1 s after the last sample, within one tick
+    # the vehicle stopped advancing: it moved little during the pause
+    seg = f.track[(f.track[:, 0] > hold_t + 2.5) & (f.track[:, 0] < 24.0), 1:]
+    assert np.hypot(*(seg[-1] - seg[0])) < 3.0
+    assert f.companion.state is State.ARRIVED
+
+
+def test_stale_telemetry_can_stop_streaming_instead(urban):
+    cfg, graph = urban
+    s = CompanionSettings(stale_action="stop")
+    f = fly(cfg, graph, settings=s, setup=lambda sim: sim.telemetry_pause(20.0, 3.0), duration_s=40)
+    assert "CPG: telemetry stale, setpoints stopped" in statustexts(f)
+
+
+def test_a_gust_into_a_margin_leads_to_hold_or_rejoin_and_recovery(urban):
+    cfg, graph = urban
+    # 15 s in, the copter passes north of the first block; push it 20 m south, into its margin
+    f = fly(cfg, graph, setup=lambda sim: sim.push(0.0, -20.0, at_s=15.0), duration_s=250)
+    after = f.track[f.track[:, 0] > 15.05]
+    assert (graph.airspace.clearance(after[:20, 1:]) <= 0).any(), "the push must land in a margin"
+    texts = [e.text for e in f.companion.events]
+    assert any("margin" in t for t in texts)
+    assert in_zone(graph.airspace, f.track[:, 1:]) == 0
+    assert f.companion.state is State.ARRIVED
+
+
+def test_a_graph_for_another_airspace_is_refused(urban, tmp_path):
+    from companion.cli import main
+
+    cfg, graph = urban
+    g = tmp_path / "g.npz"
+    from cpgplan.airspace import Airspace
+
+    other = Airspace(graph.airspace.origin, graph.airspace.domain, graph.airspace.polygons[1:],
+                     graph.airspace.circles, graph.airspace.margin_m)
+    from dataclasses import replace
+
+    replace(graph, airspace=other).save(g)
+    rc = main(["run", "--config", str(cfg.path), "--graph", str(g), "--target", "600,400,45", "--duration", "0.1"])
+    assert rc == 2
+
+
+def test_plane_profile_flies_the_paper_2d_mission_with_a_carrot(paper2d):
+    cfg, graph = paper2d
+    s = CompanionSettings(profile="plane", cruise_speed_mps=20.0, target_tolerance_m=150.0,
+                          carrot_lookahead_m=250.0, lat_accel_max_mps2=4.0)
+    f = fly(cfg, graph, vehicle="plane", settings=s, duration_s=600, dt_s=0.05)
+    goal = cfg.queries[0].goal
+    d = np.hypot(*(f.track[:, 1:] - goal.xy).T)
+    assert d.min() <= 150.0
+    assert in_zone(graph.airspace, f.track[:, 1:]) == 0
+    from companion import messages as M
+
+    reps = [m for m in f.sent if isinstance(m, M.CommandInt) and m.command == M.MAV_CMD_DO_REPOSITION]
+    assert len(reps) > 20
+    assert not any(type(m).__name__.startswith("SetPositionTarget") for m in f.sent)

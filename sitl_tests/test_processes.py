@@ -1,0 +1,41 @@
+"""The companion and the simulator as separate processes over real UDP on 127.0.0.1."""
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from companion.core import Companion, State
+from companion.link import open_link
+from companion.runner import run_live
+from cpgplan.query import Planner
+
+from conftest import ROOT
+
+
+def test_companion_flies_a_simulator_process_faster_than_real_time(urban):
+    cfg, graph = urban
+    q = cfg.queries[0]
+    link = open_link("udpin:127.0.0.1:0")
+    port = link.local_address[1]
+    o = graph.airspace.origin
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli", "sim", "--connect", f"udpout:127.0.0.1:{port}",
+         "--origin", f"{o.lat_deg},{o.lon_deg},{o.alt_m}", "--start", f"{q.start.east_m},{q.start.north_m},"
+         f"{q.start.heading_deg}", "--wind", "none", "--time-scale", "20", "--duration", "200"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        comp = Companion(Planner(graph), q.goal)
+        t0 = time.monotonic()
+        while comp.state is not State.ARRIVED and time.monotonic() - t0 < 30:
+            run_live(comp, link, clock="autopilot", duration_s=2.0, until_arrived=True)
+            assert sim.poll() is None, sim.stderr.read().decode()
+    finally:
+        sim.kill()
+        sim.wait()
+        link.close()
+    assert comp.state is State.ARRIVED, [e.text for e in comp.events][-5:]
+    assert np.hypot(comp.pose.east_m - q.goal.east_m, comp.pose.north_m - q.goal.north_m) <= 5.0
+    assert comp.replans >= 10
+    assert comp.autopilot.autopilot == "ardupilot" and comp.autopilot.vehicle == "copter"
