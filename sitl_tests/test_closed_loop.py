@@ -12,7 +12,7 @@ from companion.core import State
 from companion.settings import CompanionSettings
 from companion.sim import CopterParams, WindConfig
 
-from conftest import fly, in_zone, statustexts
+from harness import fly, in_zone, statustexts
 
 PAPER = dict(wind=WindConfig.paper(), copter=CopterParams(moving_pos_gain=0.0))
 

@@ -11,7 +11,7 @@ from companion.link import open_link
 from companion.runner import run_live
 from cpgplan.query import Planner
 
-from conftest import ROOT
+from harness import ROOT
 
 
 def test_companion_flies_a_simulator_process_faster_than_real_time(urban):

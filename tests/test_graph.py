@@ -9,7 +9,7 @@ import pytest
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
 from cpgplan.graph import CoreGraph
 
-from conftest import small_airspace
+from scenarios import small_airspace
 
 
 def test_save_load_round_trip(graph, tmp_path):

@@ -1,0 +1,78 @@
+"""Benchmark of the companion loop (issue 3): replan latency, setpoint jitter, CPU use.
+
+Run:  python -m benchmarks.bench_companion [--seconds 30]
+
+The simulator runs as a separate process (real time, paper wind) and the
+companion loop in this process on the wall clock, over UDP on 127.0.0.1, so the
+CPU time measured here is the loop's own. Writes benchmarks/results/companion.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from companion.core import Companion
+from companion.link import open_link
+from companion.runner import run_live
+from cpgplan.build import build_graph
+from cpgplan.config import load_config
+from cpgplan.query import Planner
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "urban.toml"))
+    ap.add_argument("--seconds", type=float, default=30.0, help="wall seconds of flight")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "companion.json"))
+    a = ap.parse_args(argv)
+    cfg = load_config(a.config)
+    graph, _ = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs)
+    q = cfg.queries[0]
+    link = open_link("udpin:127.0.0.1:0")
+    o = graph.airspace.origin
+    sim = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--connect",
+                            f"udpout:127.0.0.1:{link.local_address[1]}", "--origin", f"{o.lat_deg},{o.lon_deg},{o.alt_m}",
+                            "--start", f"{q.start.east_m},{q.start.north_m},{q.start.heading_deg}", "--wind", "paper",
+                            "--rate", "50", "--duration", str(a.seconds + 10)], cwd=ROOT)
+    try:
+        comp = Companion(Planner(graph), q.goal)
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        stats = run_live(comp, link, clock="wall", duration_s=a.seconds)
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    finally:
+        sim.kill()
+        sim.wait()
+        link.close()
+    lat = np.array([e.data["latency_ms"] for e in comp.events if e.kind == "replan"])
+    ticks = np.diff(np.array(stats.tick_times_ns)) * 1e-6
+    period = 1e3 / comp.s.setpoint_rate_hz
+    jitter = np.abs(ticks - period)
+    res = {
+        "cores": os.cpu_count(), "seconds": wall, "replans": int(len(lat)),
+        "replan_ms_p50": float(np.percentile(lat, 50)), "replan_ms_p99": float(np.percentile(lat, 99)),
+        "setpoints": stats.ticks, "setpoint_period_ms_median": float(np.median(ticks)),
+        "setpoint_jitter_ms_p99": float(np.percentile(jitter, 99)),
+        "cpu_percent_of_one_core": 100.0 * cpu / wall, "telemetry_received": stats.received,
+    }
+    print(f"{'metric':34s} value")
+    for k, v in res.items():
+        print(f"{k:34s} {v:.3g}" if isinstance(v, float) else f"{k:34s} {v}")
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,105 @@
+"""Closed-loop fixtures: graphs built once per session, and a lock-step flight harness."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion import messages as M
+from companion.core import Companion
+from companion.link import open_link
+from companion.runner import run_lockstep
+from companion.settings import CompanionSettings
+from companion.sim import CopterParams, SimConfig, Simulator, WindConfig
+from cpgplan.build import build_graph
+from cpgplan.config import load_config
+from cpgplan.query import Planner
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def urban():
+    cfg = load_config(ROOT / "configs" / "urban.toml")
+    graph, _ = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs)
+    return cfg, graph
+
+
+@pytest.fixture(scope="session")
+def paper2d():
+    cfg = load_config(ROOT / "configs" / "paper_2d.toml")
+    graph, _ = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs)
+    return cfg, graph
+
+
+@dataclass
+class Flight:
+    companion: Companion
+    sim: Simulator
+    track: np.ndarray  # (n, 3): sim time s, east m, north m (truth)
+    sent: list = field(default_factory=list)  # messages the companion sent
+
+    def events(self, kind: str):
+        return [e for e in self.companion.events if e.kind == kind]
+
+
+class _Capture:
+    def __init__(self):
+        self.sent = []
+
+    def on_received(self, env):
+        pass
+
+    def on_sent(self, msg, raw, t_ns):
+        self.sent.append(msg)
+
+    def on_event(self, ev):
+        pass
+
+
+def fly(cfg, graph, *, vehicle="copter", wind=WindConfig(), copter=CopterParams(), settings=None,
+        replanning=True, duration_s=200.0, setup=None, start=None, goal=None, dt_s=0.02) -> Flight:
+    """Fly the config's first query in lock step with the simulator over loopback UDP."""
+    q = cfg.queries[0]
+    start, goal = start or q.start, goal or q.goal
+    settings = settings or CompanionSettings()
+    holder = {}
+    link = open_link("udpin:127.0.0.1:0", clock=lambda: int(round(holder["sim"].t_s * 1e9)) if "sim" in holder else 0)
+    sim = Simulator.open(f"udpout:127.0.0.1:{link.local_address[1]}", SimConfig(
+        vehicle=vehicle, origin=graph.airspace.origin, start_east_m=start.east_m, start_north_m=start.north_m,
+        start_heading_deg=start.heading_deg, start_alt_m=60.0 if vehicle == "plane" else 30.0,
+        wind=wind, copter=copter))
+    holder["sim"] = sim
+    if setup is not None:
+        setup(sim)
+    sim.step(0.0)
+    comp = Companion(Planner(graph), goal, settings, replanning=replanning)
+    track = []
+    cap = _Capture()
+    try:
+        run_lockstep(comp, link, sim, dt_s=dt_s, duration_s=duration_s, observer=cap,
+                     on_step=lambda t: track.append((t, sim.state.east_m, sim.state.north_m)))
+    finally:
+        sim.close()
+        link.close()
+    return Flight(comp, sim, np.array(track), cap.sent)
+
+
+def in_zone(airspace, pts: np.ndarray) -> int:
+    """Samples inside a (non-inflated) zone or outside the domain: plain shapely, exact circles."""
+    import shapely
+
+    x, y = pts[:, 0], pts[:, 1]
+    bad = ~shapely.contains_xy(airspace.domain, x, y)
+    for z in airspace.polygons:
+        bad |= shapely.contains_xy(z.polygon, x, y)
+    for c in airspace.circles:
+        bad |= np.hypot(x - c.east_m, y - c.north_m) < c.radius_m
+    return int(bad.sum())
+
+
+def statustexts(flight: Flight) -> list[str]:
+    return [m.text for m in flight.sent if isinstance(m, M.StatusText)]
