@@ -100,6 +100,7 @@ class Companion:
         self._stream_start_ns: int | None = None
         self._mode_requested = False
         self._replanned_in_margin = False
+        self._replan_pending = False
         self._armed_requested = False
         self.replans = 0
         self.sent_setpoints = 0
@@ -167,9 +168,11 @@ class Companion:
         need = (self.state is State.WAITING and t_ns >= self._next_retry_ns) or (self.replanning and (
             (self.state is State.HOLD and t_ns >= self._next_retry_ns)
             or self._flown_since_replan >= self.s.replan_distance_m))
-        if need:
-            trigger = "distance" if self.state is State.FLYING else ("start" if self.state is State.WAITING else "retry")
-            out += self._replan(t_ns, trigger=trigger)
+        # While flying, this tick's setpoint goes out first and the replan runs after it,
+        # so the setpoint stream keeps its period whatever the replan costs.
+        deferred = need and self.state is State.FLYING
+        if need and not deferred:
+            out += self._replan(t_ns, trigger="start" if self.state is State.WAITING else "retry")
         if self.state is State.FLYING:
             c = float(self.airspace.clearance(np.array([[self.pose.east_m, self.pose.north_m]]))[0])
             if c <= 0 and (c < -self.airspace.margin_m / 2 or self._replanned_in_margin or not self.replanning):
@@ -185,10 +188,18 @@ class Companion:
                 return out + self._arrive(t_ns) if self._distance_to_target() <= 3 * self.s.target_tolerance_m \
                     else out + self._enter_hold(t_ns, "end of trajectory short of the target: replanning")
             sp = self.streamer.sample(t_ns, self._up(), np.array([self.pose.east_m, self.pose.north_m]))
+            self._replan_pending = deferred
             return out + self._emit(t_ns, sp)
         if self.state is State.HOLD and self._hold is not None:
             return out + self._emit(t_ns, self._hold)
         return out
+
+    def after_tick(self, t_ns: int) -> list:
+        """Run the replan deferred by :meth:`tick` (call right after sending tick's messages)."""
+        if not self._replan_pending:
+            return []
+        self._replan_pending = False
+        return self._replan(t_ns, trigger="distance") if self.state is State.FLYING else []
 
     # -- steps -------------------------------------------------------------------
     def _replan(self, t_ns: int, from_escape: bool = False, trigger: str = "distance") -> list:

@@ -88,7 +88,8 @@ def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: flo
     n_events = 0
     period_s = 1.0 / companion.s.setpoint_rate_hz
     while stop is None or not stop.is_set():
-        link.wait_readable(min(period_s, 0.02))
+        wait_s = (companion._next_tick_ns - now()) * 1e-9 if companion._next_tick_ns else 0.0
+        link.wait_readable(min(max(wait_s, 0.0), period_s))
         envs = link.drain()
         if ap_clock:
             for env in envs:
@@ -104,8 +105,9 @@ def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: flo
             observer.on_sent(link.heartbeat_message, hb, t)
         if companion.due(t):
             stats.ticks += 1
-            stats.tick_times_ns.append(time.monotonic_ns())
             n_events = _send(companion, link, companion.tick(t), t, observer, stats, n_events)
+            stats.tick_times_ns.append(time.monotonic_ns())  # when this tick's setpoint left
+            n_events = _send(companion, link, companion.after_tick(t), t, observer, stats, n_events)
         if duration_s is not None and (t - t_start) * 1e-9 >= duration_s:
             break
         if until_arrived and companion.state is State.ARRIVED:
@@ -133,6 +135,7 @@ def run_lockstep(companion: Companion, link, sim, *, dt_s: float = 0.01, duratio
         if companion.due(t):
             stats.ticks += 1
             n_events = _send(companion, link, companion.tick(t), t, observer, stats, n_events)
+            n_events = _send(companion, link, companion.after_tick(t), t, observer, stats, n_events)
         if on_step is not None:
             on_step(sim.t_s)
         if until_arrived and companion.state is State.ARRIVED:
