@@ -27,6 +27,15 @@ class Observer(Protocol):
     def on_sent(self, msg, raw: bytes, t_ns: int) -> None: ...
     def on_event(self, event) -> None: ...
 
+    # Optional: ``on_tick(t_ns)`` is called right before each ``Companion.tick(t_ns)``
+    # when the observer has it (the recorder stores tick times so replay reproduces them).
+
+
+def _tick_hook(observer, t_ns: int) -> None:
+    hook = getattr(observer, "on_tick", None)
+    if hook is not None:
+        hook(t_ns)
+
 
 class AutopilotClock:
     """Loop time from the target's time_boot_ms, extrapolated on the monotonic clock (ns)."""
@@ -105,6 +114,7 @@ def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: flo
         if companion.due(t):
             stats.ticks += 1
             stats.tick_times_ns.append(time.monotonic_ns())
+            _tick_hook(observer, t)
             n_events = _send(companion, link, companion.tick(t), t, observer, stats, n_events)
         if duration_s is not None and (t - t_start) * 1e-9 >= duration_s:
             break
@@ -132,6 +142,7 @@ def run_lockstep(companion: Companion, link, sim, *, dt_s: float = 0.01, duratio
             observer.on_sent(link.heartbeat_message, hb, t)
         if companion.due(t):
             stats.ticks += 1
+            _tick_hook(observer, t)
             n_events = _send(companion, link, companion.tick(t), t, observer, stats, n_events)
         if on_step is not None:
             on_step(sim.t_s)
