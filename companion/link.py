@@ -44,7 +44,8 @@ import socket
 import struct
 import time
 from dataclasses import dataclass
-from typing import Callable, Iterable
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
 
 # pymavlink reads these at import time: MAVLink 2 framing, ardupilotmega dialect.
 os.environ["MAVLINK20"] = "1"
@@ -401,6 +402,46 @@ def decode_frames(raw: bytes) -> DecodeResult:
 def decode(raw: bytes) -> list:
     """Typed messages (our dataclasses / Unmodelled) in ``raw``; bad bytes dropped."""
     return decode_frames(raw).messages
+
+
+# tlog timestamps: µs since the Unix epoch; 2000-01-01 .. 2100-01-01 is plausible.
+_TLOG_MIN_US, _TLOG_MAX_US = 946_684_800_000_000, 4_102_444_800_000_000
+_TLOG_MAX_JUMP_US = 3_600_000_000  # while resynchronising, a timestamp within 1 h of the last
+
+
+def read_tlog(path) -> Iterator[tuple[int, bytes]]:
+    """The frames of a MAVProxy/Mission Planner telemetry log: ``(t_ns, raw frame)``, in file order.
+
+    A tlog is a sequence of records: an 8-byte big-endian timestamp (µs since
+    the Unix epoch) followed by one raw MAVLink 1 or 2 frame. ``t_ns`` is that
+    timestamp in ns. Records whose frame fails the CRC/length checks, or whose
+    message id the ardupilotmega dialect does not know, are skipped; after
+    garbage the reader resynchronises on the next start byte preceded by a
+    plausible timestamp (within an hour of the last good one). Never raises on
+    bad content; an unreadable file raises ``OSError``.
+    """
+    data = bytes(Path(path).read_bytes())
+    fr = _Framer(datagram=True)
+    n = len(data)
+    pos = 0
+    last_us: int | None = None
+    while pos + 8 + 3 <= n:
+        ts = struct.unpack_from(">Q", data, pos)[0]
+        i = pos + 8
+        if data[i] in (0xFD, 0xFE) and _TLOG_MIN_US <= ts <= _TLOG_MAX_US and (
+                last_us is None or abs(ts - last_us) <= _TLOG_MAX_JUMP_US):
+            flen = _frame_length(data, i, n)
+            if flen is not None and 0 < flen <= n - i:
+                unknown = fr.unknown
+                msg = fr._decode(bytearray(data[i:i + flen]))
+                if msg is not None:
+                    yield ts * 1000, data[i:i + flen]
+                    last_us, pos = ts, i + flen
+                    continue
+                if fr.unknown != unknown:  # well-formed frame of an unknown type: skip the record
+                    last_us, pos = ts, i + flen
+                    continue
+        pos += 1
 
 
 # --------------------------------------------------------------------------
@@ -907,7 +948,7 @@ def open_link(
 __all__ = [
     "AutopilotState", "DecodeResult", "Endpoint", "Frame", "LinkStats", "MavlinkLink", "Timeout",
     "MODELLED_TYPES", "DEFAULT_CONNECTION", "open_link", "parse_connection", "encode", "decode",
-    "decode_frames", "to_typed", "to_pymavlink", "mode_name", "autopilot_kind", "vehicle_kind",
+    "decode_frames", "read_tlog", "to_typed", "to_pymavlink", "mode_name", "autopilot_kind", "vehicle_kind",
     "custom_mode_for", "set_mode_command", "set_mode_message", "arm_command", "takeoff_command",
     "reposition_command", "message_interval_command", "message_id", "companion_heartbeat",
 ]
