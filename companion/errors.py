@@ -25,4 +25,8 @@ class SimError(CompanionError):
     """The simulator was configured with values it cannot fly."""
 
 
-__all__ = ["CompanionError", "LinkError", "GraphMismatchError", "FrameError", "SimError", "CpgError"]
+class RecordingError(CompanionError):
+    """A file is not a readable companion recording; the message says what it is and what to do."""
+
+
+__all__ = ["CompanionError", "LinkError", "GraphMismatchError", "FrameError", "SimError", "RecordingError", "CpgError"]

@@ -27,15 +27,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import struct
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from companion import link as L
 from companion import messages as M
 from companion import topics as T
 from companion.core import Companion
-from companion.errors import CompanionError
+from companion.errors import RecordingError
 from companion.runner import _deliver, _send, _tick_hook, RunStats
 from companion.settings import CompanionSettings
 from cpgplan.poses import Pose2D
@@ -43,10 +43,6 @@ from cpgplan.query import Planner
 
 IDLE_TURN_NS = 20_000_000  # live loop: wait_readable(min(period, 0.02 s))
 HEARTBEAT_ID = 0
-
-
-class RecordingError(CompanionError):
-    """A file is not a readable companion recording; the message says what it is and what to do."""
 
 
 # --------------------------------------------------------------------------- reading
@@ -141,7 +137,7 @@ def read_recording(path) -> Recording:
                                  "companion convert FLIGHT.tlog -o FLIGHT.mcap") from e
         except RecordingError:
             raise
-        except (EndOfFile, McapError, ValueError, KeyError, RuntimeError, OSError) as e:
+        except (EndOfFile, McapError, struct.error, ValueError, KeyError, RuntimeError, OSError) as e:
             if header is None:
                 raise RecordingError(f"{path} is not a readable MCAP file: {type(e).__name__}: {e}") from e
             rec.truncated = True
