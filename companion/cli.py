@@ -86,15 +86,44 @@ def cmd_run(args) -> int:
     comp = Companion(Planner(graph), target, settings)
     link = open_link(args.connect, source_system=settings.system_id, target_system=settings.target_system,
                      target_component=settings.target_component)
+    rec = None if args.no_record else _recorder(
+        args.record or Path("flights") / time.strftime("flight-%Y%m%d-%H%M%S.mcap"), graph, target, settings, "live")
     print(f"companion: {args.connect}, target {target}, clock {settings.clock}; Ctrl-C to stop")
     try:
-        run_live(comp, link, clock=settings.clock, duration_s=args.duration, until_arrived=args.exit_on_arrival)
+        run_live(comp, link, clock=settings.clock, duration_s=args.duration, until_arrived=args.exit_on_arrival,
+                 observer=rec)
     except KeyboardInterrupt:
         print("stopped")
     finally:
         link.close()
+        _close_recorder(rec)
     print(f"state {comp.state.value}, {comp.replans} replans, {comp.sent_setpoints} setpoints")
     return 0
+
+
+def _recorder(path, graph, target, settings, source):
+    """An MCAP recorder, or None with a warning: recording never stops a flight."""
+    from companion.recorder import open_recorder
+
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"warning: not recording: {e}", file=sys.stderr)
+        return None
+    rec = open_recorder(path, airspace=graph.airspace, target=target, settings=settings, source=source)
+    if not rec.status:
+        print(f"warning: not recording: {rec.status.error}", file=sys.stderr)
+    return rec
+
+
+def _close_recorder(rec) -> None:
+    if rec is not None:
+        status = rec.close()
+        if status:
+            print(f"recorded {rec.path}")
+        else:
+            print(f"warning: recording incomplete: {status.error}", file=sys.stderr)
 
 
 def _replace(settings, **kw):
@@ -144,14 +173,16 @@ def cmd_demo(args) -> int:
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
+    rec = None if args.no_record else _recorder(out_dir / "demo_flight.mcap", graph, q.goal, settings, "demo")
     try:
         while comp.state is not State.ARRIVED and time.perf_counter() < stop_at:
-            run_live(comp, link, clock="autopilot", duration_s=1.0)
+            run_live(comp, link, clock="autopilot", duration_s=1.0, observer=rec)
     finally:
         stop.set()
         thread.stop()
         sim.close()
         link.close()
+        _close_recorder(rec)
     tr = np.array(track)[:, 1:]
     d_end = float(np.hypot(*(tr[-1] - q.goal.xy)))
     clear = graph.airspace.clearance(tr)
@@ -207,10 +238,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--arm", action="store_true", help="arm and take off if disarmed (implies --request-mode)")
     r.add_argument("--duration", type=float, help="stop after this many seconds of loop time")
     r.add_argument("--exit-on-arrival", action="store_true", help="exit once the target is reached")
+    r.add_argument("--record", metavar="FILE.mcap",
+                   help="flight recording (default: flights/flight-YYYYmmdd-HHMMSS.mcap)")
+    r.add_argument("--no-record", action="store_true", help="do not record the flight")
     r.set_defaults(func=cmd_run)
 
-    s = sub.add_parser("sim", help="the internal kinematic simulator (SITL stand-in)", add_help=False)
-    s.set_defaults(func=None)
+    for name, text in (("sim", "the internal kinematic simulator (SITL stand-in); see `companion sim -h`"),
+                       ("convert", "convert a .tlog into a companion MCAP; see `companion convert -h`"),
+                       ("replay", "replay an MCAP or tlog through the planner; see `companion replay -h`")):
+        sub.add_parser(name, help=text, add_help=False).set_defaults(func=None)
 
     d = sub.add_parser("demo", help="simulator + companion on loopback: the wind-disturbed urban mission")
     d.add_argument("--config", default=str(DEFAULT_CONFIG))
@@ -220,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--time-scale", type=float, default=10.0, help="simulated seconds per wall second")
     d.add_argument("--timeout", type=float, default=400.0, help="give up after this many simulated seconds")
     d.add_argument("--no-replan", action="store_true", help="fly the first plan only (shows the drift)")
+    d.add_argument("--no-record", action="store_true", help="do not write out/demo_flight.mcap")
     d.set_defaults(func=cmd_demo)
     return p
 
@@ -230,6 +267,14 @@ def main(argv: list[str] | None = None) -> int:
         from companion.sim import sim_main
 
         return sim_main(argv[1:])
+    if argv[:1] == ["convert"]:
+        from companion.cli_mcap import convert_main
+
+        return convert_main(argv[1:])
+    if argv[:1] == ["replay"]:
+        from companion.cli_mcap import replay_main
+
+        return replay_main(argv[1:])
     fixed = []
     i = 0
     while i < len(argv):  # allow --target -20,-30,90

@@ -113,9 +113,14 @@ class Streamer:
         """ENU point (2,) at arc length ``s_m`` (clipped to the trajectory)."""
         return self.traj.position([min(max(s_m, 0.0), self.traj.length_m)])[0]
 
-    def nearest_s(self, xy: np.ndarray, window_m: float = 200.0) -> float:
-        """Arc length of the trajectory point nearest ``xy`` near the current setpoint."""
+    def nearest_s(self, xy: np.ndarray, window_m: float = 40.0) -> float:
+        """Arc length (m) of the trajectory point nearest ``xy`` within ``window_m`` of the
+        current setpoint: a coarse then a fine search (2 m, then 0.1 m)."""
         s_now = self.last.s_m if self.last is not None else 0.0
-        s = np.linspace(max(0.0, s_now - window_m), min(self.traj.length_m, s_now + window_m), 401)
-        d = np.hypot(*(self.traj.position(s) - xy).T)
-        return float(s[np.argmin(d)])
+        lo, hi = max(0.0, s_now - window_m), min(self.traj.length_m, s_now + window_m)
+        best = s_now
+        for step in (2.0, 0.1):
+            s = np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / step)) + 1))
+            best = float(s[np.argmin(np.hypot(*(self.traj.position(s) - xy).T))])
+            lo, hi = max(0.0, best - step), min(self.traj.length_m, best + step)
+        return best
