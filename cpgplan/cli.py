@@ -115,7 +115,7 @@ def cmd_plan(args) -> int:
             "path_geo": [],
         }
         if res:
-            pts = res.trajectory.sample(args.spacing)
+            pts = res.trajectory.sample(args.spacing * 0.999)  # ≤ spacing after rounding to mm
             lat, lon, _ = origin.to_geodetic(pts[:, 0], pts[:, 1], 0.0)
             out["path"] = np.round(pts, 3).tolist()
             out["path_geo"] = np.round(np.column_stack([lat, lon]), 8).tolist()

@@ -1,0 +1,112 @@
+"""The `cpgplan` command line: build with --zones from a GeoJSON file, plan --json, errors."""
+
+import json
+
+import numpy as np
+import pymap3d
+import pytest
+
+from cpgplan.cli import main
+
+CONFIG = """
+[origin]
+lat_deg = {lat}
+lon_deg = {lon}
+
+[airspace]
+margin_m = 100.0
+domain = [[-20000, -20000], [20000, -20000], [20000, 20000], [-20000, 20000]]
+
+[[airspace.circle]]
+center = [0, 0]
+radius_m = 500
+
+[nodes]
+directions = 12
+grid_spacing_m = 4000
+contour_offset_m = 500
+contour_spacing_m = 3000
+min_separation_m = 1000
+compat_distance_m = 100
+
+[sigma]
+max_chord_m = 9000
+"""
+
+
+@pytest.fixture(scope="module")
+def openaip_graph(tmp_path_factory, shared_data):
+    """A graph around the real ED-R10B restricted area (openAIP), built through --zones."""
+    d = tmp_path_factory.mktemp("cli")
+    cfg = d / "baltic.toml"
+    cfg.write_text(CONFIG.format(lat=54.34, lon=10.775))  # the area is ~14 km x 20 km around it
+    g = d / "g.npz"
+    rc = main(["build", str(cfg), "--zones", str(shared_data / "geojson" / "openaip_restricted_polygon.geojson"),
+               "-o", str(g), "--no-progress"])
+    assert rc == 0
+    return cfg, g
+
+
+def test_build_with_zones_replaces_the_config_zones(openaip_graph, capsys):
+    from cpgplan.graph import CoreGraph
+
+    cfg, g = openaip_graph
+    graph = CoreGraph.load(g)
+    assert graph.airspace.circles == ()  # the config's circle was replaced
+    assert len(graph.airspace.polygons) == 1 and "ED-R10B" in graph.airspace.polygons[0].name
+    assert graph.n_arcs > 1000
+
+
+def test_plan_json_path_avoids_the_real_restricted_area(openaip_graph, capsys):
+    import shapely
+    from cpgplan.graph import CoreGraph
+
+    cfg, g = openaip_graph
+    capsys.readouterr()
+    # from west of the area to east of it, across its longitude band
+    rc = main(["plan", str(g), "--from", "-15000,0,90", "--to", "15000,2000,90", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0, out
+    assert out["status"] == "ok" and out["length_m"] > 30000
+    path, geo = np.array(out["path"]), np.array(out["path_geo"])
+    assert np.hypot(*np.diff(path, axis=0).T).max() <= 5.0 + 1e-6
+    lat0, lon0, alt0 = out["origin"]
+    e, n, _ = pymap3d.geodetic2enu(geo[:, 0], geo[:, 1], 0.0, lat0, lon0, alt0)
+    np.testing.assert_allclose(np.column_stack([e, n]), path, atol=0.02)
+    # independent check against the area as published (lon/lat polygon), on the WGS84 samples
+    zone = CoreGraph.load(g).airspace.polygons[0].polygon
+    assert not shapely.intersects(zone.buffer(100.0 - 1e-6), shapely.linestrings(path))
+
+
+def test_plan_refuses_a_graph_for_another_config(openaip_graph, tmp_path, capsys):
+    cfg, g = openaip_graph
+    capsys.readouterr()
+    rc = main(["plan", str(g), "--from", "-15000,0,90", "--to", "15000,2000,90", "--config", str(cfg)])
+    err = capsys.readouterr().err  # the config alone (without --zones) has another airspace
+    assert rc == 2 and "built for airspace" in err and "rebuild" in err
+
+
+def test_bad_input_gives_one_line_and_exit_2(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[origin]\nlat_deg = 95\nlon_deg = 0\n")
+    assert main(["build", str(bad), "-o", str(tmp_path / "g.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "bad.toml" in err and "origin.lat_deg" in err
+    assert main(["plan", str(tmp_path / "missing.npz"), "--from", "0,0,0", "--to", "1,1,0"]) == 2
+    assert "no such graph file" in capsys.readouterr().err
+    (tmp_path / "g.npz").write_bytes(b"PK\x03\x04garbage")
+    assert main(["plan", str(tmp_path / "g.npz"), "--from", "0,0,0", "--to", "1,1,0"]) == 2
+    assert "truncated or corrupted" in capsys.readouterr().err
+
+
+def test_a_malformed_pose_is_named(graph, tmp_path, capsys):
+    g = graph.save(tmp_path / "g.npz")
+    assert main(["plan", str(g), "--from", "0,0", "--to", "1,1,0"]) == 2
+    assert "EAST,NORTH,HEADING" in capsys.readouterr().err
+
+
+def test_plan_reports_a_blocked_goal_with_exit_1(graph, tmp_path, capsys):
+    g = graph.save(tmp_path / "g.npz")
+    rc = main(["plan", str(g), "--from", "50,60,45", "--to", "300,450,0"])
+    out = capsys.readouterr().out
+    assert rc == 1 and "goal blocked" in out and "zone" in out
