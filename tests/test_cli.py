@@ -71,8 +71,10 @@ def test_plan_json_path_avoids_the_real_restricted_area(openaip_graph, capsys):
     path, geo = np.array(out["path"]), np.array(out["path_geo"])
     assert np.hypot(*np.diff(path, axis=0).T).max() <= 5.0 + 1e-6
     lat0, lon0, alt0 = out["origin"]
+    # path_geo are the points of the local plane up = 0; read back at height 0 they differ by the
+    # tilt of the vertical: 15 km from the origin the plane is 18 m up, 18 m x 2.4 mrad = 4 cm
     e, n, _ = pymap3d.geodetic2enu(geo[:, 0], geo[:, 1], 0.0, lat0, lon0, alt0)
-    np.testing.assert_allclose(np.column_stack([e, n]), path, atol=0.02)
+    np.testing.assert_allclose(np.column_stack([e, n]), path, atol=0.1)
     # independent check against the area as published (lon/lat polygon), on the WGS84 samples
     zone = CoreGraph.load(g).airspace.polygons[0].polygon
     assert not shapely.intersects(zone.buffer(100.0 - 1e-6), shapely.linestrings(path))
