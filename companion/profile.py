@@ -37,14 +37,14 @@ class SpeedProfile:
     s: np.ndarray
     v: np.ndarray
     t: np.ndarray
+    a: np.ndarray  # (n,) longitudinal acceleration dv/dt = v·dv/ds, m/s²
 
     def speed(self, s) -> np.ndarray:
         return np.interp(s, self.s, self.v)
 
     def accel(self, s) -> np.ndarray:
-        """Longitudinal acceleration dv/dt = v·dv/ds (m/s²) at ``s``."""
-        dv = np.gradient(self.v, self.s) if len(self.s) > 1 else np.zeros(1)
-        return np.interp(s, self.s, self.v * dv)
+        """Longitudinal acceleration dv/dt (m/s²) at ``s``."""
+        return np.interp(s, self.s, self.a)
 
     def s_at(self, t) -> np.ndarray:
         """Arc length reached after ``t`` seconds."""
@@ -82,4 +82,4 @@ def speed_profile(traj: Trajectory, limits: SpeedLimits, v_start: float, v_end: 
     # time by trapezoidal 1/v; a zero end speed makes the last step finite with the mean speed
     vm = np.maximum((v[1:] + v[:-1]) / 2, 1e-3)
     t = np.concatenate([[0.0], np.cumsum(h / vm)])
-    return SpeedProfile(s, v, t)
+    return SpeedProfile(s, v, t, v * np.gradient(v, s))

@@ -11,6 +11,7 @@ Clocks (``--clock``):
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass, field
@@ -121,6 +122,8 @@ def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: flo
             for env in envs:
                 ap_clock.observe(env)
         t = now()
+        if ap_clock:  # stamp receptions on the loop clock, so staleness and recordings use one clock
+            envs = [dataclasses.replace(e, t_ns=t) for e in envs]
         if ap_clock and t == 0:
             _deliver(companion, link, envs, t, observer, stats)
             continue

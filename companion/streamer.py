@@ -97,11 +97,10 @@ class Streamer:
         if vehicle_xy is not None:
             s = max(self._s, min(s, self.nearest_s(np.asarray(vehicle_xy, float)) + MAX_LEAD_M))
         self._s, self._t_ns = s, t_ns
-        p = tr.position([s])[0]
-        t = tr.tangent([s])[0]
+        pos, tan, kap = tr.evaluate([s])
+        p, t, kappa = pos[0], tan[0], float(kap[0])
         v = float(pr.speed(s))
         a_long = float(pr.accel(s))
-        kappa = float(tr.curvature([s])[0])
         normal = np.array([-t[1], t[0]])
         a = a_long * t + v * v * kappa * normal
         sp = Setpoint(t_ns, float(p[0]), float(p[1]), up_m, v * t[0], v * t[1], float(a[0]), float(a[1]),

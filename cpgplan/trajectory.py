@@ -127,6 +127,23 @@ class Trajectory:
         d2 = polyval(polyder(self.coef[i], 2), u[:, None])[:, 0] / L**2
         return d2 / (1 + d1**2) ** 1.5
 
+    def evaluate(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position (n, 2) m, unit tangent (n, 2) and signed curvature (n,) 1/m at ``s``, one lookup."""
+        i, u = self.locate(s)
+        c = self.coef[i]
+        L, th = self.chord[i], self.theta[i]
+        uu = u[:, None]
+        y = polyval(c, uu)[:, 0]
+        d1 = polyval(polyder(c, 1), uu)[:, 0]
+        d2 = polyval(polyder(c, 2), uu)[:, 0]
+        cs, sn = np.cos(th), np.sin(th)
+        xl = L * u
+        pos = np.stack([self.x0[i] + cs * xl - sn * y, self.y0[i] + sn * xl + cs * y], axis=-1)
+        t = np.stack([cs * L - sn * d1, sn * L + cs * d1], axis=-1)
+        t /= np.linalg.norm(t, axis=-1, keepdims=True)
+        k1, k2 = d1 / L, d2 / L**2
+        return pos, t, k2 / (1 + k1**2) ** 1.5
+
     def sample_s(self, spacing_m: float) -> np.ndarray:
         """Arc lengths (m) from 0 to the end, at most ``spacing_m`` apart, ends included."""
         n = max(1, int(np.ceil(self.length_m / spacing_m)))

@@ -39,3 +39,24 @@ def test_companion_flies_a_simulator_process_faster_than_real_time(urban):
     assert np.hypot(comp.pose.east_m - q.goal.east_m, comp.pose.north_m - q.goal.north_m) <= 5.0
     assert comp.replans >= 10
     assert comp.autopilot.autopilot == "ardupilot" and comp.autopilot.vehicle == "copter"
+
+
+def test_autopilot_clock_detects_stale_telemetry_from_a_simulator_process(urban):
+    """With --clock autopilot the loop runs on time_boot_ms; a telemetry gap still means hold."""
+    cfg, graph = urban
+    q = cfg.queries[0]
+    link = open_link("udpin:127.0.0.1:0")
+    o = graph.airspace.origin
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli", "sim", "--connect", f"udpout:127.0.0.1:{link.local_address[1]}",
+         "--origin", f"{o.lat_deg},{o.lon_deg},{o.alt_m}", "--start", "0,0,45", "--time-scale", "5",
+         "--duration", "6"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        comp = Companion(Planner(graph), q.goal)
+        run_live(comp, link, clock="autopilot", duration_s=8.5)  # the sim stops at 6 s of its time
+    finally:
+        sim.kill()
+        sim.wait()
+        link.close()
+    assert any("telemetry stale" in e.text for e in comp.events)
+    assert comp.state is State.HOLD

@@ -52,3 +52,11 @@ def test_sampling_spacing_and_exports(traj, graph):
     rows = traj.to_csv(graph.airspace.origin).strip().splitlines()
     assert rows[0].startswith("s_m,east_m,north_m,heading_deg")
     assert len(rows) == len(pts) + 1
+
+
+def test_evaluate_equals_the_separate_evaluations(traj):
+    s = np.linspace(0, traj.length_m, 333)
+    p, t, k = traj.evaluate(s)
+    np.testing.assert_allclose(p, traj.position(s), atol=1e-9)
+    np.testing.assert_allclose(t, traj.tangent(s), atol=1e-12)
+    np.testing.assert_allclose(k, traj.curvature(s), atol=1e-12)
