@@ -48,6 +48,7 @@ MASK_POS_VEL_ACC_YAW = M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 # hold: position + zero velocity, no acceleration feed-forward.
 MASK_POS_VEL_YAW = MASK_POS_VEL_ACC_YAW | 64 | 128 | 256
 OFFBOARD_PRESTREAM_S = 1.0
+MARGIN_LOOKAHEAD_S = 1.0  # replan early when the vehicle will be in a margin this soon, s
 
 
 class State(enum.Enum):
@@ -101,6 +102,7 @@ class Companion:
         self._mode_requested = False
         self._replanned_in_margin = False
         self._replan_pending = False
+        self._next_margin_replan_ns = 0
         self._armed_requested = False
         self.replans = 0
         self.sent_setpoints = 0
@@ -174,7 +176,7 @@ class Companion:
         if need and not deferred:
             out += self._replan(t_ns, trigger="start" if self.state is State.WAITING else "retry")
         if self.state is State.FLYING:
-            c = float(self.airspace.clearance(np.array([[self.pose.east_m, self.pose.north_m]]))[0])
+            c = self._clearance(np.array([self.pose.east_m, self.pose.north_m]))
             if c <= 0 and (c < -self.airspace.margin_m / 2 or self._replanned_in_margin or not self.replanning):
                 self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
                 return out + self._enter_hold(t_ns, "blown deep into a zone margin: holding outside it")
@@ -183,6 +185,12 @@ class Companion:
                 out += self._replan(t_ns, from_escape=True, trigger="margin")
             else:
                 self._replanned_in_margin = False
+                # drifting towards a margin: replan now, from here, rather than 50 m later
+                ahead = np.array([self.pose.east_m + self.pose.v_east_mps * MARGIN_LOOKAHEAD_S,
+                                  self.pose.north_m + self.pose.v_north_mps * MARGIN_LOOKAHEAD_S])
+                if self.replanning and self._clearance(ahead) <= 0 and t_ns >= self._next_margin_replan_ns:
+                    self._next_margin_replan_ns = t_ns + int(1e9)
+                    out += self._replan(t_ns, trigger="margin ahead")
         if self.state is State.FLYING:
             if self.streamer.remaining_m() <= 0.5 and self.streamer.last is not None:
                 return out + self._arrive(t_ns) if self._distance_to_target() <= 3 * self.s.target_tolerance_m \
@@ -281,7 +289,7 @@ class Companion:
         """Check a setpoint against the airspace, then encode it for the autopilot."""
         if sp is None:
             return []
-        if self.airspace.clearance(sp.xy[None, :])[0] <= 0:
+        if self._clearance(sp.xy) <= 0:
             self._event(t_ns, "setpoint_blocked", f"setpoint ({sp.east_m:.1f}, {sp.north_m:.1f}) is inside a "
                         "zone margin or outside the domain: not sent")
             safe = escape_point(self.airspace, sp.xy, self.s.escape_clearance_m)
@@ -352,6 +360,14 @@ class Companion:
         return out
 
     # -- helpers -----------------------------------------------------------------
+    def _clearance(self, xy: np.ndarray) -> float:
+        """Clearance (m) of one ENU point: a certified lower bound from the graph's grid
+        when it proves the point free, else the exact value (its sign is always right)."""
+        lo, _ = self.planner.graph.grid.bounds(xy[None, :])
+        if lo[0] > 0:
+            return float(lo[0])
+        return float(self.airspace.clearance(xy[None, :])[0])
+
     def _profile(self) -> str:
         if self.s.profile != "auto":
             return self.s.profile

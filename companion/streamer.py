@@ -112,14 +112,27 @@ class Streamer:
         """ENU point (2,) at arc length ``s_m`` (clipped to the trajectory)."""
         return self.traj.position([min(max(s_m, 0.0), self.traj.length_m)])[0]
 
-    def nearest_s(self, xy: np.ndarray, window_m: float = 40.0) -> float:
-        """Arc length (m) of the trajectory point nearest ``xy`` within ``window_m`` of the
-        current setpoint: a coarse then a fine search (2 m, then 0.1 m)."""
-        s_now = self.last.s_m if self.last is not None else 0.0
-        lo, hi = max(0.0, s_now - window_m), min(self.traj.length_m, s_now + window_m)
-        best = s_now
+    def nearest_s(self, xy: np.ndarray, guess: float | None = None, window_m: float = 40.0) -> float:
+        """Arc length (m) of the trajectory point nearest ``xy``: Newton steps on
+        (P(s) - xy)·T(s) = 0 from ``guess`` (default: the last setpoint), falling back
+        to a coarse-then-fine search within ``window_m`` when they do not settle."""
+        L = self.traj.length_m
+        s = float(self.last.s_m if guess is None and self.last is not None else (guess or 0.0))
+        for _ in range(4):
+            p, t, k = self.traj.evaluate([s])
+            d = xy - p[0]
+            along = float(d @ t[0])
+            across = float(d[0] * -t[0][1] + d[1] * t[0][0])
+            denom = 1.0 - float(k[0]) * across
+            step = along / denom if denom > 0.2 else along
+            s_new = min(max(s + step, 0.0), L)
+            if abs(s_new - s) < 0.01:
+                return s_new
+            s = s_new
+        lo, hi = max(0.0, s - window_m), min(L, s + window_m)
+        best = s
         for step in (2.0, 0.1):
-            s = np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / step)) + 1))
-            best = float(s[np.argmin(np.hypot(*(self.traj.position(s) - xy).T))])
-            lo, hi = max(0.0, best - step), min(self.traj.length_m, best + step)
+            grid = np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / step)) + 1))
+            best = float(grid[np.argmin(np.hypot(*(self.traj.position(grid) - xy).T))])
+            lo, hi = max(0.0, best - step), min(L, best + step)
         return best
