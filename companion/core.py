@@ -48,6 +48,7 @@ MASK_POS_VEL_ACC_YAW = M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 # hold: position + zero velocity, no acceleration feed-forward.
 MASK_POS_VEL_YAW = MASK_POS_VEL_ACC_YAW | 64 | 128 | 256
 OFFBOARD_PRESTREAM_S = 1.0
+HOVER_DEPARTURES = 12  # departure headings tried when a copter replans from a hover
 MARGIN_LOOKAHEAD_S = 1.0  # replan early when the vehicle will be in a margin this soon, s
 
 
@@ -220,6 +221,12 @@ class Companion:
             self._event(t_ns, "status", "inside a zone margin: replanning from the nearest free point")
         t0 = time.perf_counter()
         res = self.planner.replan(start)
+        if self._profile() == "copter" and p.ground_speed_mps < self.s.min_course_speed_mps:
+            # a hovering copter may leave in any direction: take the best of a few departure headings
+            for psi in np.linspace(-np.pi, np.pi, HOVER_DEPARTURES, endpoint=False):
+                alt = self.planner.replan(Pose2D(start.east_m, start.north_m, float(psi)))
+                if alt and (not res or alt.length_m < res.length_m):
+                    res, start = alt, Pose2D(start.east_m, start.north_m, float(psi))
         ms = (time.perf_counter() - t0) * 1e3
         flown, self._flown_since_replan = self._flown_since_replan, 0.0
         self.replans += 1
