@@ -9,11 +9,15 @@ length ``chord`` L, metres). The arc is the graph of a polynomial
 with ``coef`` in metres on the *normalized* abscissa u (a power basis on
 [0, 1]; well conditioned up to order 10 and shared by every solver). Every
 function takes all arcs at once: ``coef`` is (n_arcs, l+1).
+
+The QP solver (:mod:`cpgplan.qp_arcs`) works in the Bernstein basis on the
+same u and converts once (:func:`bernstein_to_power`); :func:`curvature_within`
+is the certified Σ1 check (true curvature ≤ 1/R on all of [0, 1]).
 """
 
 from __future__ import annotations
 
-from math import factorial
+from math import comb, factorial
 
 import numpy as np
 
@@ -90,3 +94,67 @@ def curvature(chord, coef, u) -> np.ndarray:
     d1 = polyval(polyder(coef, 1), u) / L
     d2 = polyval(polyder(coef, 2), u) / L**2
     return d2 / (1 + d1**2) ** 1.5
+
+
+# -- Bernstein basis on [0, 1] (the QP solver's basis, see cpgplan.qp_arcs) ------------
+def bernstein_matrix(degree: int, u: np.ndarray) -> np.ndarray:
+    """Bernstein basis B_k^d(u) = C(d,k) u^k (1-u)^(d-k) at ``u`` (k,) → (k, d+1)."""
+    u = np.asarray(u, float)[:, None]
+    k = np.arange(degree + 1)[None, :]
+    binom = np.array([comb(degree, j) for j in range(degree + 1)], float)[None, :]
+    return binom * u**k * (1.0 - u) ** (degree - k)
+
+
+def bernstein_to_power(degree: int) -> np.ndarray:
+    """Matrix T (d+1, d+1) with power coefficients = Bernstein coefficients @ T.
+
+    B_k^d(u) = Σ_{j≥k} (-1)^(j-k) C(d,j) C(j,k) u^j.
+    """
+    T = np.zeros((degree + 1, degree + 1))
+    for k in range(degree + 1):
+        for j in range(k, degree + 1):
+            T[k, j] = (-1) ** (j - k) * comb(degree, j) * comb(j, k)
+    return T
+
+
+def curvature_within(chord: np.ndarray, coef: np.ndarray, kappa_max: float, n_initial: int = 16,
+                     max_rounds: int = 12, rtol: float = 1e-9) -> np.ndarray:
+    """Certified Σ1 test: true curvature |κ(u)| ≤ ``kappa_max`` (1/m) for all u ∈ [0, 1] → (n,) bool.
+
+    ``chord`` (n,) m; ``coef`` (n, l+1) chord-frame power coefficients on u, m.
+    κ = |y_x'x'| / (1 + y_x'^2)^{3/2} with y_x' = y_u/L and y_x'x' = y_uu/L². On a
+    piece [a, b] of half-width h, with U ≥ max|y_uu| (:func:`abs_bound`, rigorous),
+
+        |κ| ≤ (U/L²) / (1 + (max(0, |y_u(mid)| - h·U)/L)²)^{3/2}
+
+    (mean-value bound on |y_u|). Pieces so certified are done; a piece whose
+    midpoint already has |κ| > kappa_max refutes its arc; the rest are bisected.
+    Arcs still undecided after ``max_rounds`` are refused (safe side).
+    """
+    n = len(chord)
+    ok = np.ones(n, bool)
+    if n == 0 or not np.isfinite(kappa_max):
+        return ok
+    lim = kappa_max * (1 + rtol)
+    c1, c2 = polyder(coef, 1), polyder(coef, 2)
+    L2 = chord**2
+    arc = np.repeat(np.arange(n), n_initial)
+    a = np.tile(np.arange(n_initial) / n_initial, n)
+    b = a + 1.0 / n_initial
+    for _ in range(max_rounds + 1):
+        mid, h = (a + b) / 2, (b - a) / 2
+        U = abs_bound(c2[arc], a, b)
+        d1 = np.abs(polyval(c1[arc], mid[:, None])[:, 0])
+        d2 = np.abs(polyval(c2[arc], mid[:, None])[:, 0])
+        L = chord[arc]
+        kmid = d2 / L2[arc] / (1 + (d1 / L) ** 2) ** 1.5
+        ok[arc[kmid > lim]] = False
+        kub = U / L2[arc] / (1 + (np.maximum(0.0, d1 - h * U) / L) ** 2) ** 1.5
+        open_ = (kub > lim) & ok[arc]
+        arc, a, b, mid = arc[open_], a[open_], b[open_], mid[open_]
+        if len(arc) == 0:
+            return ok
+        arc = np.concatenate([arc, arc])
+        a, b = np.concatenate([a, mid]), np.concatenate([mid, b])
+    ok[arc] = False  # undecided: refuse, never guess
+    return ok
