@@ -1,0 +1,191 @@
+"""Candidate arcs → admissible CPG arcs with their weights (paper Sec. III.A step 2, III.C, IV).
+
+One batch of Σ-compatible candidates (chord origin, angle, length, end slopes)
+goes through the same steps offline (:mod:`cpgplan.build`) and online
+(:mod:`cpgplan.query`), so the enlargement makes the arcs the graph would:
+
+1. :func:`cpgplan.arcs.solve_arcs`: closed form, or the Σ1 QP (15); no arc
+   where it is infeasible, not converged, or over the curvature limit (III.C 2);
+2. certified admissibility (Definition 3) of every solved arc (III.C 3);
+3. obstacle sides (16, Fig. 4b), for orders > 3: an arc that was solved but is
+   inadmissible gets, for each zone that its chord or the arc itself crosses
+   (at most ``side_zones`` of them), a side constraint; every side combination
+   (2^k problems) is solved and checked, and the shortest admissible one kept;
+4. the weight of an arc is the true length of its polynomial (m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from itertools import product
+
+import numpy as np
+
+from cpgplan.admissibility import admissible
+from cpgplan.airspace import Airspace
+from cpgplan.arcs import ArcBatch, ArcSettings, ArcStatus, solve_arcs
+from cpgplan.clearance import ClearanceGrid
+from cpgplan.polynomials import arc_length
+from cpgplan.sides import SideZones, side_bounds
+
+_STATUS_NAMES = [s.name.lower() for s in ArcStatus]
+SIDE_ROUNDS = 2  # round 2 adds the zones that round-1 side solutions ran into
+
+
+@dataclass
+class ArcStats:
+    """Counts (and OSQP effort) of one or more batches; ``merge`` adds another."""
+
+    candidates: int = 0
+    status: dict = field(default_factory=lambda: dict.fromkeys(_STATUS_NAMES, 0))  # first pass
+    admissible: int = 0  # final arcs (first pass or sides)
+    inadmissible: int = 0  # solved, and no admissible arc, sides included
+    side_arcs: int = 0  # arcs given side constraints
+    side_too_many: int = 0  # inadmissible arcs crossing more than side_zones zones (no sides tried)
+    side_problems: int = 0  # side QPs posed (arcs × side combinations)
+    side_status: dict = field(default_factory=lambda: dict.fromkeys(_STATUS_NAMES, 0))
+    side_rescued: int = 0  # arcs made admissible by their side constraints
+    osqp_iters: list = field(default_factory=list)  # arrays of iterations per OSQP solve
+    osqp_secs: list = field(default_factory=list)  # arrays of wall time per OSQP solve, s
+
+    def _record(self, batch: ArcBatch, counts: dict) -> None:
+        for k, v in batch.counts().items():
+            counts[k] += v
+        ran = batch.iters > 0
+        self.osqp_iters.append(batch.iters[ran])
+        self.osqp_secs.append(batch.solve_s[ran])
+
+    def merge(self, other: "ArcStats") -> "ArcStats":
+        for k in ("candidates", "admissible", "inadmissible", "side_arcs", "side_too_many", "side_problems",
+                  "side_rescued"):
+            setattr(self, k, getattr(self, k) + getattr(other, k))
+        for k in _STATUS_NAMES:
+            self.status[k] += other.status[k]
+            self.side_status[k] += other.side_status[k]
+        self.osqp_iters += other.osqp_iters
+        self.osqp_secs += other.osqp_secs
+        return self
+
+    @property
+    def unsolved(self) -> int:
+        s = self.status
+        return self.candidates - s["closed_form"] - s["solved"]
+
+    @property
+    def infeasible(self) -> int:
+        return self.status["infeasible_screen"] + self.status["infeasible"]
+
+    def iters(self) -> np.ndarray:
+        return np.concatenate(self.osqp_iters) if self.osqp_iters else np.zeros(0, np.int32)
+
+    def secs(self) -> np.ndarray:
+        return np.concatenate(self.osqp_secs) if self.osqp_secs else np.zeros(0)
+
+
+@dataclass(frozen=True, eq=False)
+class Connected:
+    """The admissible arcs of a batch: ``ok`` (n,) selects rows of the batch."""
+
+    ok: np.ndarray  # (n,) bool
+    coef: np.ndarray  # (k, l+1) chord-frame power coefficients of the ok rows, m
+    length: np.ndarray  # (k,) true arc length, m
+    stats: ArcStats
+
+
+def connect(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings: ArcSettings,
+            x0, y0, theta, chord, m0, m1) -> Connected:
+    """Admissible arcs for candidates (all (n,): chord origin ENU m, chord angle rad, chord m, slopes)."""
+    n = len(chord)
+    st = ArcStats(candidates=n)
+    batch = solve_arcs(settings, chord, m0, m1)
+    st._record(batch, st.status)
+    coef = batch.coef
+    good = np.zeros(n, bool)
+    idx = np.nonzero(batch.ok)[0]
+    good[idx] = admissible(airspace, grid, x0[idx], y0[idx], theta[idx], chord[idx], coef[idx])
+
+    if settings.has_freedom and settings.side_zones > 0 and zones.n_zones > 0:
+        cand = np.nonzero(batch.ok & ~good)[0]
+        if len(cand):
+            rescued, new_coef = _sides(airspace, grid, zones, settings, st, cand, x0, y0, theta, chord, m0, m1,
+                                       coef[cand])
+            coef = coef.copy()
+            coef[cand[rescued]] = new_coef[rescued]
+            good[cand[rescued]] = True
+            st.side_rescued = int(rescued.sum())
+
+    st.admissible = int(good.sum())
+    st.inadmissible = int(batch.ok.sum()) - int((good & batch.ok).sum())
+    return Connected(good, coef[good], arc_length(chord[good], coef[good]), st)
+
+
+def _sides(airspace, grid, zones, settings, st, cand, x0, y0, theta, chord, m0, m1, coef_cand):
+    """Side-constrained retries for the inadmissible arcs ``cand`` → (rescued (c,) bool, coef (c, l+1)).
+
+    Round 1 gives sides to the zones that the chord or the arc crosses; round 2
+    adds, for arcs still without an admissible arc, the zones that their side
+    solutions ran into (as long as there are at most ``side_zones``).
+    """
+    X0, Y0, TH, L = x0[cand], y0[cand], theta[cand], chord[cand]
+    nc = len(cand)
+    sets = zones.crossed(X0, Y0, TH, L, coef_cand)  # (c, n_zones)
+    st.side_too_many += int((sets.sum(axis=1) > settings.side_zones).sum())
+    prev = np.zeros_like(sets)
+    best_len = np.full(nc, np.inf)
+    best_coef = np.zeros_like(coef_cand)
+    attempted = np.zeros(nc, bool)
+    n_nodes = settings.obstacle_samples
+    for rnd in range(SIDE_ROUNDS):
+        k = sets.sum(axis=1)
+        todo = ~np.isfinite(best_len) & (k <= settings.side_zones) & (sets != prev).any(axis=1)
+        if rnd == 0 and zones.has_domain_bounds:
+            todo |= k == 0  # out of Δ through the (convex) domain edge only
+        prev = sets.copy()
+        grow = np.zeros_like(sets)
+        for kk in np.unique(k[todo]):
+            arcs = np.nonzero(todo & (k == kk))[0]
+            zone = np.nonzero(sets[arcs])[1].reshape(len(arcs), kk)  # zone ids per arc, ascending
+            patterns = np.array(list(product([True, False], repeat=int(kk))), bool).reshape(2 ** int(kk), int(kk))
+            if kk:
+                rep = np.repeat(arcs, kk)
+                flat = zone.ravel()
+                lo, hi = zones.envelopes(flat, X0[rep], Y0[rep], TH[rep], L[rep], n_nodes)
+                up_ok, dn_ok = zones.end_sides(flat, X0[rep], Y0[rep], TH[rep], L[rep])
+                lo, hi = lo.reshape(len(arcs), kk, n_nodes), hi.reshape(len(arcs), kk, n_nodes)
+                up_ok, dn_ok = up_ok.reshape(len(arcs), kk), dn_ok.reshape(len(arcs), kk)
+                allowed = np.where(patterns[None], up_ok[:, None], dn_ok[:, None]).all(axis=2)  # (n_a, P)
+            else:
+                lo = hi = np.zeros((len(arcs), 0, n_nodes))
+                allowed = np.ones((len(arcs), 1), bool)
+            ra, rp = np.nonzero(allowed)  # problems: (arc, side pattern)
+            if len(ra) == 0:
+                continue
+            y_lo, y_hi = side_bounds(lo[ra], hi[ra], patterns[rp])
+            a = arcs[ra]  # index into cand
+            attempted[a] = True
+            d_lo, d_hi = zones.domain_bounds(X0[a], Y0[a], TH[a], L[a], n_nodes)
+            y_lo, y_hi = np.maximum(y_lo, d_lo), np.minimum(y_hi, d_hi)
+            ca = cand[a]
+            sb = solve_arcs(settings, chord[ca], m0[ca], m1[ca], y_lo, y_hi)
+            st.side_problems += len(a)
+            st._record(sb, st.side_status)
+            ok = np.nonzero(sb.ok)[0]
+            adm = admissible(airspace, grid, x0[ca[ok]], y0[ca[ok]], theta[ca[ok]], chord[ca[ok]], sb.coef[ok])
+            bad = ok[~adm]
+            if len(bad) and rnd + 1 < SIDE_ROUNDS:
+                hit = zones.crossed(X0[a[bad]], Y0[a[bad]], TH[a[bad]], L[a[bad]], sb.coef[bad])
+                np.logical_or.at(grow, a[bad], hit)
+            ok = ok[adm]
+            length = arc_length(chord[ca[ok]], sb.coef[ok])
+            # keep, per arc, the shortest admissible side combination (first one on ties)
+            order = np.lexsort((ok, length, a[ok]))
+            ok, length = ok[order], length[order]
+            first = np.ones(len(ok), bool)
+            first[1:] = a[ok][1:] != a[ok][:-1]
+            ok, length = ok[first], length[first]
+            win = length < best_len[a[ok]]
+            best_len[a[ok][win]] = length[win]
+            best_coef[a[ok][win]] = sb.coef[ok[win]]
+        sets = sets | grow
+    st.side_arcs += int(attempted.sum())
+    return np.isfinite(best_len), best_coef
