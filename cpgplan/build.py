@@ -1,46 +1,88 @@
-"""Offline CPG construction (paper Sec. III.A): nodes → Σ pairs → arcs → admissibility → graph."""
+"""Offline CPG construction (paper Sec. III.A): nodes → Σ pairs → arcs → admissibility → graph.
+
+Arcs are made by :func:`cpgplan.connect.connect` (QP or closed form, Σ1
+check, certified admissibility, obstacle sides, true-length weights) in
+chunks of consecutive *source nodes*. The chunks depend on the candidates only,
+never on the number of workers, and every arc is a pure function of its own
+data (OSQP is reset and warm-started per arc), so a parallel build over a
+process pool (``workers``, spawn-safe: each worker rebuilds the airspace and
+sets OSQP up once per template) returns the same graph as a serial one, bit
+for bit. As the paper's conclusion notes, arc construction parallelizes
+readily.
+"""
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from cpgplan.admissibility import admissible
 from cpgplan.airspace import Airspace
-from cpgplan.arcs import ArcSettings, solve_arcs
+from cpgplan.arcs import ArcSettings
 from cpgplan.clearance import ClearanceGrid
+from cpgplan.connect import ArcStats, connect
 from cpgplan.graph import CoreGraph
 from cpgplan.nodes import NodeRules, Nodes, direction_set, make_nodes
-from cpgplan.polynomials import arc_length
 from cpgplan.poses import wrap_angle
+from cpgplan.sides import SideZones
 from cpgplan.sigma import Sigma, position_pairs
 
-CHUNK_ARCS = 100_000
+CHUNK_ARCS = 25_000  # target candidates per work unit (cut at source-node boundaries)
 
 
 @dataclass
 class BuildReport:
-    """Counts and the split of build time (s)."""
+    """Counts, the split of build wall time (s) and the QP effort of a build."""
 
     n_positions: int = 0
     n_nodes: int = 0
     n_candidates: int = 0
     n_solved: int = 0
     n_admissible: int = 0
+    workers: int = 1
     seconds: dict = field(default_factory=dict)
+    arcs: ArcStats = field(default_factory=ArcStats)
 
     @property
     def total_s(self) -> float:
         return sum(self.seconds.values())
 
+    @property
+    def n_infeasible(self) -> int:
+        """Candidates whose QP is infeasible (cheap certificate or OSQP)."""
+        return self.arcs.infeasible
+
+    @property
+    def n_not_converged(self) -> int:
+        return self.arcs.status["not_converged"]
+
+    @property
+    def n_curvature_rejected(self) -> int:
+        """Solved arcs whose dense check found a true curvature above 1/R."""
+        return self.arcs.status["curvature"]
+
     def summary(self) -> str:
         s = self.seconds
+        a = self.arcs
         split = ", ".join(f"{k} {v:.2f} s" for k, v in s.items())
-        return (f"{self.n_positions} positions, {self.n_nodes} nodes, {self.n_candidates} candidate arcs, "
-                f"{self.n_admissible} admissible arcs ({self.n_solved - self.n_admissible} inadmissible, "
-                f"{self.n_candidates - self.n_solved} unsolved); {self.total_s:.2f} s ({split})")
+        text = (f"{self.n_positions} positions, {self.n_nodes} nodes, {self.n_candidates} candidate arcs, "
+                f"{self.n_admissible} admissible arcs ({a.inadmissible} inadmissible, "
+                f"{self.n_candidates - self.n_solved} unsolved: {self.n_infeasible} infeasible, "
+                f"{self.n_not_converged} not converged, {self.n_curvature_rejected} over the curvature limit); "
+                f"{self.total_s:.2f} s on {self.workers} worker(s) ({split})")
+        it = a.iters()
+        if len(it):
+            us = a.secs() * 1e6
+            text += (f"\n  QP: {a.status['closed_form']} closed form, {len(it)} OSQP solves "
+                     f"(median {np.median(it):.0f} iterations, {np.median(us):.0f} us)")
+        if a.side_arcs:
+            text += (f"\n  sides: {a.side_arcs} inadmissible arcs given sides ({a.side_problems} QPs), "
+                     f"{a.side_rescued} made admissible; {a.side_too_many} crossed more than the side_zones limit")
+        return text
 
 
 def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int):
@@ -79,9 +121,17 @@ def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int):
 
 
 def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings: ArcSettings = ArcSettings(),
-                progress: bool = False, extra_settings: dict | None = None) -> tuple[CoreGraph, BuildReport]:
-    """Build the CPG for ``airspace``; returns the graph and a timing report."""
-    rep = BuildReport()
+                progress: bool = False, extra_settings: dict | None = None,
+                workers: int | None = None, chunk_arcs: int = CHUNK_ARCS) -> tuple[CoreGraph, BuildReport]:
+    """Build the CPG for ``airspace``; returns the graph and a report.
+
+    ``workers``: processes for the arc stage (default ``os.cpu_count()``; 1 =
+    in this process). The result does not depend on it. With workers > 1 the
+    caller's main module must be import-safe (``if __name__ == "__main__":``).
+    ``chunk_arcs``: target candidates per work unit (whole source nodes).
+    """
+    workers = max(1, int(workers or os.cpu_count() or 1))
+    rep = BuildReport(workers=workers)
     t = time.perf_counter()
 
     def lap(name):
@@ -96,49 +146,97 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     rep.n_positions, rep.n_nodes = len(nodes.positions), len(nodes)
     lap("nodes")
     src, dst, theta, chord, m0, m1 = candidate_arcs(nodes, sigma, rules.directions)
+    o = np.lexsort((dst, src))
+    src, dst, theta, chord, m0, m1 = src[o], dst[o], theta[o], chord[o], m0[o], m1[o]
     rep.n_candidates = len(src)
     lap("pairs")
 
-    keep_parts, coef_parts, len_parts = [], [], []
-    bar = _progress(rep.n_candidates, progress)
     xy = nodes.xy
-    for c in range(0, len(src), CHUNK_ARCS):
-        sl = slice(c, c + CHUNK_ARCS)
-        t_solve = time.perf_counter()
-        coef, ok = solve_arcs(arc_settings, chord[sl], m0[sl], m1[sl])
-        rep.n_solved += int(ok.sum())
-        t_adm = time.perf_counter()
-        rep.seconds["arcs"] = rep.seconds.get("arcs", 0.0) + t_adm - t_solve
-        good = ok.copy()
-        s = src[sl][ok]
-        good[ok] = admissible(airspace, grid, xy[s, 0], xy[s, 1], theta[sl][ok], chord[sl][ok], coef[ok])
-        rep.seconds["admissibility"] = rep.seconds.get("admissibility", 0.0) + time.perf_counter() - t_adm
-        t_len = time.perf_counter()
-        keep_parts.append(good)
-        coef_parts.append(coef[good])
-        len_parts.append(arc_length(chord[sl][good], coef[good]))
-        rep.seconds["arcs"] += time.perf_counter() - t_len
+    bounds = source_chunks(src, chunk_arcs)
+    jobs = [(xy[src[a:b], 0], xy[src[a:b], 1], theta[a:b], chord[a:b], m0[a:b], m1[a:b]) for a, b in bounds]
+    ctx = (_context_key(airspace, grid, arc_settings),
+           (airspace.to_dict(), (grid.x0, grid.y0, grid.cell_m, grid.values), arc_settings))
+    bar = _progress(rep.n_candidates, progress)
+    results = []
+    # A pool only pays for its interpreters (~0.5 s each) when there are several chunks.
+    pool = (ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn"))
+            if workers > 1 and len(jobs) > 1 else None)
+    try:
+        if pool is None:
+            for job in jobs:
+                results.append(_run_chunk(ctx, job))
+                if bar is not None:
+                    bar.update(len(job[3]))
+        else:
+            for r in pool.map(_run_chunk, [ctx] * len(jobs), jobs):
+                results.append(r)
+                if bar is not None:
+                    bar.update(len(r[0]))
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
         if bar is not None:
-            bar.update(len(chord[sl]))
-    if bar is not None:
-        bar.close()
-    t = time.perf_counter()
-    keep = np.concatenate(keep_parts) if keep_parts else np.zeros(0, bool)
-    coef = np.concatenate(coef_parts) if coef_parts else np.zeros((0, arc_settings.order + 1))
-    length = np.concatenate(len_parts) if len_parts else np.zeros(0)
+            bar.close()
+    lap("arcs")
+
+    keep = np.concatenate([r[0] for r in results]) if results else np.zeros(0, bool)
+    coef = np.concatenate([r[1] for r in results]) if results else np.zeros((0, arc_settings.order + 1))
+    length = np.concatenate([r[2] for r in results]) if results else np.zeros(0)
+    for r in results:
+        rep.arcs.merge(r[3])
+    rep.n_solved = rep.n_candidates - rep.arcs.unsolved
     src, dst, theta, chord = src[keep], dst[keep], theta[keep], chord[keep]
     rep.n_admissible = len(src)
-    o = np.lexsort((dst, src))
     settings = {"nodes": rules.as_dict(), "sigma": sigma.as_dict(), "arcs": arc_settings.as_dict(),
                 **(extra_settings or {})}
     graph = CoreGraph(
         airspace=airspace, nodes=nodes,
-        src=src[o].astype(np.int32), dst=dst[o].astype(np.int32),
-        theta=theta[o], chord=chord[o], length=length[o], coef=np.ascontiguousarray(coef[o]),
+        src=src.astype(np.int32), dst=dst.astype(np.int32),
+        theta=theta, chord=chord, length=length, coef=np.ascontiguousarray(coef),
         grid=grid, settings=settings,
     )
     lap("graph")
     return graph, rep
+
+
+def source_chunks(src: np.ndarray, target: int) -> list[tuple[int, int]]:
+    """Slices [a, b) of the src-sorted candidates: whole source nodes, about ``target`` arcs each."""
+    if len(src) == 0:
+        return []
+    starts = np.concatenate([[0], np.nonzero(np.diff(src))[0] + 1])
+    out, a = [], 0
+    for s in starts[1:]:
+        if s - a >= target:
+            out.append((a, int(s)))
+            a = int(s)
+    out.append((a, len(src)))
+    return out
+
+
+# -- work units: the same code serially and in every worker ------------------------------
+_CTX: dict = {}
+
+
+def _context_key(airspace: Airspace, grid: ClearanceGrid, arc_settings: ArcSettings) -> tuple:
+    return (airspace.fingerprint(), grid.x0, grid.y0, grid.cell_m, grid.values.shape, arc_settings)
+
+
+def _context(ctx: tuple) -> dict:
+    """Per process and build: the airspace (prepared geometries), the grid and the side zones, once."""
+    key, (airspace_dict, grid_args, arc_settings) = ctx
+    if _CTX.get("key") != key:
+        airspace = Airspace.from_dict(airspace_dict)
+        _CTX.clear()
+        _CTX.update(key=key, airspace=airspace, grid=ClearanceGrid(*grid_args), settings=arc_settings,
+                    zones=SideZones.from_airspace(airspace, arc_settings.side_pad_m))
+    return _CTX
+
+
+def _run_chunk(ctx: tuple, job: tuple):
+    x0, y0, theta, chord, m0, m1 = job
+    c = _context(ctx)
+    r = connect(c["airspace"], c["grid"], c["zones"], c["settings"], x0, y0, theta, chord, m0, m1)
+    return r.ok, r.coef, r.length, r.stats
 
 
 def _progress(total: int, enabled: bool):

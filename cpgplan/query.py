@@ -24,12 +24,12 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from cpgplan.admissibility import admissible
-from cpgplan.arcs import ArcSettings, solve_arcs
+from cpgplan.arcs import ArcSettings
+from cpgplan.connect import connect
 from cpgplan.graph import CoreGraph
 from cpgplan.nodes import segment_clear
-from cpgplan.polynomials import arc_length
 from cpgplan.poses import Pose2D
+from cpgplan.sides import SideZones
 from cpgplan.sigma import Sigma, compatible
 from cpgplan.trajectory import Trajectory
 
@@ -95,6 +95,7 @@ class Planner:
         s = graph.settings
         self.sigma = Sigma(**s["sigma"])
         self.arc_settings = ArcSettings(**s["arcs"])
+        self._zones = SideZones.from_airspace(graph.airspace, self.arc_settings.side_pad_m)
         self.compat_distance_m = float(s["nodes"].get("compat_distance_m", 0.0))
         self._tree = cKDTree(graph.nodes.positions)
         self._pos_start = np.searchsorted(graph.nodes.pos, np.arange(len(graph.nodes.positions) + 1))
@@ -134,26 +135,26 @@ class Planner:
         else:
             mask, theta, chord, m0, m1 = compatible(self.sigma, nx, ny, npsi, px, py, pp)
         nodes, theta, chord, m0, m1 = nodes[mask], theta[mask], chord[mask], m0[mask], m1[mask]
-        coef, ok = solve_arcs(self.arc_settings, chord, m0, m1)
-        nodes, theta, chord, coef = nodes[ok], theta[ok], chord[ok], coef[ok]
         x0 = np.full(len(nodes), px) if outgoing else self._xy[nodes, 0]
         y0 = np.full(len(nodes), py) if outgoing else self._xy[nodes, 1]
-        good = admissible(self.graph.airspace, self.graph.grid, x0, y0, theta, chord, coef)
-        nodes, x0, y0, theta, chord, coef = nodes[good], x0[good], y0[good], theta[good], chord[good], coef[good]
-        return _Arcs(nodes, x0, y0, theta, chord, coef, arc_length(chord, coef))
+        c = self._connect(x0, y0, theta, chord, m0, m1)
+        k = c.ok
+        return _Arcs(nodes[k], x0[k], y0[k], theta[k], chord[k], c.coef, c.length)
+
+    def _connect(self, x0, y0, theta, chord, m0, m1):
+        """The offline build's arc pipeline (solve, Σ1, admissibility, sides, weights)."""
+        g = self.graph
+        return connect(g.airspace, g.grid, self._zones, self.arc_settings, x0, y0, theta, chord, m0, m1)
 
     def _direct(self, start: Pose2D, goal: Pose2D) -> _Arcs:
         mask, theta, chord, m0, m1 = compatible(
             self.sigma, np.array([start.east_m]), np.array([start.north_m]), np.array([start.psi]),
             np.array([goal.east_m]), np.array([goal.north_m]), np.array([goal.psi]))
-        coef, ok = solve_arcs(self.arc_settings, chord, m0, m1)
-        ok &= mask
         x0, y0 = np.array([start.east_m]), np.array([start.north_m])
-        if ok[0]:
-            ok &= admissible(self.graph.airspace, self.graph.grid, x0, y0, theta, chord, coef)
-        k = ok.astype(bool)
-        return _Arcs(np.full(int(k.sum()), -1), x0[k], y0[k], theta[k], chord[k], coef[k],
-                     arc_length(chord[k], coef[k]))
+        k = np.nonzero(mask)[0]
+        c = self._connect(x0[k], y0[k], theta[k], chord[k], m0[k], m1[k])
+        k = k[c.ok]
+        return _Arcs(np.full(len(k), -1), x0[k], y0[k], theta[k], chord[k], c.coef, c.length)
 
     # -- the goal (step 1) -----------------------------------------------------
     def set_goal(self, goal: Pose2D) -> QueryStatus:
