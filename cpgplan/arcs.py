@@ -49,11 +49,9 @@ class ArcSettings:
     def __post_init__(self):
         if not (isinstance(self.order, (int, np.integer)) and MIN_ORDER <= self.order <= MAX_ORDER):
             raise CpgError(f"arc order must be an integer in [{MIN_ORDER}, {MAX_ORDER}], got {self.order!r}")
-        if self.curvature_samples is None:
-            object.__setattr__(self, "curvature_samples", 3 * int(self.order))
         checks = [
             (np.isfinite(self.min_radius_m) and self.min_radius_m >= 0, "min_radius_m must be >= 0 (0 = no limit)"),
-            (self.curvature_samples >= 2, "curvature_samples must be >= 2"),
+            (self.curvature_samples is None or self.curvature_samples >= 2, "curvature_samples must be >= 2"),
             (self.obstacle_samples >= 1, "obstacle_samples must be >= 1"),
             (self.length_segments > self.order, "length_segments must be > order"),
             (0 <= self.curvature_margin < 1, "curvature_margin must be in [0, 1)"),
@@ -67,6 +65,11 @@ class ArcSettings:
                 raise CpgError(f"arc settings: {msg}")
 
     @property
+    def n_curvature(self) -> int:
+        """N2, resolved (default 3·l: enough that the dense Σ1 check rarely rejects, even at l = 10)."""
+        return int(self.curvature_samples) if self.curvature_samples is not None else 3 * int(self.order)
+
+    @property
     def has_freedom(self) -> bool:
         """Whether the QP has decision variables left after eq. (14) (l > 3)."""
         return self.order > 3
@@ -75,7 +78,7 @@ class ArcSettings:
         return {
             "order": int(self.order),
             "min_radius_m": float(self.min_radius_m),
-            "curvature_samples": int(self.curvature_samples),
+            "curvature_samples": self.n_curvature,
             "obstacle_samples": int(self.obstacle_samples),
             "length_segments": int(self.length_segments),
             "curvature_margin": float(self.curvature_margin),
@@ -97,6 +100,6 @@ def solve_arcs(settings: ArcSettings, chord: np.ndarray, m0: np.ndarray, m1: np.
     """
     return solve_qp_arcs(
         settings.order, chord, m0, m1, min_radius_m=settings.min_radius_m,
-        curvature_samples=settings.curvature_samples, obstacle_samples=settings.obstacle_samples,
+        curvature_samples=settings.n_curvature, obstacle_samples=settings.obstacle_samples,
         length_segments=settings.length_segments, curvature_margin=settings.curvature_margin,
         y_lo=y_lo, y_hi=y_hi, eps=settings.qp_eps, max_iter=settings.qp_max_iter)

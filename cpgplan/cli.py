@@ -65,20 +65,55 @@ def cmd_build(args) -> int:
     out = graph.save(args.output)
     print(f"nodes: {rep.n_nodes} ({rep.n_positions} positions x {cfg.nodes.directions} directions, "
           f"Δ-compatible only)")
+    a = cfg.arcs
+    print(f"arcs: order {a.order}, " + (f"min turn radius {a.min_radius_m:g} m" if a.min_radius_m > 0
+                                        else "no curvature limit")
+          + f", N2 {a.n_curvature}, N_o {a.obstacle_samples}, M {a.length_segments}")
     print(f"candidate arcs: {rep.n_candidates}")
+    print(f"  infeasible: {rep.n_infeasible}, not converged: {rep.n_not_converged}, "
+          f"over the curvature limit: {rep.n_curvature_rejected}, inadmissible: {rep.arcs.inadmissible}")
+    if rep.arcs.side_arcs:
+        print(f"  obstacle sides: {rep.arcs.side_arcs} arcs, {rep.arcs.side_problems} QPs, "
+              f"{rep.arcs.side_rescued} made admissible")
+    it = rep.arcs.iters()
+    if len(it):
+        print(f"  OSQP: {len(it)} solves, median {np.median(it):.0f} iterations, "
+              f"{np.median(rep.arcs.secs()) * 1e6:.0f} us per solve")
     print(f"admissible arcs: {rep.n_admissible}")
     print(f"time: {rep.total_s:.2f} s (" + ", ".join(f"{k} {v:.2f} s" for k, v in rep.seconds.items()) + ")")
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
     return 0
 
 
+# --order 6 --min-radius 300 ... : flag → ArcSettings field (recorded in the graph file and its hash)
+ARC_FLAGS = {"order": "order", "min_radius": "min_radius_m", "curvature_samples": "curvature_samples",
+             "obstacle_samples": "obstacle_samples", "length_segments": "length_segments",
+             "side_zones": "side_zones"}
+
+
 def _apply_overrides(cfg, args):
-    """Command-line overrides of config settings (hook for later options)."""
-    return cfg
+    """Command-line overrides of the config's [arcs] settings."""
+    import dataclasses
+
+    from cpgplan.arcs import ArcSettings
+
+    over = {f: getattr(args, a) for a, f in ARC_FLAGS.items() if getattr(args, a, None) is not None}
+    if not over:
+        return cfg
+    d = {f.name: getattr(cfg.arcs, f.name) for f in dataclasses.fields(ArcSettings)}
+    if "order" in over and "curvature_samples" not in over and cfg.arcs.curvature_samples is None:
+        d["curvature_samples"] = None  # still the default for the new order
+    try:
+        arcs = ArcSettings(**{**d, **over})
+    except CpgError as e:
+        raise CpgError(f"command line: {e}") from None
+    if arcs.length_segments <= arcs.order:
+        raise CpgError(f"command line: --length-segments must be > --order ({arcs.order})")
+    return dataclasses.replace(cfg, arcs=arcs)
 
 
 def _build_kwargs(args) -> dict:
-    return {}
+    return {"workers": args.workers} if getattr(args, "workers", None) else {}
 
 
 # -- plan ---------------------------------------------------------------------
@@ -205,6 +240,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="GeoJSON file whose zones (and domain, if it has one) replace the config's; repeatable")
     b.add_argument("-o", "--output", required=True, help="graph file to write (.npz)")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b.add_argument("--workers", type=int, metavar="N", help="processes for the arcs (default: all cores)")
+    arcs = b.add_argument_group("arc settings (override the config's [arcs]; recorded in the graph file)")
+    arcs.add_argument("--order", type=int, metavar="L", help="polynomial order l, 3 (cubic) to 10")
+    arcs.add_argument("--min-radius", type=float, metavar="M", help="minimum turn radius R in m (0: no limit)")
+    arcs.add_argument("--curvature-samples", type=int, metavar="N2", help="curvature constraint points (15)")
+    arcs.add_argument("--obstacle-samples", type=int, metavar="NO", help="obstacle-side constraint points (16)")
+    arcs.add_argument("--length-segments", type=int, metavar="M", help="segments of the length surrogate (17)")
+    arcs.add_argument("--side-zones", type=int, metavar="K", help="most zones given sides per arc (0: none)")
     b.set_defaults(func=cmd_build)
 
     def pose_args(sp, required: bool):

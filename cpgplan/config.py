@@ -150,14 +150,18 @@ class Num(Spec):
 
 
 class Int(Spec):
-    """An integer (not a float, not a boolean) >= ``lo``."""
+    """An integer (not a float, not a boolean) >= ``lo`` (and <= ``hi``)."""
 
-    def __init__(self, lo=None):
-        self.lo = lo
-        self.what = "an integer" + (f" >= {lo}" if lo is not None else "")
+    def __init__(self, lo=None, hi=None):
+        self.lo, self.hi = lo, hi
+        if lo is not None and hi is not None:
+            self.what = f"an integer >= {lo} and <= {hi}"
+        else:
+            self.what = "an integer" + (f" >= {lo}" if lo is not None else "")
 
     def check(self, v, path, ctx):
-        if not isinstance(v, int) or isinstance(v, bool) or (self.lo is not None and v < self.lo):
+        if (not isinstance(v, int) or isinstance(v, bool) or (self.lo is not None and v < self.lo)
+                or (self.hi is not None and v > self.hi)):
             ctx.fail(path, f"must be {self.what}, got {_show(v)}")
         return v
 
@@ -315,8 +319,17 @@ SECTIONS: dict[str, Key] = {
         "max_turn_deg": Key(Num(0, 180, lo_open=True), default=70.0),
         "tangent_margin_deg": Key(Num(0, 90, hi_open=True), default=10.0),
     }), required=True),
-    "arcs": Key(Table({
-        "order": Key(Int(3), default=3),
+    "arcs": Key(Table({  # see cpgplan.arcs.ArcSettings (units in the names)
+        "order": Key(Int(3, 10), default=3),
+        "min_radius_m": Key(Num(0), default=0.0),
+        "curvature_samples": Key(Int(2)),  # default: 3 * order
+        "obstacle_samples": Key(Int(1), default=16),
+        "length_segments": Key(Int(4), default=32),
+        "curvature_margin": Key(Num(0, 1, hi_open=True), default=0.02),
+        "side_pad_m": Key(Num(0), default=10.0),
+        "side_zones": Key(Int(0, 4), default=2),
+        "qp_eps": Key(Num(0, 1, lo_open=True, hi_open=True), default=1e-4),
+        "qp_max_iter": Key(Int(1), default=4000),
     }), default={}),
     "query": Key(TableArray(Table({
         "name": Key(Str()),
@@ -371,10 +384,21 @@ def load_config(path, zones_files=()) -> PlannerConfig:
         airspace=airspace,
         nodes=_node_rules(d["nodes"], ctx),
         sigma=Sigma(**d["sigma"]),
-        arcs=ArcSettings(**d["arcs"]),
+        arcs=_arc_settings(d["arcs"], ctx),
         queries=_queries(d["query"], airspace, ctx),
         companion=d["companion"],
     )
+
+
+def _arc_settings(d: dict, ctx: _Ctx) -> ArcSettings:
+    if not d:  # an absent [arcs] arrives as {}: fill the defaults
+        d = SECTIONS["arcs"].spec.check({}, "arcs", ctx)
+    if d["length_segments"] <= d["order"]:
+        ctx.fail("arcs.length_segments", f"must be > arcs.order ({d['order']}), got {d['length_segments']}")
+    try:
+        return ArcSettings(**d)
+    except CpgError as e:
+        ctx.fail("arcs", str(e))
 
 
 def _polygon(ext, holes, path: str, ctx: _Ctx) -> Polygon:
