@@ -26,7 +26,7 @@ class ArcSettings:
 
     * ``order``: polynomial order l, 3 (closed-form cubic, case 1) to 10;
     * ``min_radius_m``: Σ1 minimum turn radius R, m (0 = no curvature limit);
-    * ``curvature_samples``: N2 points of (15) (None: 3·l);
+    * ``curvature_samples``: N2 points of (15), ≥ l − 1 (None: 3·l);
     * ``obstacle_samples``: N_o points of the side constraints (16);
     * ``length_segments``: M segments of the length surrogate (17)–(19);
     * ``curvature_margin``: (15) is imposed as |y''| ≤ (1 − margin)/R;
@@ -51,7 +51,8 @@ class ArcSettings:
             raise CpgError(f"arc order must be an integer in [{MIN_ORDER}, {MAX_ORDER}], got {self.order!r}")
         checks = [
             (np.isfinite(self.min_radius_m) and self.min_radius_m >= 0, "min_radius_m must be >= 0 (0 = no limit)"),
-            (self.curvature_samples is None or self.curvature_samples >= 2, "curvature_samples must be >= 2"),
+            (self.curvature_samples is None or self.curvature_samples >= self.order - 1,
+             f"curvature_samples must be >= order - 1 = {self.order - 1} (fewer leave |y''| unbounded)"),
             (self.obstacle_samples >= 1, "obstacle_samples must be >= 1"),
             (self.length_segments > self.order, "length_segments must be > order"),
             (0 <= self.curvature_margin < 1, "curvature_margin must be in [0, 1)"),
