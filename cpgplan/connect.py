@@ -45,15 +45,18 @@ class ArcStats:
     side_problems: int = 0  # side QPs posed (arcs × side combinations)
     side_status: dict = field(default_factory=lambda: dict.fromkeys(_STATUS_NAMES, 0))
     side_rescued: int = 0  # arcs made admissible by their side constraints
-    osqp_iters: list = field(default_factory=list)  # arrays of iterations per OSQP solve
-    osqp_secs: list = field(default_factory=list)  # arrays of wall time per OSQP solve, s
+    osqp_iters: list = field(default_factory=list)  # arrays of iterations per OSQP solve (first pass)
+    osqp_secs: list = field(default_factory=list)  # arrays of wall time per OSQP solve, s (first pass)
+    side_osqp_iters: list = field(default_factory=list)  # the same for the side problems
+    side_osqp_secs: list = field(default_factory=list)
 
-    def _record(self, batch: ArcBatch, counts: dict) -> None:
+    def _record(self, batch: ArcBatch, side: bool = False) -> None:
+        counts = self.side_status if side else self.status
         for k, v in batch.counts().items():
             counts[k] += v
         ran = batch.iters > 0
-        self.osqp_iters.append(batch.iters[ran])
-        self.osqp_secs.append(batch.solve_s[ran])
+        (self.side_osqp_iters if side else self.osqp_iters).append(batch.iters[ran])
+        (self.side_osqp_secs if side else self.osqp_secs).append(batch.solve_s[ran])
 
     def merge(self, other: "ArcStats") -> "ArcStats":
         for k in ("candidates", "admissible", "inadmissible", "side_arcs", "side_too_many", "side_problems",
@@ -62,8 +65,8 @@ class ArcStats:
         for k in _STATUS_NAMES:
             self.status[k] += other.status[k]
             self.side_status[k] += other.side_status[k]
-        self.osqp_iters += other.osqp_iters
-        self.osqp_secs += other.osqp_secs
+        for k in ("osqp_iters", "osqp_secs", "side_osqp_iters", "side_osqp_secs"):
+            getattr(self, k).extend(getattr(other, k))
         return self
 
     @property
@@ -75,11 +78,21 @@ class ArcStats:
     def infeasible(self) -> int:
         return self.status["infeasible_screen"] + self.status["infeasible"]
 
-    def iters(self) -> np.ndarray:
-        return np.concatenate(self.osqp_iters) if self.osqp_iters else np.zeros(0, np.int32)
+    def iters(self, which: str = "all") -> np.ndarray:
+        """OSQP iterations per solve: ``which`` = "all", "first" (pass 1) or "side"."""
+        return _cat(self._pick(self.osqp_iters, self.side_osqp_iters, which), np.int32)
 
-    def secs(self) -> np.ndarray:
-        return np.concatenate(self.osqp_secs) if self.osqp_secs else np.zeros(0)
+    def secs(self, which: str = "all") -> np.ndarray:
+        """Wall time (s) of update + solve per OSQP solve; ``which`` as for :meth:`iters`."""
+        return _cat(self._pick(self.osqp_secs, self.side_osqp_secs, which), np.float64)
+
+    @staticmethod
+    def _pick(first, side, which):
+        return {"all": first + side, "first": first, "side": side}[which]
+
+
+def _cat(parts, dtype):
+    return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,7 +111,7 @@ def connect(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings:
     n = len(chord)
     st = ArcStats(candidates=n)
     batch = solve_arcs(settings, chord, m0, m1)
-    st._record(batch, st.status)
+    st._record(batch)
     coef = batch.coef
     good = np.zeros(n, bool)
     idx = np.nonzero(batch.ok)[0]
@@ -168,7 +181,7 @@ def _sides(airspace, grid, zones, settings, st, cand, x0, y0, theta, chord, m0, 
             ca = cand[a]
             sb = solve_arcs(settings, chord[ca], m0[ca], m1[ca], y_lo, y_hi)
             st.side_problems += len(a)
-            st._record(sb, st.side_status)
+            st._record(sb, side=True)
             ok = np.nonzero(sb.ok)[0]
             adm = admissible(airspace, grid, x0[ca[ok]], y0[ca[ok]], theta[ca[ok]], chord[ca[ok]], sb.coef[ok])
             bad = ok[~adm]

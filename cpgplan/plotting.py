@@ -98,3 +98,13 @@ def _draw_arcs(ax, graph: CoreGraph, ids: np.ndarray, s: float, **kw) -> None:
                  graph.coef[ids], u) * s
     segs = np.concatenate([p, np.full((len(ids), 1, 2), np.nan)], axis=1).reshape(-1, 2)
     ax.plot(segs[:, 0], segs[:, 1], **kw)
+
+
+def draw_chord_arcs(ax, x0, y0, theta, chord, coef, km: bool = False, **kw) -> None:
+    """Arcs given as arrays (all (n,), ``coef`` (n, l+1); ENU m, chord frame) as one polyline set."""
+    if len(chord) == 0:
+        return
+    u = np.linspace(0, 1, 41)
+    p = to_world(np.asarray(x0, float), np.asarray(y0, float), theta, chord, coef, u) * (1e-3 if km else 1.0)
+    segs = np.concatenate([p, np.full((len(chord), 1, 2), np.nan)], axis=1).reshape(-1, 2)
+    ax.plot(segs[:, 0], segs[:, 1], **kw)

@@ -237,27 +237,28 @@ def curvature_polygon(order: int, n_curv: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=32)
-def curvature_lebesgue(order: int, n_curv: int, grid: int = 801) -> float:
-    """Λ ≥ max_u |η''(u)| over all η'' (degree l−2) with |η''(u_i)| ≤ 1 at the N2 nodes.
+def curvature_lebesgue(order: int, n_curv: int) -> float:
+    """Λ ≥ max_u |η''(u)| over all η'' (degree d = l − 2) with |η''(u_i)| ≤ 1 at the N2 nodes.
 
-    An LP per grid point g gives Λ_g = max_g sup |p(g)|; between grid points
-    (|u − g| ≤ h/2) Markov's inequality |p'| ≤ 2d²‖p‖ on [0, 1] gives
-    ‖p‖ ≤ Λ_g + h d² ‖p‖, hence the rigorous Λ = Λ_g / (1 − h d²).
+    An LP per grid point g (spacing h = 1/(16 d²), half of [0, 1]: the nodes are
+    symmetric) gives Λ_g = max_g sup |p(g)|; between grid points, Markov's
+    inequality |p'| ≤ 2d²‖p‖ on [0, 1] gives ‖p‖ ≤ Λ_g + h d² ‖p‖, hence the
+    rigorous Λ = Λ_g / (1 − h d²) = Λ_g · 16/15.
     """
     from scipy.optimize import linprog
 
     d = order - 2
     Bn = bernstein_matrix(d, curvature_nodes(n_curv))
     A_ub, b_ub = np.vstack([Bn, -Bn]), np.ones(2 * len(Bn))
-    u = np.linspace(0.0, 0.5, (grid + 1) // 2)  # the nodes are symmetric about ½
+    intervals = 16 * d * d
+    u = np.linspace(0.0, 0.5, intervals // 2 + 1)
     best = 1.0
     for row in bernstein_matrix(d, u):
         res = linprog(-row, A_ub=A_ub, b_ub=b_ub, bounds=(None, None), method="highs")
         if res.status != 0:
             raise RuntimeError(f"curvature Lebesgue LP failed: {res.message}")
         best = max(best, -res.fun)
-    h = 1.0 / (grid - 1)
-    return best / (1.0 - h * d * d) * (1 + 1e-9)
+    return best / (1.0 - d * d / intervals) * (1 + 1e-9)
 
 
 def curvature_corridor(order: int, n_curv: int, c: np.ndarray, m0: np.ndarray, m1: np.ndarray,
