@@ -10,7 +10,10 @@ goes through the same steps offline (:mod:`cpgplan.build`) and online
 3. obstacle sides (16, Fig. 4b), for orders > 3: an arc that was solved but is
    inadmissible gets, for each zone that its chord or the arc itself crosses
    (at most ``side_zones`` of them), a side constraint; every side combination
-   (2^k problems) is solved and checked, and the shortest admissible one kept;
+   (2^k problems) is solved and checked, and the shortest admissible one kept —
+   except combinations whose length lower bound (:func:`length_lower_bound`)
+   is already beaten by an admissible arc of another combination: they could
+   not be shorter, so they are not posed;
 4. the weight of an arc is the true length of its polynomial (m).
 """
 
@@ -23,7 +26,7 @@ import numpy as np
 
 from cpgplan.admissibility import admissible
 from cpgplan.airspace import Airspace
-from cpgplan.arcs import ArcBatch, ArcSettings, ArcStatus, solve_arcs
+from cpgplan.arcs import ArcBatch, ArcSettings, ArcStatus, obstacle_nodes, solve_arcs
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.polynomials import arc_length
 from cpgplan.sides import SideZones, side_bounds
@@ -132,6 +135,19 @@ def connect(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings:
     return Connected(good, coef[good], arc_length(chord[good], coef[good]), st)
 
 
+def length_lower_bound(chord: np.ndarray, y_lo: np.ndarray, y_hi: np.ndarray) -> np.ndarray:
+    """A lower bound (n,) m on the length of any arc with y_lo ≤ y'(u_j) ≤ y_hi at the side nodes.
+
+    An arc from (0, 0) to (L, 0) through a point of the vertical line x' = x_j
+    at height |y| ≥ h_j (the bound that excludes y' = 0) is at least
+    hypot(x_j, h_j) + hypot(L − x_j, h_j) long; the best node gives the bound.
+    """
+    u = obstacle_nodes(y_lo.shape[1])
+    h = np.maximum(np.maximum(y_lo, 0.0), np.maximum(-y_hi, 0.0))  # (n, N_o), 0 where y' = 0 is allowed
+    x = chord[:, None] * u[None, :]
+    return np.maximum(np.hypot(x, h) + np.hypot(chord[:, None] - x, h), chord[:, None]).max(axis=1)
+
+
 def _sides(airspace, grid, zones, settings, st, cand, x0, y0, theta, chord, m0, m1, coef_cand):
     """Side-constrained retries for the inadmissible arcs ``cand`` → (rescued (c,) bool, coef (c, l+1)).
 
@@ -178,27 +194,36 @@ def _sides(airspace, grid, zones, settings, st, cand, x0, y0, theta, chord, m0, 
             attempted[a] = True
             d_lo, d_hi = zones.domain_bounds(X0[a], Y0[a], TH[a], L[a], n_nodes)
             y_lo, y_hi = np.maximum(y_lo, d_lo), np.minimum(y_hi, d_hi)
-            ca = cand[a]
-            sb = solve_arcs(settings, chord[ca], m0[ca], m1[ca], y_lo, y_hi)
-            st.side_problems += len(a)
-            st._record(sb, side=True)
-            ok = np.nonzero(sb.ok)[0]
-            adm = admissible(airspace, grid, x0[ca[ok]], y0[ca[ok]], theta[ca[ok]], chord[ca[ok]], sb.coef[ok])
-            bad = ok[~adm]
-            if len(bad) and rnd + 1 < SIDE_ROUNDS:
-                hit = zones.crossed(X0[a[bad]], Y0[a[bad]], TH[a[bad]], L[a[bad]], sb.coef[bad])
-                np.logical_or.at(grow, a[bad], hit)
-            ok = ok[adm]
-            length = arc_length(chord[ca[ok]], sb.coef[ok])
-            # keep, per arc, the shortest admissible side combination (first one on ties)
-            order = np.lexsort((ok, length, a[ok]))
-            ok, length = ok[order], length[order]
-            first = np.ones(len(ok), bool)
-            first[1:] = a[ok][1:] != a[ok][:-1]
-            ok, length = ok[first], length[first]
-            win = length < best_len[a[ok]]
-            best_len[a[ok][win]] = length[win]
-            best_coef[a[ok][win]] = sb.coef[ok[win]]
+            lb = length_lower_bound(L[a], y_lo, y_hi)
+            # Stage 1: per arc, the side combination with the smallest length bound; stage 2:
+            # the others, unless an admissible arc no longer than their bound was already found.
+            first = np.zeros(len(a), bool)
+            o = np.lexsort((lb, a))
+            first[o[np.r_[True, a[o][1:] != a[o][:-1]]]] = True
+            for stage in (first, ~first):
+                p = np.nonzero(stage & (lb < best_len[a]))[0]
+                if len(p) == 0:
+                    continue
+                pa, ca = a[p], cand[a[p]]
+                sb = solve_arcs(settings, chord[ca], m0[ca], m1[ca], y_lo[p], y_hi[p])
+                st.side_problems += len(p)
+                st._record(sb, side=True)
+                ok = np.nonzero(sb.ok)[0]
+                adm = admissible(airspace, grid, x0[ca[ok]], y0[ca[ok]], theta[ca[ok]], chord[ca[ok]], sb.coef[ok])
+                bad = ok[~adm]
+                if len(bad) and rnd + 1 < SIDE_ROUNDS:
+                    hit = zones.crossed(X0[pa[bad]], Y0[pa[bad]], TH[pa[bad]], L[pa[bad]], sb.coef[bad])
+                    np.logical_or.at(grow, pa[bad], hit)
+                ok = ok[adm]
+                length = arc_length(chord[ca[ok]], sb.coef[ok])
+                # keep, per arc, the shortest admissible side combination (first one on ties)
+                order = np.lexsort((ok, length, pa[ok]))
+                ok, length = ok[order], length[order]
+                one = np.r_[True, pa[ok][1:] != pa[ok][:-1]] if len(ok) else np.zeros(0, bool)
+                ok, length = ok[one], length[one]
+                win = length < best_len[pa[ok]]
+                best_len[pa[ok][win]] = length[win]
+                best_coef[pa[ok][win]] = sb.coef[ok[win]]
         sets = sets | grow
     st.side_arcs += int(attempted.sum())
     return np.isfinite(best_len), best_coef

@@ -117,7 +117,7 @@ def bernstein_to_power(degree: int) -> np.ndarray:
     return T
 
 
-def curvature_within(chord: np.ndarray, coef: np.ndarray, kappa_max: float, n_initial: int = 16,
+def curvature_within(chord: np.ndarray, coef: np.ndarray, kappa_max: float, n_initial: int = 4,
                      max_rounds: int = 12, rtol: float = 1e-9) -> np.ndarray:
     """Certified Σ1 test: true curvature |κ(u)| ≤ ``kappa_max`` (1/m) for all u ∈ [0, 1] → (n,) bool.
 

@@ -306,23 +306,24 @@ class _Template:
         status = np.empty(n, np.uint8)
         iters = np.zeros(n, np.int32)
         secs = np.zeros(n)
+        SOLVED, INFEAS, NOCONV = int(ArcStatus.SOLVED), int(ArcStatus.INFEASIBLE), int(ArcStatus.NOT_CONVERGED)
         if self._ext is not None:
             lo, hi = np.clip(lo, -self._inf, self._inf), np.clip(hi, -self._inf, self._inf)
-            ext, x0, y0 = self._ext, self._x0, self._y0
+            ext, x0, y0, clock = self._ext, self._x0, self._y0, time.perf_counter
             for i in range(n):
-                t0 = time.perf_counter()
+                t0 = clock()
                 ext.update_data_vec(q=None, l=lo[i], u=hi[i])
                 ext.update_rho(RHO0)  # each solve a pure function of its own data
                 ext.warm_start(x0, y0)
                 ext.solve()
                 info = ext.info
-                secs[i] = time.perf_counter() - t0
+                secs[i] = clock() - t0
                 iters[i], v = info.iter, info.status_val
                 if v == _OSQP_SOLVED:
-                    status[i] = ArcStatus.SOLVED
+                    status[i] = SOLVED
                     z[i] = ext.solution.x
                 else:
-                    status[i] = ArcStatus.INFEASIBLE if v in _OSQP_INFEASIBLE else ArcStatus.NOT_CONVERGED
+                    status[i] = INFEAS if v in _OSQP_INFEASIBLE else NOCONV
             return z, status, iters, secs
         s = self.osqp
         for i in range(n):

@@ -17,13 +17,13 @@ from cpgplan.admissibility import admissible
 from cpgplan.arcs import ArcSettings, ArcStatus, solve_arcs
 from cpgplan.build import build_graph
 from cpgplan.clearance import ClearanceGrid
-from cpgplan.connect import connect
+from cpgplan.connect import connect, length_lower_bound
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.graph import settings_hash
 from cpgplan.nodes import NodeRules
 from cpgplan.polynomials import (arc_length, bernstein_matrix, bernstein_to_power, cubic_coef, curvature,
                                  curvature_within, polyder, polyval)
-from cpgplan.sides import SideZones
+from cpgplan.sides import SideZones, side_bounds
 from cpgplan.sigma import Sigma
 
 DATA = Path(__file__).parent / "data"
@@ -257,11 +257,29 @@ def test_chord_through_a_zone_gets_an_admissible_arc_from_its_side_constraints(z
 
 
 def test_both_sides_are_tried_and_the_shorter_kept():
-    air = _space(circles=[CircleZone(2000, 150, 400)])  # centre above the chord: below is shorter
     s = ArcSettings(order=6)
-    c, _, _ = _connect(air, s, 0.0, 0.0, 0.0, 4000.0, 0.0, 0.0)
-    assert c.ok[0] and c.stats.side_problems == 2
-    assert polyval(c.coef, np.array([0.5]))[0, 0] < 0  # passes below the zone
+    zones_at = {"centred": 0.0, "above": 150.0}
+    for name, yc in zones_at.items():
+        air = _space(circles=[CircleZone(2000, yc, 400)])
+        c, _, _ = _connect(air, s, 0.0, 0.0, 0.0, 4000.0, 0.0, 0.0)
+        assert c.ok[0]
+        # each side on its own, by hand
+        z = SideZones.from_airspace(air, s.side_pad_m)
+        one = lambda v: np.full(1, v)  # noqa: E731
+        lo, hi = z.envelopes(np.zeros(1, int), one(0.0), one(0.0), one(0.0), one(4000.0), s.obstacle_samples)
+        lengths, bounds = [], []
+        for above in (True, False):
+            y_lo, y_hi = side_bounds(lo[:, None], hi[:, None], np.array([[above]]))
+            b = solve_arcs(s, one(4000.0), one(0.0), one(0.0), y_lo, y_hi)
+            lengths.append(arc_length(one(4000.0), b.coef)[0])
+            bounds.append(length_lower_bound(one(4000.0), y_lo, y_hi)[0])
+        assert all(lb <= ln for lb, ln in zip(bounds, lengths))  # the bound is a bound
+        assert c.length[0] == pytest.approx(min(lengths), abs=0.1)  # the shorter side (domain bounds aside)
+        if name == "centred":
+            assert c.stats.side_problems == 2  # equal bounds: both sides solved
+        else:
+            assert polyval(c.coef, np.array([0.5]))[0, 0] < 0  # passes below, the shorter way
+            assert c.stats.side_problems == 1  # "above" cannot beat it: never posed
 
 
 def test_side_is_forced_where_a_zone_reaches_past_the_chord_start():
