@@ -192,8 +192,8 @@ def _sides(airspace, grid, zones, settings, st, cand, x0, y0, theta, chord, m0, 
             y_lo, y_hi = side_bounds(lo[ra], hi[ra], patterns[rp])
             a = arcs[ra]  # index into cand
             attempted[a] = True
-            d_lo, d_hi = zones.domain_bounds(X0[a], Y0[a], TH[a], L[a], n_nodes)
-            y_lo, y_hi = np.maximum(y_lo, d_lo), np.minimum(y_hi, d_hi)
+            d_lo, d_hi = zones.domain_bounds(X0[arcs], Y0[arcs], TH[arcs], L[arcs], n_nodes)  # once per arc
+            y_lo, y_hi = np.maximum(y_lo, d_lo[ra]), np.minimum(y_hi, d_hi[ra])
             lb = length_lower_bound(L[a], y_lo, y_hi)
             # Stage 1: per arc, the side combination with the smallest length bound; stage 2:
             # the others, unless an admissible arc no longer than their bound was already found.
