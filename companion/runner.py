@@ -11,6 +11,7 @@ Clocks (``--clock``):
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass, field
@@ -26,6 +27,15 @@ class Observer(Protocol):
     def on_received(self, env: M.Envelope) -> None: ...
     def on_sent(self, msg, raw: bytes, t_ns: int) -> None: ...
     def on_event(self, event) -> None: ...
+
+    # Optional: ``on_tick(t_ns)`` is called right before each ``Companion.tick(t_ns)``
+    # when the observer has it (the recorder stores tick times so replay reproduces them).
+
+
+def _tick_hook(observer, t_ns: int) -> None:
+    hook = getattr(observer, "on_tick", None)
+    if hook is not None:
+        hook(t_ns)
 
 
 class AutopilotClock:
@@ -77,6 +87,23 @@ def _send(companion: Companion, link, msgs, t_ns: int, observer, stats: RunStats
     return len(companion.events)
 
 
+def loop_turn(companion: Companion, link, envs, t: int, observer, stats: RunStats, n_events: int) -> int:
+    """One turn of the loop, the same live, in lock step and in replay: deliver the
+    received messages, send the heartbeat when due, tick when due (setpoint first,
+    then the deferred replan). Returns the number of events already observed."""
+    _deliver(companion, link, envs, t, observer, stats)
+    hb = link.heartbeat_tick(t)
+    if hb and observer is not None:
+        observer.on_sent(link.heartbeat_message, hb, t)
+    if companion.due(t):
+        stats.ticks += 1
+        _tick_hook(observer, t)
+        n_events = _send(companion, link, companion.tick(t), t, observer, stats, n_events)
+        stats.tick_times_ns.append(time.monotonic_ns())  # when this tick's setpoint left
+        n_events = _send(companion, link, companion.after_tick(t), t, observer, stats, n_events)
+    return n_events
+
+
 def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: float | None = None,
              stop: threading.Event | None = None, observer: Observer | None = None,
              until_arrived: bool = False) -> RunStats:
@@ -85,27 +112,23 @@ def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: flo
     ap_clock = AutopilotClock() if clock == "autopilot" else None
     now = ap_clock.now if ap_clock else time.monotonic_ns
     t_start = None
-    n_events = 0
+    n_events = len(companion.events)  # events before this call were observed by the last one
     period_s = 1.0 / companion.s.setpoint_rate_hz
     while stop is None or not stop.is_set():
-        link.wait_readable(min(period_s, 0.02))
+        wait_s = (companion._next_tick_ns - now()) * 1e-9 if companion._next_tick_ns else 0.0
+        link.wait_readable(min(max(wait_s, 0.0), period_s))
         envs = link.drain()
         if ap_clock:
             for env in envs:
                 ap_clock.observe(env)
         t = now()
+        if ap_clock:  # stamp receptions on the loop clock, so staleness and recordings use one clock
+            envs = [dataclasses.replace(e, t_ns=t) for e in envs]
         if ap_clock and t == 0:
             _deliver(companion, link, envs, t, observer, stats)
             continue
         t_start = t if t_start is None else t_start
-        _deliver(companion, link, envs, t, observer, stats)
-        hb = link.heartbeat_tick(t)
-        if hb and observer is not None:
-            observer.on_sent(link.heartbeat_message, hb, t)
-        if companion.due(t):
-            stats.ticks += 1
-            stats.tick_times_ns.append(time.monotonic_ns())
-            n_events = _send(companion, link, companion.tick(t), t, observer, stats, n_events)
+        n_events = loop_turn(companion, link, envs, t, observer, stats, n_events)
         if duration_s is not None and (t - t_start) * 1e-9 >= duration_s:
             break
         if until_arrived and companion.state is State.ARRIVED:
@@ -121,18 +144,12 @@ def run_lockstep(companion: Companion, link, sim, *, dt_s: float = 0.01, duratio
     ``link`` must stamp envelopes with the simulated clock (``open_link(clock=...)``).
     """
     stats = RunStats()
-    n_events = 0
+    n_events = len(companion.events)  # events before this call were observed by the last one
     steps = int(round(duration_s / dt_s))
     for _ in range(steps):
         sim.step(dt_s)
         t = int(round(sim.t_s * 1e9))
-        _deliver(companion, link, link.drain(), t, observer, stats)
-        hb = link.heartbeat_tick(t)
-        if hb and observer is not None:
-            observer.on_sent(link.heartbeat_message, hb, t)
-        if companion.due(t):
-            stats.ticks += 1
-            n_events = _send(companion, link, companion.tick(t), t, observer, stats, n_events)
+        n_events = loop_turn(companion, link, link.drain(), t, observer, stats, n_events)
         if on_step is not None:
             on_step(sim.t_s)
         if until_arrived and companion.state is State.ARRIVED:

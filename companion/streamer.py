@@ -97,11 +97,10 @@ class Streamer:
         if vehicle_xy is not None:
             s = max(self._s, min(s, self.nearest_s(np.asarray(vehicle_xy, float)) + MAX_LEAD_M))
         self._s, self._t_ns = s, t_ns
-        p = tr.position([s])[0]
-        t = tr.tangent([s])[0]
+        pos, tan, kap = tr.evaluate([s])
+        p, t, kappa = pos[0], tan[0], float(kap[0])
         v = float(pr.speed(s))
         a_long = float(pr.accel(s))
-        kappa = float(tr.curvature([s])[0])
         normal = np.array([-t[1], t[0]])
         a = a_long * t + v * v * kappa * normal
         sp = Setpoint(t_ns, float(p[0]), float(p[1]), up_m, v * t[0], v * t[1], float(a[0]), float(a[1]),
@@ -113,9 +112,27 @@ class Streamer:
         """ENU point (2,) at arc length ``s_m`` (clipped to the trajectory)."""
         return self.traj.position([min(max(s_m, 0.0), self.traj.length_m)])[0]
 
-    def nearest_s(self, xy: np.ndarray, window_m: float = 200.0) -> float:
-        """Arc length of the trajectory point nearest ``xy`` near the current setpoint."""
-        s_now = self.last.s_m if self.last is not None else 0.0
-        s = np.linspace(max(0.0, s_now - window_m), min(self.traj.length_m, s_now + window_m), 401)
-        d = np.hypot(*(self.traj.position(s) - xy).T)
-        return float(s[np.argmin(d)])
+    def nearest_s(self, xy: np.ndarray, guess: float | None = None, window_m: float = 40.0) -> float:
+        """Arc length (m) of the trajectory point nearest ``xy``: Newton steps on
+        (P(s) - xy)·T(s) = 0 from ``guess`` (default: the last setpoint), falling back
+        to a coarse-then-fine search within ``window_m`` when they do not settle."""
+        L = self.traj.length_m
+        s = float(self.last.s_m if guess is None and self.last is not None else (guess or 0.0))
+        for _ in range(4):
+            p, t, k = self.traj.evaluate([s])
+            d = xy - p[0]
+            along = float(d @ t[0])
+            across = float(d[0] * -t[0][1] + d[1] * t[0][0])
+            denom = 1.0 - float(k[0]) * across
+            step = along / denom if denom > 0.2 else along
+            s_new = min(max(s + step, 0.0), L)
+            if abs(s_new - s) < 0.01:
+                return s_new
+            s = s_new
+        lo, hi = max(0.0, s - window_m), min(L, s + window_m)
+        best = s
+        for step in (2.0, 0.1):
+            grid = np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / step)) + 1))
+            best = float(grid[np.argmin(np.hypot(*(self.traj.position(grid) - xy).T))])
+            lo, hi = max(0.0, best - step), min(L, best + step)
+        return best
