@@ -127,7 +127,8 @@ def main(argv=None) -> int:
         res["case3_no_sides_over_cubic_wall"] = builds["case3_l6_no_sides"]["wall_s"] / builds["case1_cubic"]["wall_s"]
         b = builds["case2_l6_R300"]
         print(f"l = 6, R = 300 m build: {b['wall_s']:.1f} s wall on {b['workers']} workers; "
-              f"OSQP {b['osqp_solves']} solves, iterations p50 {b['osqp_iters_p50']:.0f} p99 {b['osqp_iters_p99']:.0f}, "
+              f"OSQP {b['osqp_solves']} solves, iterations p50 {b['osqp_iters_p50']:.0f} "
+              f"p99 {b['osqp_iters_p99']:.0f}, "
               f"time p50 {b['osqp_us_p50']:.0f} us p99 {b['osqp_us_p99']:.0f} us; infeasible {b['infeasible']} "
               f"({b['infeasible'] / b['candidates']:.1%}), not converged {b['not_converged']}, "
               f"curvature-rejected {b['curvature_rejected']}")
@@ -140,7 +141,8 @@ def main(argv=None) -> int:
             print(f"  case {r['case']} {r['query']}: {r['length_km']:.3f} km / L_vis {r['L_vis_km']:.3f} km "
                   f"= {r['ratio']:.3f}")
         res["order_violations"] = table1.check_order(rows)
-        print("case 3 <= cases 1, 2: " + ("holds" if not res["order_violations"] else "; ".join(res["order_violations"])))
+        bad = res["order_violations"]
+        print("case 3 <= cases 1, 2: " + ("holds" if not bad else "; ".join(bad)))
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2, default=float))

@@ -149,8 +149,10 @@ def test_cheap_certificates_never_reject_a_problem_osqp_solves(monkeypatch):
     # with every certificate disabled, OSQP solves none of the screened problems
     monkeypatch.setattr(qp_arcs, "curvature_polygon",
                         lambda *a: (np.zeros((1, 2)), np.full(1, np.inf)))
-    monkeypatch.setattr(qp_arcs, "curvature_corridor",
-                        lambda o, n, c, m0, m1, u: (np.full((len(c), len(u)), -np.inf), np.full((len(c), len(u)), np.inf)))
+    def no_corridor(order, n_curv, c, m0, m1, u):
+        return np.full((len(c), len(u)), -np.inf), np.full((len(c), len(u)), np.inf)
+
+    monkeypatch.setattr(qp_arcs, "curvature_corridor", no_corridor)
     raw = solve_arcs(s, L[screened], m0[screened], m1[screened], lo[screened], hi[screened])
     assert not raw.ok.any()
 
