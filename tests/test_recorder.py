@@ -166,7 +166,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
 
 
 def test_unwritable_path_warns_and_the_flight_goes_on(tmp_path, caplog, graph, airspace):
-    from conftest import fly_lockstep
+    from scenarios import fly_lockstep
 
     rec = McapRecorder(tmp_path / "no" / "such" / "dir" / "x.mcap", airspace=airspace)
     assert not rec.status and "cannot record" in rec.status.error
