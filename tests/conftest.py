@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 
 from cpgplan.build import build_graph
-from scenarios import SHARED_DATA, SMALL_RULES, SMALL_SIGMA, small_airspace
+from scenarios import SHARED_DATA, SMALL_RULES, SMALL_SIGMA, fly_lockstep, small_airspace
 
 
 @pytest.fixture(scope="session")
-def airspace() -> Airspace:
+def airspace():
     return small_airspace()
 
 
@@ -20,13 +20,10 @@ def graph(airspace):
 
 
 @pytest.fixture(scope="session")
-def shared_data() -> Path:
+def shared_data():
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real-world data folder {SHARED_DATA} is not present")
     return SHARED_DATA
-
-
-from scenarios import FLIGHT_S, fly_lockstep  # noqa: E402,F401
 
 
 @pytest.fixture(scope="session")
