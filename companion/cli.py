@@ -35,23 +35,9 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
     cfg = load_config(config, zones_files=zones)
     settings = CompanionSettings.from_dict(cfg.companion, source=str(config))
     if graph_path is None:  # demo: build the default graph once
-        gpath = out_dir / (Path(config).stem + ".cpg.npz")
-        graph = None
-        if gpath.exists():
-            try:
-                graph = CoreGraph.load(gpath)
-                graph.check_airspace(cfg.airspace, str(config))
-            except CpgError as e:
-                print(f"rebuilding the graph: {e}")
-                graph = None
-        if graph is None:
-            from cpgplan.build import build_graph
+        from cpgplan.build import cached_graph
 
-            t = time.perf_counter()
-            graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=True)
-            graph.save(gpath)
-            print(f"built {gpath}: {rep.n_nodes} nodes, {rep.n_admissible} arcs, {time.perf_counter() - t:.1f} s")
-        return cfg, settings, graph
+        return cfg, settings, cached_graph(cfg, out_dir / (Path(config).stem + ".cpg.npz"))
     graph = CoreGraph.load(graph_path)
     try:
         graph.check_airspace(cfg.airspace, str(config))

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cpgplan.airspace import Airspace
+from cpgplan.airspace import Airspace, canonical_json
 from cpgplan.arcs import ArcSettings
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.connect import ArcStats, connect
@@ -187,8 +187,7 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     rep.n_solved = rep.n_candidates - rep.arcs.unsolved
     src, dst, theta, chord = src[keep], dst[keep], theta[keep], chord[keep]
     rep.n_admissible = len(src)
-    settings = {"nodes": rules.as_dict(), "sigma": sigma.as_dict(), "arcs": arc_settings.as_dict(),
-                **(extra_settings or {})}
+    settings = {**build_settings(rules, sigma, arc_settings), **(extra_settings or {})}
     graph = CoreGraph(
         airspace=airspace, nodes=nodes,
         src=src.astype(np.int32), dst=dst.astype(np.int32),
@@ -245,3 +244,35 @@ def _progress(total: int, enabled: bool):
     from tqdm import tqdm
 
     return tqdm(total=total, unit="arc", unit_scale=True, desc="arcs", leave=False)
+
+
+def build_settings(rules: NodeRules, sigma: Sigma, arc_settings: ArcSettings) -> dict:
+    """The settings a graph records (and hashes) for these rules."""
+    return {"nodes": rules.as_dict(), "sigma": sigma.as_dict(), "arcs": arc_settings.as_dict()}
+
+
+def cached_graph(cfg, path, progress: bool = True, log=print) -> CoreGraph:
+    """The graph of config ``cfg`` stored at ``path``: loaded when it matches the config's
+    airspace and build settings, else built and saved there."""
+    from pathlib import Path
+
+    from cpgplan.errors import CpgError
+
+    path = Path(path)
+    if path.exists():
+        try:
+            graph = CoreGraph.load(path)
+            graph.check_airspace(cfg.airspace, source=str(cfg.path))
+            want = canonical_json(build_settings(cfg.nodes, cfg.sigma, cfg.arcs))
+            have = canonical_json({k: graph.settings.get(k) for k in ("nodes", "sigma", "arcs")})
+            if want == have:
+                return graph
+            log(f"rebuilding {path}: the config's node, Σ or arc settings changed")
+        except CpgError as e:
+            log(f"rebuilding {path}: {e}")
+    t = time.perf_counter()
+    graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=progress)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    graph.save(path)
+    log(f"built {path}: {rep.n_nodes} nodes, {rep.n_admissible} arcs in {time.perf_counter() - t:.1f} s")
+    return graph

@@ -194,29 +194,14 @@ def cmd_plot(args) -> int:
 # -- demo (the main job until the companion lands) ----------------------------
 def cmd_demo(args) -> int:
     """Build the default graph if missing, plan the config's queries, write a PNG."""
-    from cpgplan.build import build_graph
+    from cpgplan.build import cached_graph
     from cpgplan.config import load_config
-    from cpgplan.graph import CoreGraph
     from cpgplan.plotting import plot_graph
     from cpgplan.query import Planner
 
     cfg = load_config(args.config)
     out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    gpath = out_dir / (Path(args.config).stem + ".cpg.npz")
-    graph = None
-    if gpath.exists():
-        try:
-            graph = CoreGraph.load(gpath)
-            graph.check_airspace(cfg.airspace, source=str(args.config))
-        except CpgError as e:
-            print(f"rebuilding: {e}")
-            graph = None
-    if graph is None:
-        t = time.perf_counter()
-        graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=True)
-        graph.save(gpath)
-        print(f"built {gpath}: {rep.n_nodes} nodes, {rep.n_admissible} arcs in {time.perf_counter() - t:.1f} s")
+    graph = cached_graph(cfg, out_dir / (Path(args.config).stem + ".cpg.npz"))
     planner = Planner(graph)
     paths = []
     for q in cfg.queries:
