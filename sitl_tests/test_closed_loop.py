@@ -6,7 +6,6 @@ compensate along the path (moving_pos_gain = 0).
 """
 
 import numpy as np
-import pytest
 
 from companion.core import State
 from companion.settings import CompanionSettings

@@ -1,6 +1,5 @@
 """Online queries: enlargement, Dijkstra against brute force, statuses, and a property test."""
 
-import itertools
 
 import numpy as np
 import pytest

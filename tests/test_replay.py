@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import pytest
 
@@ -13,7 +12,6 @@ from companion import messages as M
 from companion.cli_mcap import convert_main, replay_main
 from companion.errors import RecordingError
 from companion.replay import ReplayLink, convert, normalized, read_recording, replay
-from companion.settings import CompanionSettings
 from cpgplan.poses import Pose2D
 
 SMALLEST_TLOG = "sitl_quadplane_mission_cmac.tlog"
