@@ -194,8 +194,11 @@ class Companion:
                     out += self._replan(t_ns, trigger="margin ahead")
         if self.state is State.FLYING:
             if self.streamer.remaining_m() <= 0.5 and self.streamer.last is not None:
-                return out + self._arrive(t_ns) if self._distance_to_target() <= 3 * self.s.target_tolerance_m \
-                    else out + self._enter_hold(t_ns, "end of trajectory short of the target: replanning")
+                if self._distance_to_target() > 3 * self.s.target_tolerance_m:
+                    return out + self._enter_hold(t_ns, "end of trajectory short of the target: replanning")
+                # the setpoint is at the target: hold it there until the vehicle is within tolerance
+                tg = self.target
+                return out + self._emit(t_ns, hold_setpoint(t_ns, tg.east_m, tg.north_m, self._up(), tg.psi))
             sp = self.streamer.sample(t_ns, self._up(), np.array([self.pose.east_m, self.pose.north_m]))
             self._replan_pending = deferred
             return out + self._emit(t_ns, sp)

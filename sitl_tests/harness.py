@@ -61,7 +61,8 @@ class _Capture:
 
 
 def fly(cfg, graph, *, vehicle="copter", wind=WindConfig(), copter=CopterParams(), settings=None,
-        replanning=True, duration_s=200.0, setup=None, start=None, goal=None, dt_s=0.02) -> Flight:
+        replanning=True, duration_s=200.0, setup=None, start=None, goal=None, dt_s=0.02,
+        during=None) -> Flight:
     """Fly the config's first query in lock step with the simulator over loopback UDP."""
     q = cfg.queries[0]
     start, goal = start or q.start, goal or q.goal
@@ -79,9 +80,15 @@ def fly(cfg, graph, *, vehicle="copter", wind=WindConfig(), copter=CopterParams(
     comp = Companion(Planner(graph), goal, settings, replanning=replanning)
     track = []
     cap = _Capture()
+
+    def on_step(t):
+        track.append((t, sim.state.east_m, sim.state.north_m))
+        if during is not None:
+            during(sim, t)
+
     try:
         run_lockstep(comp, link, sim, dt_s=dt_s, duration_s=duration_s, observer=cap,
-                     on_step=lambda t: track.append((t, sim.state.east_m, sim.state.north_m)))
+                     on_step=on_step)
     finally:
         sim.close()
         link.close()

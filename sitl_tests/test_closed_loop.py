@@ -64,8 +64,25 @@ def test_stale_telemetry_can_stop_streaming_instead(urban):
 
 def test_a_gust_into_a_margin_leads_to_hold_or_rejoin_and_recovery(urban):
     cfg, graph = urban
-    # 15 s in, the copter passes north of the first block; push it 20 m south, into its margin
-    f = fly(cfg, graph, setup=lambda sim: sim.push(0.0, -20.0, at_s=15.0), duration_s=250)
+    # 15 s in, push the copter sideways to a point 3 m deep in the nearest zone margin
+    pushed = {}
+
+    def gust(sim, t):
+        if t >= 15.0 and not pushed:
+            p = np.array([sim.state.east_m, sim.state.north_m])
+            ang = np.linspace(0, 2 * np.pi, 72, endpoint=False)
+            for r in np.arange(1.0, 40.0, 0.5):
+                q = p + r * np.stack([np.cos(ang), np.sin(ang)], -1)
+                c = graph.airspace.clearance(q)
+                hit = np.flatnonzero((c < -2.5) & (c > -3.5))
+                if len(hit):
+                    d = q[hit[0]] - p
+                    sim.push(float(d[0]), float(d[1]))
+                    pushed["by"] = d
+                    return
+
+    f = fly(cfg, graph, during=gust, duration_s=250)
+    assert "by" in pushed
     after = f.track[f.track[:, 0] > 15.05]
     assert (graph.airspace.clearance(after[:20, 1:]) <= 0).any(), "the push must land in a margin"
     texts = [e.text for e in f.companion.events]
