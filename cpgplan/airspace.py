@@ -25,8 +25,15 @@ import shapely
 from shapely.geometry import Point, Polygon, mapping, shape
 from shapely.validation import explain_validity
 
+from cpgplan._segments import SegmentBuckets, rings_segments
 from cpgplan.errors import CpgError
 from cpgplan.geodesy import GeoOrigin
+
+
+# Below this many points a clearance call goes straight to shapely (no kernel set-up cost).
+_KERNEL_MIN_POINTS = 64
+# Reach of the exact edge kernel, in default grid cells (beyond the margin for zones).
+_KERNEL_REACH_CELLS = 8.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +76,7 @@ class Airspace:
     _zones_union: object = field(init=False, repr=False, compare=False)
     _circle_arr: np.ndarray = field(init=False, repr=False, compare=False)
     _domain_boundary: object = field(init=False, repr=False, compare=False)
+    _edge_kernel: object = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self):
         _check_polygon(self.domain, "domain")
@@ -94,8 +102,40 @@ class Airspace:
 
         Positive: distance to the nearest point that is outside the domain or
         within ``margin_m`` of a zone. Zero or negative: not free.
+
+        Distances to the domain boundary and to the zones are computed from
+        the few polygon edges near each point (:mod:`cpgplan._segments`)
+        wherever that decides the minimum exactly; the other points (far from
+        every edge, outside the domain, or few calls) go through shapely.
         """
         xy = np.asarray(xy, float).reshape(-1, 2)
+        if len(xy) < _KERNEL_MIN_POINTS:
+            return self._clearance_shapely(xy)
+        x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+        dom, zones = self._kernel()
+        inside = shapely.contains_xy(self.domain, x, y)
+        d_dom, k_dom = dom.distance(x, y)
+        fallback = dom.last_unindexed | (~k_dom & ~inside)  # far outside the domain: exact value needed
+        known = np.where(k_dom, np.where(inside, d_dom, -d_dom), np.inf)
+        floor = np.where(k_dom, np.inf, dom.reach_m)  # an unknown term is > this
+        if zones is not None:
+            d_z, k_z = zones.distance(x, y)
+            fallback |= zones.last_unindexed
+            in_z = shapely.contains_xy(self._zones_union, x, y)
+            k_z |= in_z
+            d_z[in_z] = 0.0
+            known = np.minimum(known, np.where(k_z, d_z - self.margin_m, np.inf))
+            floor = np.minimum(floor, np.where(k_z, np.inf, zones.reach_m - self.margin_m))
+        for cx, cy, r in self._circle_arr:
+            known = np.minimum(known, np.hypot(x - cx, y - cy) - (r + self.margin_m))
+        # An unknown term exceeds its floor: it cannot be the minimum when the floor is >= the known part.
+        fallback |= floor < known
+        if fallback.any():
+            known[fallback] = self._clearance_shapely(xy[fallback])
+        return known
+
+    def _clearance_shapely(self, xy: np.ndarray) -> np.ndarray:
+        """The reference evaluation of :meth:`clearance`, all in shapely."""
         x, y = xy[:, 0], xy[:, 1]
         pts = shapely.points(x, y)
         inside = shapely.contains_xy(self.domain, x, y)
@@ -107,6 +147,24 @@ class Airspace:
         for cx, cy, r in self._circle_arr:
             d = np.minimum(d, np.hypot(x - cx, y - cy) - (r + self.margin_m))
         return d
+
+    def _kernel(self):
+        """The edge buckets of the domain boundary and of the zones, built on first use."""
+        k = self._edge_kernel
+        if k is None:
+            # Exact clearances are wanted near the free-space boundary: a reach of a few
+            # default grid cells beyond the margin covers them (the rest falls back).
+            xmin, ymin, xmax, ymax = self.domain.bounds
+            scale = float(np.sqrt((xmax - xmin) * (ymax - ymin) / 400_000))
+            reach = _KERNEL_REACH_CELLS * scale
+            dom = SegmentBuckets(rings_segments(self.domain), reach, reach / 2)
+            zones = None
+            if self._zones_union is not None:
+                rz = reach + self.margin_m
+                zones = SegmentBuckets(rings_segments(self._zones_union), rz, rz / 2)
+            k = (dom, zones)
+            object.__setattr__(self, "_edge_kernel", k)
+        return k
 
     def is_free(self, xy: np.ndarray) -> np.ndarray:
         """Whether points ``xy`` (n, 2) are in Δ (strictly positive clearance)."""

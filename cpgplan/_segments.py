@@ -1,0 +1,131 @@
+"""Exact point-to-segment-set distances near the segments, with a bucket grid.
+
+A private kernel of :meth:`cpgplan.airspace.Airspace.clearance`. The plane is
+cut into square buckets of side ``bucket_m``; a bucket lists every segment that
+comes within ``reach_m`` of it. For a point in a bucket, the nearest listed
+segment is therefore the nearest of *all* segments whenever its distance is
+``<= reach_m``: any unlisted segment is farther than ``reach_m`` from the whole
+bucket. Farther points only learn that their distance exceeds ``reach_m``; the
+caller decides whether that is enough or falls back to shapely.
+
+Distances are computed in numpy on the few listed segments, as the minimum of
+squared distances to the clamped projections, one square root per point.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Buckets listing more segments than this are not indexed (their points fall back).
+MAX_PER_BUCKET = 48
+MAX_BUCKETS = 1_000_000
+
+
+def rings_segments(geom) -> np.ndarray:
+    """All non-degenerate boundary segments (m, 4) [ax, ay, bx, by] of a (multi)polygon."""
+    polys = getattr(geom, "geoms", [geom])
+    out = []
+    for p in polys:
+        for ring in [p.exterior, *p.interiors]:
+            c = np.asarray(ring.coords, float)[:, :2]
+            out.append(np.column_stack([c[:-1], c[1:]]))
+    seg = np.concatenate(out) if out else np.zeros((0, 4))
+    # A zero-length segment is a vertex shared with its neighbours: dropping it changes no distance.
+    return seg[(seg[:, 0] != seg[:, 2]) | (seg[:, 1] != seg[:, 3])]
+
+
+class SegmentBuckets:
+    """Exact distance to a fixed set of segments for points within ``reach_m`` of them."""
+
+    def __init__(self, segments: np.ndarray, reach_m: float, bucket_m: float):
+        seg = np.asarray(segments, float).reshape(-1, 4)
+        self.reach_m = float(reach_m)
+        if len(seg) == 0:
+            self.nbx = self.nby = 0
+            return
+        lo = np.minimum(seg[:, :2], seg[:, 2:]).min(axis=0) - reach_m
+        hi = np.maximum(seg[:, :2], seg[:, 2:]).max(axis=0) + reach_m
+        span = hi - lo
+        bucket_m = max(float(bucket_m), float(np.sqrt(span[0] * span[1] / MAX_BUCKETS)))
+        self.bucket_m = bucket_m
+        self.ox, self.oy = float(lo[0]), float(lo[1])
+        self.nbx = int(np.ceil(span[0] / bucket_m)) + 1
+        self.nby = int(np.ceil(span[1] / bucket_m)) + 1
+        # Candidate (segment, bucket) pairs from the segment's bounding box grown by reach_m ...
+        smin = (np.minimum(seg[:, :2], seg[:, 2:]) - reach_m - lo) / bucket_m
+        smax = (np.maximum(seg[:, :2], seg[:, 2:]) + reach_m - lo) / bucket_m
+        i0 = np.clip(np.floor(smin).astype(np.int64), 0, [self.nbx - 1, self.nby - 1])
+        i1 = np.clip(np.floor(smax).astype(np.int64), 0, [self.nbx - 1, self.nby - 1])
+        wx, wy = i1[:, 0] - i0[:, 0] + 1, i1[:, 1] - i0[:, 1] + 1
+        cnt = wx * wy
+        sid = np.repeat(np.arange(len(seg)), cnt)
+        k = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        bx = i0[sid, 0] + k % wx[sid]
+        by = i0[sid, 1] + k // wx[sid]
+        # ... kept when the segment is within reach_m + half a bucket diagonal of the bucket centre
+        # (a superset of the segments within reach_m of the bucket: extra entries cost time only).
+        cx = self.ox + (bx + 0.5) * bucket_m
+        cy = self.oy + (by + 0.5) * bucket_m
+        d2 = _seg_dist2(cx, cy, seg[sid])
+        keep = d2 <= (reach_m + bucket_m * (0.5 * np.sqrt(2.0) + 1e-9)) ** 2 * (1 + 1e-9)
+        sid, b = sid[keep], (by * self.nbx + bx)[keep]
+        nb = self.nbx * self.nby
+        per = np.bincount(b, minlength=nb)
+        self.full = per > MAX_PER_BUCKET  # not indexed: points there fall back
+        sid, b = sid[~self.full[b]], b[~self.full[b]]
+        per[self.full] = 0
+        K = max(1, int(per.max()))
+        o = np.argsort(b, kind="stable")
+        sid, b = sid[o], b[o]
+        slot = np.arange(len(b)) - (np.cumsum(per) - per)[b]
+        # Table (nb + 1, K, 5) of [ax, ay, dx, dy, 1/|d|²]; the padding (and the extra
+        # "outside" bucket nb) is a segment so far away that it never wins.
+        tab = np.zeros((nb + 1, K, 5))
+        tab[..., 0] = tab[..., 1] = 1e150
+        tab[..., 2] = 1.0
+        tab[..., 4] = 1.0
+        d = seg[:, 2:] - seg[:, :2]
+        rows = np.column_stack([seg[:, :2], d, 1.0 / (d[:, 0] ** 2 + d[:, 1] ** 2)])
+        tab[b, slot] = rows[sid]
+        self.K = K
+        self._tab = tab.reshape(nb + 1, K * 5)
+        self._full = np.append(self.full, False)
+
+    def distance(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(d, known) for points (n,): ``d`` is the exact distance where ``known``.
+
+        Where not ``known``, the distance is certainly greater than ``reach_m``
+        (``d`` is then meaningless), except at points of overfull buckets, which
+        are flagged by :attr:`last_unindexed` and must be evaluated otherwise.
+        """
+        n = len(x)
+        if self.nbx == 0:
+            self.last_unindexed = np.zeros(n, bool)
+            return np.full(n, np.inf), np.zeros(n, bool)
+        fx = np.floor((x - self.ox) / self.bucket_m)
+        fy = np.floor((y - self.oy) / self.bucket_m)
+        inside = (fx >= 0) & (fx < self.nbx) & (fy >= 0) & (fy < self.nby)
+        b = np.where(inside, fy * self.nbx + fx, self.nbx * self.nby).astype(np.intp)
+        self.last_unindexed = self._full[b]
+        t = self._tab[b].reshape(n, self.K, 5)
+        wx = x[:, None] - t[..., 0]
+        wy = y[:, None] - t[..., 1]
+        dx, dy = t[..., 2], t[..., 3]
+        r = (wx * dx + wy * dy) * t[..., 4]
+        np.clip(r, 0.0, 1.0, out=r)
+        wx -= r * dx
+        wy -= r * dy
+        wx *= wx
+        wy *= wy
+        wx += wy
+        d = np.sqrt(wx.min(axis=1))
+        return d, d <= self.reach_m
+
+
+def _seg_dist2(px, py, seg):
+    """Squared distances of points (m,) to segments (m, 4), row by row."""
+    ax, ay = seg[:, 0], seg[:, 1]
+    dx, dy = seg[:, 2] - ax, seg[:, 3] - ay
+    r = np.clip(((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+    ex, ey = px - ax - r * dx, py - ay - r * dy
+    return ex * ex + ey * ey
