@@ -13,7 +13,7 @@ straddle zero need the exact (shapely) evaluation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -30,6 +30,7 @@ class ClearanceGrid:
     y0: float  # north of node row 0, m
     cell_m: float
     values: np.ndarray  # (ny, nx) float64, exact clearance at the nodes, m
+    _pad: list = field(default_factory=list, init=False, repr=False, compare=False)
 
     @classmethod
     def build(cls, airspace: Airspace, cell_m: float | None = None, max_nodes: int = DEFAULT_MAX_NODES,
@@ -50,13 +51,68 @@ class ClearanceGrid:
 
     def bounds(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Certified (lower, upper) clearance bounds (m) for points ``xy`` (..., 2)."""
+        xy = np.asarray(xy, float)
+        return self._bounds_xy(xy[..., 0], xy[..., 1])
+
+    # The rounding guard: ``slack = |p - g| * (1 + 1e-9) + guard``, with |p - g| the
+    # float distance to the node. Its relative 1e-9 covers the few roundings of the
+    # index and distance arithmetic (each ~1e-16 relative), the absolute term those
+    # of the node coordinates x0 + i·cell and of the stored exact values.
+    @property
+    def _guard(self) -> float:
+        return 1e-9 * (abs(self.x0) + abs(self.y0) + self.cell_m)
+
+    def _bounds_xy(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`bounds` for coordinate arrays ``x``, ``y`` of one shape → (lower, upper)."""
         ny, nx = self.values.shape
-        fx = (xy[..., 0] - self.x0) / self.cell_m
-        fy = (xy[..., 1] - self.y0) / self.cell_m
-        ix = np.clip(np.rint(fx), 0, nx - 1).astype(np.intp)
-        iy = np.clip(np.rint(fy), 0, ny - 1).astype(np.intp)
-        dist = self.cell_m * np.hypot(fx - ix, fy - iy)
-        c = self.values[iy, ix]
-        # A relative 1e-9 guard keeps the bound certified through float rounding.
-        slack = dist * (1 + 1e-9) + 1e-9 * (abs(self.x0) + abs(self.y0) + self.cell_m)
+        inv = 1.0 / self.cell_m
+        fx = (x - self.x0) * inv
+        fy = (y - self.y0) * inv
+        ix = np.rint(fx)
+        np.clip(ix, 0, nx - 1, out=ix)
+        iy = np.rint(fy)
+        np.clip(iy, 0, ny - 1, out=iy)
+        fx -= ix
+        fy -= iy
+        fx *= fx
+        fy *= fy
+        fx += fy
+        np.sqrt(fx, out=fx)
+        slack = fx
+        slack *= self.cell_m * (1 + 1e-9)
+        slack += self._guard
+        iy *= nx
+        iy += ix
+        c = self.values.ravel().take(iy.astype(np.intp))
         return c - slack, c + slack
+
+    def _padded(self) -> np.ndarray:
+        """``values`` with a border of −inf, flattened ((ny+2)·(nx+2),), made on first use."""
+        if not self._pad:
+            ny, nx = self.values.shape
+            p = np.full((ny + 2, nx + 2), -np.inf)
+            p[1:-1, 1:-1] = self.values
+            self._pad.append(p.ravel())
+        return self._pad[0]
+
+    def _surely_blocked(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Points (any shape) that are certainly not free: upper bound ≤ 0 (cheap form).
+
+        Uses the largest slack of the nearest node, cell·√2/2, instead of the
+        point's own distance, so it refuses a little less than ``upper <= 0``.
+        A point off the grid lies outside the domain's bounding box by at least
+        half a cell, so it is not free either.
+        """
+        ny, nx = self.values.shape
+        inv = 1.0 / self.cell_m
+        fx = (x - self.x0) * inv
+        np.rint(fx, out=fx)
+        np.clip(fx, -1, nx, out=fx)
+        fy = (y - self.y0) * inv
+        np.rint(fy, out=fy)
+        np.clip(fy, -1, ny, out=fy)
+        fy *= nx + 2
+        fy += fx
+        fy += nx + 3
+        c = self._padded().take(fy.astype(np.intp))
+        return c <= -(self.cell_m * 0.7072 * (1 + 1e-9) + self._guard)

@@ -110,6 +110,10 @@ def test_grid_bounds_bracket_the_exact_clearance(seed, max_nodes):
     lo2, hi2 = grid.bounds(pts[:m].reshape(-1, 4, 2))
     assert lo2.shape == (m // 4, 4)
     np.testing.assert_array_equal(lo2.ravel(), lo[:m])
+    # the cheap refusal used by admissibility only refuses points that are not free
+    surely = grid._surely_blocked(pts[:, 0], pts[:, 1])
+    assert (c[surely] <= 0).all()
+    assert (surely >= (hi <= -grid.cell_m * 0.7072 * (1 + 1e-9) * 2)).all()  # and does refuse deep points
 
 
 @pytest.mark.parametrize("cell", [0.37, 25.0])
@@ -125,3 +129,4 @@ def test_grid_bounds_on_nodes_and_off_grid(cell):
     lo, hi = grid.bounds(far)
     c = air.clearance(far)
     assert (lo <= c).all() and (c <= hi).all()
+    assert grid._surely_blocked(far[:, 0], far[:, 1]).all()
