@@ -37,11 +37,11 @@ N_INITIAL_PIECES = 8
 MIN_PIECE_M = 0.01
 MAX_ROUNDS = 60
 
-# Columns of the packed piece table: abscissae, end points, end clearances (certified
-# lower bounds), whether those are exact, and |y''| at the ends (cubic arcs only).
-UA, UB, AX, AY, BX, BY, CA, CB, EXACT, DA, DB = range(11)
-# Columns of the per-arc table.
-GX, GY, GC, GS, GL, GK = range(6)  # x0, y0, cos θ, sin θ, chord, then coef...
+# Rows of the (column-major) piece table: start abscissa, end points, end clearances
+# (certified lower bounds), |y''| at the ends (used when y'' is linear). Every piece
+# of a round has the same length h in u, so the end abscissa is ua + h, and a piece
+# uses exact clearances exactly when chord·h < grid cell.
+UA, AX, AY, BX, BY, CA, CB, DA, DB = range(9)
 
 
 def _guarded(b):
@@ -69,6 +69,24 @@ def _abs_bound_rows(c2, a, b):
     return _guarded(total)
 
 
+def _horner_scalar(rows, u: float):
+    """Σ_k rows[k] u^k for coefficient rows (d+1, n) at one abscissa → (n,)."""
+    out = rows[-1] * u
+    for k in range(len(rows) - 2, 0, -1):
+        out += rows[k]
+        out *= u
+    return out + rows[0] if len(rows) > 1 else rows[0].copy()
+
+
+def _horner_take(rows, idx, u):
+    """Σ_k rows[k][idx] u^k for coefficient rows (d+1, n) → (len(idx),)."""
+    out = rows[-1].take(idx)
+    for k in range(len(rows) - 2, -1, -1):
+        out *= u
+        out += rows[k].take(idx)
+    return out
+
+
 def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, coef,
                n_initial: int = N_INITIAL_PIECES, min_piece_m: float = MIN_PIECE_M) -> np.ndarray:
     """Whether each arc lies entirely in Δ → (n_arcs,) bool.
@@ -83,127 +101,138 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
     coef = np.asarray(coef, float)
     deg = coef.shape[1] - 1
     linear_d2 = deg <= 3  # y'' is linear: its bound on a stretch is the larger end value
-    coef2 = polyder(coef, 2)
-    G = np.column_stack([x0, y0, np.cos(theta), np.sin(theta), chord, coef])
-    blocked = np.zeros(n, bool)
+    cos, sin = np.cos(theta), np.sin(theta)
     u = np.linspace(0.0, 1.0, n_initial + 1)
-
-    def world(rows, uu):
-        """ENU points of arcs ``G[rows]``-like table ``rows`` at ``uu`` (m, k) → x, y (m, k)."""
-        yl = rows[:, GK + deg, None] * np.ones_like(uu)
-        for k in range(deg - 1, -1, -1):
-            yl *= uu
-            yl += rows[:, GK + k, None]
-        xl = rows[:, GL, None] * uu
-        c, s = rows[:, GC, None], rows[:, GS, None]
-        return rows[:, GX, None] + c * xl - s * yl, rows[:, GY, None] + s * xl + c * yl
+    cT = np.ascontiguousarray(coef.T)  # (l+1, n)
+    # (No matmul here: OpenBLAS threads cost more than they give on these thin products.)
 
     # First look: a few interior samples, node value + the largest slack only.
-    first = [k for k in (n_initial // 2, n_initial // 4, (3 * n_initial) // 4) if 0 < k < n_initial]
-    first = sorted(set(first))
-    if first:
-        px, py = world(G, np.broadcast_to(u[first], (n, len(first))))
-        blocked = grid._surely_blocked(px, py).any(axis=1)
+    first = sorted({k for k in (n_initial // 2, n_initial // 4, (3 * n_initial) // 4) if 0 < k < n_initial})
+    blocked = np.zeros(n, bool)
+    for k in first:
+        yl = _horner_scalar(cT, u[k])
+        xl = chord * u[k]
+        px = x0 + cos * xl - sin * yl
+        py = y0 + sin * xl + cos * yl
+        blocked |= grid._surely_blocked(px, py)
     alive = np.flatnonzero(~blocked)
-    Ga = G[alive]
-    na = len(alive)
-    # All samples for the survivors, with exact node distances.
-    px, py = world(Ga, np.broadcast_to(u, (na, len(u))))
+
+    # The survivors' world coordinates as polynomials in u: x(u) = Σ PX[k] u^k, y likewise.
+    ca, sa, La = cos[alive], sin[alive], chord[alive]
+    cf = cT[:, alive]  # (l+1, na)
+    PX = -sa * cf
+    PX[0] += x0[alive]
+    PY = ca * cf
+    PY[0] += y0[alive]
+    if deg == 0:
+        PX, PY = np.vstack([PX, np.zeros_like(La)]), np.vstack([PY, np.zeros_like(La)])
+    PX[1] += ca * La
+    PY[1] += sa * La
+    # All samples for the survivors (sample-major (k+1, na)), with exact node distances.
+    px = np.stack([_horner_scalar(PX, uk) for uk in u])
+    py = np.stack([_horner_scalar(PY, uk) for uk in u])
     lo, hi = grid._bounds_xy(px, py)
-    blocked[alive[(hi <= 0).any(axis=1)]] = True
-    keep = ~blocked[alive]
-    alive, Ga, px, py, lo = alive[keep], Ga[keep], px[keep], py[keep], lo[keep]
+    keep = ~(hi <= 0).any(axis=0)
+    blocked[alive[~keep]] = True
+    alive, La = alive[keep], La[keep]
+    px, py, lo, PX, PY, cf = (a[:, keep] for a in (px, py, lo, PX, PY, cf))
     na = len(alive)
 
-    # First round on the (n, k) layout: most stretches are proven clear here.
+    # First round on the (k, n) layout: most stretches are proven clear here.
     h = 1.0 / n_initial
+    C2r = np.ascontiguousarray(polyder(cf.T, 2).T)  # (l-1, na) coefficients of y''
     if linear_d2:
-        c2a = coef2[alive]
-        d2 = np.abs(c2a[:, :1] + (c2a[:, 1:2] * u if c2a.shape[1] > 1 else 0.0))  # (na, k+1)
-        d2 = np.broadcast_to(d2, (na, len(u)))
-        d2max = _guarded(np.maximum(d2[:, :-1], d2[:, 1:]))
+        D0 = C2r[0]
+        D1 = C2r[1] if len(C2r) > 1 else np.zeros(na)
+        d2 = np.abs(D0 + D1 * u[:, None])  # (k+1, na)
+        d2max = _guarded(np.maximum(d2[:-1], d2[1:]))
     else:
-        c2a = np.repeat(coef2[alive], n_initial, axis=0)
-        d2max = _abs_bound_rows(c2a, np.tile(u[:-1], na), np.tile(u[1:], na)).reshape(na, -1)
-    seg = np.hypot(px[:, 1:] - px[:, :-1], py[:, 1:] - py[:, :-1])
-    open_ = ~(lo[:, :-1] + lo[:, 1:] > seg + 2 * (h * h / 8) * d2max)
-    ai, piece = np.nonzero(open_)
-    arc = alive[ai]
-    T = np.empty((len(arc), 11))
-    T[:, UA] = u[piece]
-    T[:, UB] = u[piece + 1]
-    T[:, AX] = px[ai, piece]
-    T[:, AY] = py[ai, piece]
-    T[:, BX] = px[ai, piece + 1]
-    T[:, BY] = py[ai, piece + 1]
-    T[:, CA] = lo[ai, piece]
-    T[:, CB] = lo[ai, piece + 1]
-    T[:, EXACT] = 0.0
+        d2max = np.stack([_abs_bound_rows(C2r.T, np.full(na, u[j]), np.full(na, u[j + 1]))
+                          for j in range(n_initial)])
+    seg = np.hypot(px[1:] - px[:-1], py[1:] - py[:-1])
+    open_ = ~(lo[:-1] + lo[1:] > seg + 2 * (h * h / 8) * d2max)
+    piece, ai = np.nonzero(open_)  # pieces refer to arcs by their column in the survivors' tables
+    T = np.empty((9, len(ai)))
+    T[UA] = u[piece]
+    T[AX], T[AY] = px[piece, ai], py[piece, ai]
+    T[BX], T[BY] = px[piece + 1, ai], py[piece + 1, ai]
+    T[CA], T[CB] = lo[piece, ai], lo[piece + 1, ai]
     if linear_d2:
-        T[:, DA] = d2[ai, piece]
-        T[:, DB] = d2[ai, piece + 1]
+        T[DA], T[DB] = d2[piece, ai], d2[piece + 1, ai]
     del px, py, lo, hi, seg, open_, d2max
+    PXr, PYr = np.ascontiguousarray(PX), np.ascontiguousarray(PY)  # gathered every round
+    blocked_a = np.zeros(na, bool)  # blocked, indexed like the survivors
 
     cell = grid.cell_m
-    for _ in range(MAX_ROUNDS):
-        if len(arc) == 0:
+    eps = grid._guard  # exact clearances enter the certificate as lower bounds c - eps
+    for r in range(MAX_ROUNDS):
+        if len(ai) == 0:
             break
-        Ga = G[arc]
-        piece_m = (T[:, UB] - T[:, UA]) * Ga[:, GL]
-        exact = T[:, EXACT] > 0
-        # Too short to split further and still not proven clear: block, safely.
-        blocked[arc[exact & (piece_m < min_piece_m)]] = True
-        # Pieces below a grid cell switch to exact endpoint clearances.
-        switch = ~exact & (piece_m < cell)
+        L = La.take(ai)
+        if r > 0:
+            # Too short to split further and still not proven clear: block, safely.
+            blocked_a[ai[(L * (2 * h) < cell) & (L * h < min_piece_m)]] = True
+        # Pieces below a grid cell switch to exact end clearances.
+        exact = L * h < cell
+        switch = exact & ~(L * (2 * h) < cell) if r > 0 else exact
         if switch.any():
             sw = np.flatnonzero(switch)
-            ce = airspace.clearance(np.concatenate([T[sw][:, AX:AY + 1], T[sw][:, BX:BY + 1]]))
-            T[sw, CA], T[sw, CB] = ce[:len(sw)], ce[len(sw):]
-            T[sw, EXACT] = 1.0
-            blocked[arc[sw[(T[sw, CA] <= 0) | (T[sw, CB] <= 0)]]] = True
-        live = ~blocked[arc]
+            ce = airspace.clearance(np.column_stack([np.concatenate([T[AX, sw], T[BX, sw]]),
+                                                     np.concatenate([T[AY, sw], T[BY, sw]])]))
+            cea, ceb = ce[:len(sw)], ce[len(sw):]
+            blocked_a[ai[sw[(cea <= 0) | (ceb <= 0)]]] = True
+            T[CA, sw], T[CB, sw] = cea - eps, ceb - eps
+        live = ~blocked_a.take(ai)
         if not live.all():
-            arc, T, Ga = arc[live], T[live], Ga[live]
-        if len(arc) == 0:
+            ai, T, exact = ai[live], T[:, live], exact[live]
+        m = len(ai)
+        if m == 0:
             break
         # Bisect every open stretch.
-        um = (T[:, UA] + T[:, UB]) / 2
-        mx, my = world(Ga, um[:, None])
-        mx, my = mx[:, 0], my[:, 0]
-        exact = T[:, EXACT] > 0
-        cm = np.empty(len(arc))
+        um = T[UA] + h / 2
+        mx, my = _horner_take(PXr, ai, um), _horner_take(PYr, ai, um)
         if exact.all():
             cm = airspace.clearance(np.column_stack([mx, my]))
-            blocked[arc[cm <= 0]] = True
+            blocked_a[ai[cm <= 0]] = True
+            cm -= eps
         else:
+            cm = np.empty(m)
             ne = ~exact
             lo_m, hi_m = grid._bounds_xy(mx[ne], my[ne])
             cm[ne] = lo_m
-            blocked[arc[ne][hi_m <= 0]] = True
+            blocked_a[ai[ne][hi_m <= 0]] = True
             if exact.any():
                 ce = airspace.clearance(np.column_stack([mx[exact], my[exact]]))
-                cm[exact] = ce
-                blocked[arc[exact][ce <= 0]] = True
-        left, right = T.copy(), T
-        left[:, UB], left[:, BX], left[:, BY], left[:, CB] = um, mx, my, cm
-        right[:, UA], right[:, AX], right[:, AY], right[:, CA] = um, mx, my, cm
-        if linear_d2:
-            c2 = coef2[arc]
-            dm = np.abs(c2[:, 0] + c2[:, 1] * um) if c2.shape[1] > 1 else np.abs(c2[:, 0])
-            left[:, DB] = dm
-            right[:, DA] = dm
-        arc = np.concatenate([arc, arc])
-        T = np.concatenate([left, right])
+                blocked_a[ai[exact][ce <= 0]] = True
+                cm[exact] = ce - eps
+        h /= 2
         # Keep only the halves that are still open.
-        hh = T[:, UB] - T[:, UA]
         if linear_d2:
-            d2b = _guarded(np.maximum(T[:, DA], T[:, DB]))
+            dm = np.abs(D0.take(ai) + D1.take(ai) * um)
+            d2l = _guarded(np.maximum(T[DA], dm))
+            d2r = _guarded(np.maximum(dm, T[DB]))
         else:
-            d2b = _abs_bound_rows(coef2[arc], T[:, UA], T[:, UB])
-        dev = hh * hh / 8 * d2b
-        seg = np.hypot(T[:, BX] - T[:, AX], T[:, BY] - T[:, AY])
-        open_ = ~(T[:, CA] + T[:, CB] > seg + 2 * dev) & ~blocked[arc]
-        arc, T = arc[open_], T[open_]
+            c2 = C2r[:, ai].T
+            d2l = _abs_bound_rows(c2, T[UA], um)
+            d2r = _abs_bound_rows(c2, um, um + h)
+        k = h * h / 4  # 2·dev = 2·h²/8·max|y''|
+        live = ~blocked_a.take(ai)
+        ol = ~(T[CA] + cm > np.hypot(mx - T[AX], my - T[AY]) + k * d2l) & live
+        orr = ~(cm + T[CB] > np.hypot(T[BX] - mx, T[BY] - my) + k * d2r) & live
+        nl = int(np.count_nonzero(ol))
+        Tn = np.empty((9, nl + int(np.count_nonzero(orr))))
+        for row, left, right in ((UA, T[UA], um), (AX, T[AX], mx), (AY, T[AY], my), (BX, mx, T[BX]),
+                                 (BY, my, T[BY]), (CA, T[CA], cm), (CB, cm, T[CB])):
+            np.compress(ol, left, out=Tn[row, :nl])
+            np.compress(orr, right, out=Tn[row, nl:])
+        if linear_d2:
+            np.compress(ol, T[DA], out=Tn[DA, :nl])
+            np.compress(orr, dm, out=Tn[DA, nl:])
+            np.compress(ol, dm, out=Tn[DB, :nl])
+            np.compress(orr, T[DB], out=Tn[DB, nl:])
+        ai = np.concatenate([ai[ol], ai[orr]])
+        T = Tn
     else:
-        blocked[arc] = True  # undecided after MAX_ROUNDS: refuse, never guess
+        blocked_a[ai] = True  # undecided after MAX_ROUNDS: refuse, never guess
+    blocked[alive[blocked_a]] = True
     return ~blocked
