@@ -36,6 +36,7 @@ from cpgplan.polynomials import polyder
 N_INITIAL_PIECES = 8
 MIN_PIECE_M = 0.01
 MAX_ROUNDS = 60
+BLOCK = 16384  # arcs per block of the dense first stages (cache-sized)
 
 # Rows of the (column-major) piece table: start abscissa, end points, end clearances
 # (certified lower bounds), |y''| at the ends (used when y'' is linear). Every piece
@@ -87,20 +88,15 @@ def _horner_take(rows, idx, u):
     return out
 
 
-def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, coef,
-               n_initial: int = N_INITIAL_PIECES, min_piece_m: float = MIN_PIECE_M) -> np.ndarray:
-    """Whether each arc lies entirely in Δ → (n_arcs,) bool.
+def _first_round(grid, x0, y0, theta, chord, coef, n_initial, linear_d2):
+    """Refusal passes and the first certificate round for one block of arcs.
 
-    ``x0, y0`` (n,) chord origin, ENU m; ``theta`` (n,) chord angle, rad;
-    ``chord`` (n,) m; ``coef`` (n, l+1) chord-frame polynomial on u ∈ [0, 1], m.
+    Returns (blocked (n,), alive (na,) rows of the block still undecided or proven,
+    their chords (na,), world polynomials PX, PY (l+1, na), y'' coefficients (l-1, na),
+    and the open pieces: arc column ``ai`` (m,) into the survivors, table T (9, m)).
     """
     n = len(chord)
-    if n == 0:
-        return np.zeros(0, bool)
-    x0, y0, theta, chord = (np.asarray(a, float) for a in (x0, y0, theta, chord))
-    coef = np.asarray(coef, float)
     deg = coef.shape[1] - 1
-    linear_d2 = deg <= 3  # y'' is linear: its bound on a stretch is the larger end value
     cos, sin = np.cos(theta), np.sin(theta)
     u = np.linspace(0.0, 1.0, n_initial + 1)
     cT = np.ascontiguousarray(coef.T)  # (l+1, n)
@@ -160,8 +156,37 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
     if linear_d2:
         T[DA], T[DB] = d2[piece, ai], d2[piece + 1, ai]
     del px, py, lo, hi, seg, open_, d2max
-    PXr, PYr = np.ascontiguousarray(PX), np.ascontiguousarray(PY)  # gathered every round
-    blocked_a = np.zeros(na, bool)  # blocked, indexed like the survivors
+    return blocked, alive, La, PX, PY, C2r, ai, T
+
+
+def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, coef,
+               n_initial: int = N_INITIAL_PIECES, min_piece_m: float = MIN_PIECE_M) -> np.ndarray:
+    """Whether each arc lies entirely in Δ → (n_arcs,) bool.
+
+    ``x0, y0`` (n,) chord origin, ENU m; ``theta`` (n,) chord angle, rad;
+    ``chord`` (n,) m; ``coef`` (n, l+1) chord-frame polynomial on u ∈ [0, 1], m.
+    """
+    n = len(chord)
+    if n == 0:
+        return np.zeros(0, bool)
+    x0, y0, theta, chord = (np.asarray(a, float) for a in (x0, y0, theta, chord))
+    coef = np.asarray(coef, float)
+    deg = coef.shape[1] - 1
+    linear_d2 = deg <= 3  # y'' is linear: its bound on a stretch is the larger end value
+    # The dense first stages run on cache-sized blocks; the rounds on all their open pieces.
+    parts = [_first_round(grid, x0[i:i + BLOCK], y0[i:i + BLOCK], theta[i:i + BLOCK], chord[i:i + BLOCK],
+                          coef[i:i + BLOCK], n_initial, linear_d2) for i in range(0, n, BLOCK)]
+    blocked = np.concatenate([p[0] for p in parts])
+    alive = np.concatenate([p[1] + i for p, i in zip(parts, range(0, n, BLOCK))])
+    offsets = np.cumsum([0] + [len(p[1]) for p in parts])
+    La = np.concatenate([p[2] for p in parts])
+    PXr, PYr, C2r, T = (np.concatenate([p[k] for p in parts], axis=1) for k in (3, 4, 5, 7))
+    ai = np.concatenate([p[6] + o for p, o in zip(parts, offsets)])
+    del parts
+    D0 = C2r[0]
+    D1 = C2r[1] if len(C2r) > 1 else np.zeros(len(La))
+    h = 1.0 / n_initial
+    blocked_a = np.zeros(len(alive), bool)  # blocked, indexed like the survivors
 
     cell = grid.cell_m
     eps = grid._guard  # exact clearances enter the certificate as lower bounds c - eps
