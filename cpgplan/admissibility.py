@@ -202,8 +202,17 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
         switch = exact & ~(L * (2 * h) < cell) if r > 0 else exact
         if switch.any():
             sw = np.flatnonzero(switch)
-            ce = airspace.clearance(np.column_stack([np.concatenate([T[AX, sw], T[BX, sw]]),
-                                                     np.concatenate([T[AY, sw], T[BY, sw]])]))
+            ex, ey = np.concatenate([T[AX, sw], T[BX, sw]]), np.concatenate([T[AY, sw], T[BY, sw]])
+            # Neighbouring open pieces share an end: evaluate each distinct (arc, u) once.
+            nk = int(round(1.0 / h)) + 1
+            if nk * (len(La) + 1) < 2**62:
+                j = np.rint(T[UA, sw] / h).astype(np.int64)
+                key = ai[sw].astype(np.int64) * nk + j
+                key, first_of, inv = np.unique(np.concatenate([key, key + 1]), return_index=True,
+                                               return_inverse=True)
+                ce = airspace.clearance(np.column_stack([ex[first_of], ey[first_of]]))[inv]
+            else:
+                ce = airspace.clearance(np.column_stack([ex, ey]))
             cea, ceb = ce[:len(sw)], ce[len(sw):]
             blocked_a[ai[sw[(cea <= 0) | (ceb <= 0)]]] = True
             T[CA, sw], T[CB, sw] = cea - eps, ceb - eps
