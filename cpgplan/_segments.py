@@ -15,6 +15,7 @@ squared distances to the clamped projections, one square root per point.
 from __future__ import annotations
 
 import numpy as np
+import shapely
 
 # Buckets listing more segments than this are not indexed (their points fall back).
 MAX_PER_BUCKET = 48
@@ -35,11 +36,20 @@ def rings_segments(geom) -> np.ndarray:
 
 
 class SegmentBuckets:
-    """Exact distance to a fixed set of segments for points within ``reach_m`` of them."""
+    """Exact distance to a fixed set of segments for points within ``reach_m`` of them.
 
-    def __init__(self, segments: np.ndarray, reach_m: float, bucket_m: float):
+    With ``area`` (the prepared shapely polygon whose boundary the segments
+    are), :meth:`contains` also answers point-in-polygon: square cells of side
+    ``status_m`` that the boundary does not cross are wholly inside or wholly
+    outside, which is learnt once per cell (lazily) from its centre; only
+    points in cells crossed by the boundary go to ``shapely.contains_xy``.
+    """
+
+    def __init__(self, segments: np.ndarray, reach_m: float, bucket_m: float, area=None,
+                 status_m: float | None = None):
         seg = np.asarray(segments, float).reshape(-1, 4)
         self.reach_m = float(reach_m)
+        self.area = area
         if len(seg) == 0:
             self.nbx = self.nby = 0
             return
@@ -90,23 +100,63 @@ class SegmentBuckets:
         self.K = K
         self._tab = tab.reshape(nb + 1, K * 5)
         self._full = np.append(self.full, False)
+        # Containment status cells over the same extent: -1 crossed by the boundary,
+        # 0 outside, 1 inside, 2 not yet known; a last cell stands for "off the extent".
+        sm = min(float(status_m or bucket_m), self.reach_m)  # a cell's half diagonal <= reach
+        sm = max(sm, float(np.sqrt(span[0] * span[1] / MAX_BUCKETS)))
+        self.status_m = sm
+        self.nsx = int(np.ceil(span[0] / sm)) + 1
+        self.nsy = int(np.ceil(span[1] / sm)) + 1
+        self._status = np.full(self.nsx * self.nsy + 1, 2, np.int8)
+        self._status[-1] = 0  # off the extent, i.e. off the bounding box of a bounded area: outside
 
-    def distance(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(d, known) for points (n,): ``d`` is the exact distance where ``known``.
+    def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``shapely.contains_xy(area, x, y)`` for points (n,), from cached cell status where possible."""
+        if self.nbx == 0:
+            return shapely.contains_xy(self.area, x, y)
+        fx = np.floor((x - self.ox) / self.status_m)
+        fy = np.floor((y - self.oy) / self.status_m)
+        on = (fx >= 0) & (fx < self.nsx) & (fy >= 0) & (fy < self.nsy)
+        cell = np.where(on, fy * self.nsx + fx, self.nsx * self.nsy).astype(np.intp)
+        st = self._status.take(cell)
+        todo = st == 2
+        if todo.any():
+            self._learn(np.unique(cell[todo]))
+            st = self._status.take(cell)
+        out = st == 1
+        mixed = st < 0
+        if mixed.any():
+            out[mixed] = shapely.contains_xy(self.area, x[mixed], y[mixed])
+        return out
+
+    def _learn(self, cells: np.ndarray):
+        """Status of ``cells`` (indices < nsx·nsy) from their centres."""
+        cx = self.ox + (cells % self.nsx + 0.5) * self.status_m
+        cy = self.oy + (cells // self.nsx + 0.5) * self.status_m
+        d, known, unindexed = self.distance(cx, cy)
+        # Not crossed: no boundary point within the half diagonal of the centre (an
+        # unknown distance is > reach >= half diagonal); a tiny guard for rounding.
+        half = self.status_m * (0.5 * np.sqrt(2.0)) * (1 + 1e-9) + 1e-9 * self.status_m
+        clear = ~unindexed & (~known | (d > half))
+        st = np.full(len(cells), -1, np.int8)
+        st[clear] = shapely.contains_xy(self.area, cx[clear], cy[clear]).astype(np.int8)
+        self._status[cells] = st
+
+    def distance(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(d, known, unindexed) for points (n,): ``d`` is the exact distance where ``known``.
 
         Where not ``known``, the distance is certainly greater than ``reach_m``
-        (``d`` is then meaningless), except at points of overfull buckets, which
-        are flagged by :attr:`last_unindexed` and must be evaluated otherwise.
+        (``d`` is then meaningless), except at the ``unindexed`` points (in
+        overfull buckets), which must be evaluated otherwise.
         """
         n = len(x)
         if self.nbx == 0:
-            self.last_unindexed = np.zeros(n, bool)
-            return np.full(n, np.inf), np.zeros(n, bool)
+            return np.full(n, np.inf), np.zeros(n, bool), np.zeros(n, bool)
         fx = np.floor((x - self.ox) / self.bucket_m)
         fy = np.floor((y - self.oy) / self.bucket_m)
         inside = (fx >= 0) & (fx < self.nbx) & (fy >= 0) & (fy < self.nby)
         b = np.where(inside, fy * self.nbx + fx, self.nbx * self.nby).astype(np.intp)
-        self.last_unindexed = self._full[b]
+        unindexed = self._full[b]
         t = self._tab[b].reshape(n, self.K, 5)
         wx = x[:, None] - t[..., 0]
         wy = y[:, None] - t[..., 1]
@@ -119,7 +169,7 @@ class SegmentBuckets:
         wy *= wy
         wx += wy
         d = np.sqrt(wx.min(axis=1))
-        return d, d <= self.reach_m
+        return d, d <= self.reach_m, unindexed
 
 
 def _seg_dist2(px, py, seg):

@@ -76,12 +76,29 @@ def test_segment_buckets_exact_within_reach(seed, reach, bucket):
     segs = rings_segments(p)
     sb = SegmentBuckets(segs, reach, bucket)
     pts = np.concatenate([rng.uniform(-150, 150, (3000, 2)), segs[:, :2] + rng.normal(0, reach, (len(segs), 2))])
-    d, known = sb.distance(pts[:, 0], pts[:, 1])
+    d, known, unindexed = sb.distance(pts[:, 0], pts[:, 1])
     ref = shapely.distance(MultiLineString([s.reshape(2, 2) for s in segs]), shapely.points(pts))
-    ok = known & ~sb.last_unindexed
+    ok = known & ~unindexed
     np.testing.assert_allclose(d[ok], ref[ok], rtol=1e-9, atol=1e-9)
-    assert (ref[~known & ~sb.last_unindexed] > reach).all()  # unknown means farther than the reach
-    assert known[(ref <= reach) & ~sb.last_unindexed].all()  # and within the reach it is known
+    assert (ref[~known & ~unindexed] > reach).all()  # unknown means farther than the reach
+    assert known[(ref <= reach) & ~unindexed].all()  # and within the reach it is known
+
+
+@settings(**SETTINGS)
+@given(seed=st.integers(0, 2**31), status=st.sampled_from([0.2, 3.0, 40.0]))
+def test_segment_buckets_contains_equals_shapely(seed, status):
+    rng = np.random.default_rng(seed)
+    p = Polygon(star(rng, 0, 0, 100, int(rng.integers(5, 30))), [star(rng, 0, 0, 20, 5, 0.6)])
+    assume(p.is_valid)
+    shapely.prepare(p)
+    segs = rings_segments(p)
+    sb = SegmentBuckets(segs, 10.0, 5.0, p, status)
+    k = rng.integers(0, len(segs), 2000)
+    on = segs[k, :2] + rng.uniform(0, 1, (2000, 1)) * (segs[k, 2:] - segs[k, :2])
+    pts = np.concatenate([rng.uniform(-300, 300, (3000, 2)), on, on + rng.normal(0, 1e-3, on.shape),
+                          segs[:, :2], on + rng.normal(0, status, on.shape)])
+    for _ in range(2):  # cold, then from the learnt cells
+        np.testing.assert_array_equal(sb.contains(pts[:, 0], pts[:, 1]), shapely.contains_xy(p, pts[:, 0], pts[:, 1]))
 
 
 def test_overfull_buckets_fall_back(monkeypatch):
