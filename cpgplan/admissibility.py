@@ -50,6 +50,13 @@ def _guarded(b):
     return b * (1 + 1e-12) + 1e-12
 
 
+def _dist(dx, dy):
+    """sqrt(dx² + dy²) (np.hypot costs ~20 ns per element here; this ~2 ns, ≤ 2 ulp off)."""
+    out = dx * dx
+    out += dy * dy
+    return np.sqrt(out, out=out)
+
+
 def _polyval_rows(coef, u):
     """Row-wise p_i(u_i): ``coef`` (n, d+1), ``u`` (n,) → (n,)."""
     out = coef[:, -1].copy()
@@ -128,10 +135,7 @@ def _first_round(grid, x0, y0, theta, chord, coef, n_initial, linear_d2):
     px = np.stack([_horner_scalar(PX, uk) for uk in u])
     py = np.stack([_horner_scalar(PY, uk) for uk in u])
     lo, hi = grid._bounds_xy(px, py)
-    keep = ~(hi <= 0).any(axis=0)
-    blocked[alive[~keep]] = True
-    alive, La = alive[keep], La[keep]
-    px, py, lo, PX, PY, cf = (a[:, keep] for a in (px, py, lo, PX, PY, cf))
+    dead = (hi <= 0).any(axis=0)  # blocked survivors: kept in the tables, no pieces
     na = len(alive)
 
     # First round on the (k, n) layout: most stretches are proven clear here.
@@ -140,13 +144,13 @@ def _first_round(grid, x0, y0, theta, chord, coef, n_initial, linear_d2):
     if linear_d2:
         D0 = C2r[0]
         D1 = C2r[1] if len(C2r) > 1 else np.zeros(na)
-        d2 = np.abs(D0 + D1 * u[:, None])  # (k+1, na)
-        d2max = _guarded(np.maximum(d2[:-1], d2[1:]))
+        d2 = _guarded(np.abs(D0 + D1 * u[:, None]))  # (k+1, na); the guard is monotone
+        d2max = np.maximum(d2[:-1], d2[1:])
     else:
         d2max = np.stack([_abs_bound_rows(C2r.T, np.full(na, u[j]), np.full(na, u[j + 1]))
                           for j in range(n_initial)])
-    seg = np.hypot(px[1:] - px[:-1], py[1:] - py[:-1])
-    open_ = ~(lo[:-1] + lo[1:] > seg + 2 * (h * h / 8) * d2max)
+    seg = _dist(px[1:] - px[:-1], py[1:] - py[:-1])
+    open_ = ~(lo[:-1] + lo[1:] > seg + 2 * (h * h / 8) * d2max) & ~dead
     piece, ai = np.nonzero(open_)  # pieces refer to arcs by their column in the survivors' tables
     T = np.empty((9, len(ai)))
     T[UA] = u[piece]
@@ -156,7 +160,7 @@ def _first_round(grid, x0, y0, theta, chord, coef, n_initial, linear_d2):
     if linear_d2:
         T[DA], T[DB] = d2[piece, ai], d2[piece + 1, ai]
     del px, py, lo, hi, seg, open_, d2max
-    return blocked, alive, La, PX, PY, C2r, ai, T
+    return blocked, alive, dead, La, PX, PY, C2r, ai, T
 
 
 def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, coef,
@@ -179,28 +183,42 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
     blocked = np.concatenate([p[0] for p in parts])
     alive = np.concatenate([p[1] + i for p, i in zip(parts, range(0, n, BLOCK))])
     offsets = np.cumsum([0] + [len(p[1]) for p in parts])
-    La = np.concatenate([p[2] for p in parts])
-    PXr, PYr, C2r, T = (np.concatenate([p[k] for p in parts], axis=1) for k in (3, 4, 5, 7))
-    ai = np.concatenate([p[6] + o for p, o in zip(parts, offsets)])
+    blocked_a = np.concatenate([p[2] for p in parts])  # blocked, indexed like the survivors
+    La = np.concatenate([p[3] for p in parts])
+    PXr, PYr, C2r, T = (np.concatenate([p[k] for p in parts], axis=1) for k in (4, 5, 6, 8))
+    ai = np.concatenate([p[7] + o for p, o in zip(parts, offsets)])
     del parts
     D0 = C2r[0]
     D1 = C2r[1] if len(C2r) > 1 else np.zeros(len(La))
     h = 1.0 / n_initial
-    blocked_a = np.zeros(len(alive), bool)  # blocked, indexed like the survivors
+    Lmin, Lmax = (La.min(), La.max()) if len(La) else (0.0, 0.0)
 
     cell = grid.cell_m
     eps = grid._guard  # exact clearances enter the certificate as lower bounds c - eps
     for r in range(MAX_ROUNDS):
         if len(ai) == 0:
             break
-        L = La.take(ai)
-        if r > 0:
+        newly = False  # pieces of newly blocked arcs to drop before bisecting?
+        if r > 0 and Lmin * h < min_piece_m:
             # Too short to split further and still not proven clear: block, safely.
-            blocked_a[ai[(L * (2 * h) < cell) & (L * h < min_piece_m)]] = True
+            L = La.take(ai)
+            short = (L * (2 * h) < cell) & (L * h < min_piece_m)
+            if short.any():
+                blocked_a[ai[short]] = True
+                newly = True
         # Pieces below a grid cell switch to exact end clearances.
-        exact = L * h < cell
-        switch = exact & ~(L * (2 * h) < cell) if r > 0 else exact
-        if switch.any():
+        if Lmin * h >= cell:
+            exact = switch = None  # none yet
+        elif Lmax * (2 * h) < cell and r > 0:
+            exact, switch = True, None  # all switched before
+        else:
+            L = La.take(ai)
+            exact = L * h < cell
+            switch = exact & ~(L * (2 * h) < cell) if r > 0 else exact
+            if not switch.any():
+                switch = None
+        if switch is not None:
+            newly = True
             sw = np.flatnonzero(switch)
             ex, ey = np.concatenate([T[AX, sw], T[BX, sw]]), np.concatenate([T[AY, sw], T[BY, sw]])
             # Neighbouring open pieces share an end: evaluate each distinct (arc, u) once.
@@ -216,43 +234,45 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
             cea, ceb = ce[:len(sw)], ce[len(sw):]
             blocked_a[ai[sw[(cea <= 0) | (ceb <= 0)]]] = True
             T[CA, sw], T[CB, sw] = cea - eps, ceb - eps
-        live = ~blocked_a.take(ai)
-        if not live.all():
-            ai, T, exact = ai[live], T[:, live], exact[live]
+        if newly:
+            live = ~blocked_a.take(ai)
+            if not live.all():
+                ai, T = ai[live], T[:, live]
+                if exact is not None and exact is not True:
+                    exact = exact[live]
         m = len(ai)
         if m == 0:
             break
         # Bisect every open stretch.
         um = T[UA] + h / 2
         mx, my = _horner_take(PXr, ai, um), _horner_take(PYr, ai, um)
-        if exact.all():
+        if exact is True or (exact is not None and exact.all()):
             cm = airspace.clearance(np.column_stack([mx, my]))
             blocked_a[ai[cm <= 0]] = True
             cm -= eps
         else:
-            cm = np.empty(m)
-            ne = ~exact
-            lo_m, hi_m = grid._bounds_xy(mx[ne], my[ne])
-            cm[ne] = lo_m
-            blocked_a[ai[ne][hi_m <= 0]] = True
-            if exact.any():
+            cm, hi_m = grid._bounds_xy(mx, my)
+            if exact is None or not exact.any():
+                blocked_a[ai[hi_m <= 0]] = True
+            else:
+                blocked_a[ai[(hi_m <= 0) & ~exact]] = True
                 ce = airspace.clearance(np.column_stack([mx[exact], my[exact]]))
                 blocked_a[ai[exact][ce <= 0]] = True
                 cm[exact] = ce - eps
         h /= 2
         # Keep only the halves that are still open.
         if linear_d2:
-            dm = np.abs(D0.take(ai) + D1.take(ai) * um)
-            d2l = _guarded(np.maximum(T[DA], dm))
-            d2r = _guarded(np.maximum(dm, T[DB]))
+            dm = _guarded(np.abs(D0.take(ai) + D1.take(ai) * um))
+            d2l = np.maximum(T[DA], dm)
+            d2r = np.maximum(dm, T[DB])
         else:
             c2 = C2r[:, ai].T
             d2l = _abs_bound_rows(c2, T[UA], um)
             d2r = _abs_bound_rows(c2, um, um + h)
         k = h * h / 4  # 2·dev = 2·h²/8·max|y''|
         live = ~blocked_a.take(ai)
-        ol = ~(T[CA] + cm > np.hypot(mx - T[AX], my - T[AY]) + k * d2l) & live
-        orr = ~(cm + T[CB] > np.hypot(T[BX] - mx, T[BY] - my) + k * d2r) & live
+        ol = ~(T[CA] + cm > _dist(mx - T[AX], my - T[AY]) + k * d2l) & live
+        orr = ~(cm + T[CB] > _dist(T[BX] - mx, T[BY] - my) + k * d2r) & live
         nl = int(np.count_nonzero(ol))
         Tn = np.empty((9, nl + int(np.count_nonzero(orr))))
         for row, left, right in ((UA, T[UA], um), (AX, T[AX], mx), (AY, T[AY], my), (BX, mx, T[BX]),
