@@ -19,7 +19,8 @@ import shapely
 
 # Buckets listing more segments than this are not indexed (their points fall back).
 MAX_PER_BUCKET = 48
-MAX_BUCKETS = 1_000_000
+MAX_BUCKETS = 250_000
+MAX_TABLE = 20_000_000  # float64 entries of the bucket table (160 MB) at most
 
 
 def rings_segments(geom) -> np.ndarray:
@@ -38,18 +39,16 @@ def rings_segments(geom) -> np.ndarray:
 class SegmentBuckets:
     """Exact distance to a fixed set of segments for points within ``reach_m`` of them.
 
-    With ``area`` (the prepared shapely polygon whose boundary the segments
-    are), :meth:`contains` also answers point-in-polygon: square cells of side
-    ``status_m`` that the boundary does not cross are wholly inside or wholly
-    outside, which is learnt once per cell (lazily) from its centre; only
-    points in cells crossed by the boundary go to ``shapely.contains_xy``.
+    :meth:`contains` also answers point-in-polygon for the (prepared) shapely
+    area whose boundary the segments are: square cells of side ``status_m``
+    that the boundary does not cross are wholly inside or wholly outside,
+    which is learnt once per cell (lazily) from its centre; only points in
+    cells crossed by the boundary go to ``shapely.contains_xy``.
     """
 
-    def __init__(self, segments: np.ndarray, reach_m: float, bucket_m: float, area=None,
-                 status_m: float | None = None):
+    def __init__(self, segments: np.ndarray, reach_m: float, bucket_m: float, status_m: float | None = None):
         seg = np.asarray(segments, float).reshape(-1, 4)
         self.reach_m = float(reach_m)
-        self.area = area
         if len(seg) == 0:
             self.nbx = self.nby = 0
             return
@@ -81,7 +80,8 @@ class SegmentBuckets:
         sid, b = sid[keep], (by * self.nbx + bx)[keep]
         nb = self.nbx * self.nby
         per = np.bincount(b, minlength=nb)
-        self.full = per > MAX_PER_BUCKET  # not indexed: points there fall back
+        cap = int(min(MAX_PER_BUCKET, max(4, MAX_TABLE // (5 * (nb + 1)))))
+        self.full = per > cap  # not indexed: points there fall back
         sid, b = sid[~self.full[b]], b[~self.full[b]]
         per[self.full] = 0
         K = max(1, int(per.max()))
@@ -110,10 +110,13 @@ class SegmentBuckets:
         self._status = np.full(self.nsx * self.nsy + 1, 2, np.int8)
         self._status[-1] = 0  # off the extent, i.e. off the bounding box of a bounded area: outside
 
-    def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """``shapely.contains_xy(area, x, y)`` for points (n,), from cached cell status where possible."""
+    def contains(self, area, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``shapely.contains_xy(area, x, y)`` for points (n,), from cached cell status where possible.
+
+        ``area`` must be the polygon (or multipolygon) whose boundary the segments are.
+        """
         if self.nbx == 0:
-            return shapely.contains_xy(self.area, x, y)
+            return shapely.contains_xy(area, x, y)
         fx = np.floor((x - self.ox) / self.status_m)
         fy = np.floor((y - self.oy) / self.status_m)
         on = (fx >= 0) & (fx < self.nsx) & (fy >= 0) & (fy < self.nsy)
@@ -121,15 +124,15 @@ class SegmentBuckets:
         st = self._status.take(cell)
         todo = st == 2
         if todo.any():
-            self._learn(np.unique(cell[todo]))
+            self._learn(area, np.unique(cell[todo]))
             st = self._status.take(cell)
         out = st == 1
         mixed = st < 0
         if mixed.any():
-            out[mixed] = shapely.contains_xy(self.area, x[mixed], y[mixed])
+            out[mixed] = shapely.contains_xy(area, x[mixed], y[mixed])
         return out
 
-    def _learn(self, cells: np.ndarray):
+    def _learn(self, area, cells: np.ndarray):
         """Status of ``cells`` (indices < nsx·nsy) from their centres."""
         cx = self.ox + (cells % self.nsx + 0.5) * self.status_m
         cy = self.oy + (cells // self.nsx + 0.5) * self.status_m
@@ -139,7 +142,7 @@ class SegmentBuckets:
         half = self.status_m * (0.5 * np.sqrt(2.0)) * (1 + 1e-9) + 1e-9 * self.status_m
         clear = ~unindexed & (~known | (d > half))
         st = np.full(len(cells), -1, np.int8)
-        st[clear] = shapely.contains_xy(self.area, cx[clear], cy[clear]).astype(np.int8)
+        st[clear] = shapely.contains_xy(area, cx[clear], cy[clear]).astype(np.int8)
         self._status[cells] = st
 
     def distance(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

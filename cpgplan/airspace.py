@@ -113,7 +113,7 @@ class Airspace:
             return self._clearance_shapely(xy)
         x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
         dom, zones = self._kernel()
-        inside = dom.contains(x, y)
+        inside = dom.contains(self.domain, x, y)
         d_dom, k_dom, unindexed = dom.distance(x, y)
         fallback = unindexed | (~k_dom & ~inside)  # far outside the domain: exact value needed
         known = np.where(k_dom, np.where(inside, d_dom, -d_dom), np.inf)
@@ -121,7 +121,7 @@ class Airspace:
         if zones is not None:
             d_z, k_z, unindexed = zones.distance(x, y)
             fallback |= unindexed
-            in_z = zones.contains(x, y)
+            in_z = zones.contains(self._zones_union, x, y)
             k_z |= in_z
             d_z[in_z] = 0.0
             known = np.minimum(known, np.where(k_z, d_z - self.margin_m, np.inf))
@@ -157,11 +157,11 @@ class Airspace:
             xmin, ymin, xmax, ymax = self.domain.bounds
             scale = float(np.sqrt((xmax - xmin) * (ymax - ymin) / 400_000))
             reach = _KERNEL_REACH_CELLS * scale
-            dom = SegmentBuckets(rings_segments(self.domain), reach, reach / 2, self.domain, scale)
+            dom = SegmentBuckets(rings_segments(self.domain), reach, reach / 2, scale)
             zones = None
             if self._zones_union is not None:
                 rz = reach + self.margin_m
-                zones = SegmentBuckets(rings_segments(self._zones_union), rz, rz / 2, self._zones_union, scale)
+                zones = SegmentBuckets(rings_segments(self._zones_union), rz, rz / 2, scale)
             k = (dom, zones)
             object.__setattr__(self, "_edge_kernel", k)
         return k

@@ -92,13 +92,13 @@ def test_segment_buckets_contains_equals_shapely(seed, status):
     assume(p.is_valid)
     shapely.prepare(p)
     segs = rings_segments(p)
-    sb = SegmentBuckets(segs, 10.0, 5.0, p, status)
+    sb = SegmentBuckets(segs, 10.0, 5.0, status)
     k = rng.integers(0, len(segs), 2000)
     on = segs[k, :2] + rng.uniform(0, 1, (2000, 1)) * (segs[k, 2:] - segs[k, :2])
     pts = np.concatenate([rng.uniform(-300, 300, (3000, 2)), on, on + rng.normal(0, 1e-3, on.shape),
                           segs[:, :2], on + rng.normal(0, status, on.shape)])
     for _ in range(2):  # cold, then from the learnt cells
-        np.testing.assert_array_equal(sb.contains(pts[:, 0], pts[:, 1]), shapely.contains_xy(p, pts[:, 0], pts[:, 1]))
+        np.testing.assert_array_equal(sb.contains(p, pts[:, 0], pts[:, 1]), shapely.contains_xy(p, pts[:, 0], pts[:, 1]))
 
 
 def test_overfull_buckets_fall_back(monkeypatch):
