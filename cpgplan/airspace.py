@@ -32,8 +32,10 @@ from cpgplan.geodesy import GeoOrigin
 
 # Below this many points a clearance call goes straight to shapely (no kernel set-up cost).
 _KERNEL_MIN_POINTS = 64
-# Reach of the exact edge kernel, in default grid cells (beyond the margin for zones).
+# Reach of the exact edge kernel, in default grid cells (beyond the margin for zones),
+# and the number of levels (each 4x the reach of the previous) tried before shapely.
 _KERNEL_REACH_CELLS = 8.0
+_KERNEL_LEVELS = 3
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,27 +114,53 @@ class Airspace:
         if len(xy) < _KERNEL_MIN_POINTS:
             return self._clearance_shapely(xy)
         x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
-        dom, zones = self._kernel()
+        m = self.margin_m
+        dom, zones = self._kernel(0)
         inside = dom.contains(self.domain, x, y)
-        d_dom, k_dom, unindexed = dom.distance(x, y)
-        fallback = unindexed | (~k_dom & ~inside)  # far outside the domain: exact value needed
-        known = np.where(k_dom, np.where(inside, d_dom, -d_dom), np.inf)
-        floor = np.where(k_dom, np.inf, dom.reach_m)  # an unknown term is > this
+        val = np.full(len(x), np.inf)  # the minimum of the terms known so far
+        for cx, cy, r in self._circle_arr:
+            val = np.minimum(val, np.sqrt((x - cx) ** 2 + (y - cy) ** 2) - (r + m))
+        # Level 0, on all points at once.
+        d_d, k_d, fallback = dom.distance(x, y)
+        val = np.minimum(val, np.where(k_d, np.where(inside, d_d, -d_d), np.inf))
         if zones is not None:
-            d_z, k_z, unindexed = zones.distance(x, y)
-            fallback |= unindexed
             in_z = zones.contains(self._zones_union, x, y)
+            d_z, k_z, unindexed = zones.distance(x, y)
             k_z |= in_z
             d_z[in_z] = 0.0
-            known = np.minimum(known, np.where(k_z, d_z - self.margin_m, np.inf))
-            floor = np.minimum(floor, np.where(k_z, np.inf, zones.reach_m - self.margin_m))
-        for cx, cy, r in self._circle_arr:
-            known = np.minimum(known, np.hypot(x - cx, y - cy) - (r + self.margin_m))
-        # An unknown term exceeds its floor: it cannot be the minimum when the floor is >= the known part.
-        fallback |= floor < known
+            val = np.minimum(val, np.where(k_z, d_z - m, np.inf))
+            fallback |= unindexed
+            # A term still unknown exceeds the reach (its floor): it matters only when that
+            # floor is below the known minimum.
+            pz = np.flatnonzero(~k_z & ~unindexed & (zones.reach_m - m < val))
+        else:
+            pz = np.zeros(0, np.intp)
+        # Outside the domain an unknown domain term is < -reach: always the minimum, always wanted.
+        pd = np.flatnonzero(~k_d & ~fallback & (~inside | (dom.reach_m < val)))
+        # Wider levels for the few points left.
+        for level in range(1, _KERNEL_LEVELS):
+            if not len(pd) and not len(pz):
+                break
+            dom, zones = self._kernel(level)
+            if len(pd):
+                d, k, unindexed = dom.distance(x[pd], y[pd])
+                i = pd[k]
+                val[i] = np.minimum(val[i], np.where(inside[i], d[k], -d[k]))
+                fallback[pd[unindexed]] = True
+                pd = pd[~k & ~unindexed]
+            if len(pz):
+                d, k, unindexed = zones.distance(x[pz], y[pz])
+                i = pz[k]
+                val[i] = np.minimum(val[i], d[k] - m)
+                fallback[pz[unindexed]] = True
+                pz = pz[~k & ~unindexed]
+            pd = pd[~inside[pd] | (dom.reach_m < val[pd])]
+            pz = pz[zones.reach_m - m < val[pz]] if len(pz) else pz
+        fallback[pd] = True
+        fallback[pz] = True
         if fallback.any():
-            known[fallback] = self._clearance_shapely(xy[fallback])
-        return known
+            val[fallback] = self._clearance_shapely(xy[fallback])
+        return val
 
     def _clearance_shapely(self, xy: np.ndarray) -> np.ndarray:
         """The reference evaluation of :meth:`clearance`, all in shapely."""
@@ -148,23 +176,26 @@ class Airspace:
             d = np.minimum(d, np.hypot(x - cx, y - cy) - (r + self.margin_m))
         return d
 
-    def _kernel(self):
-        """The edge buckets of the domain boundary and of the zones, built on first use."""
-        k = self._edge_kernel
-        if k is None:
+    def _kernel(self, level: int = 0):
+        """Edge buckets (domain boundary, zones or None) of reach 8·4^level cells, built on first use."""
+        levels = self._edge_kernel
+        if levels is None:
+            levels = []
+            object.__setattr__(self, "_edge_kernel", levels)
+        while len(levels) <= level:
             # Exact clearances are wanted near the free-space boundary: a reach of a few
-            # default grid cells beyond the margin covers them (the rest falls back).
+            # default grid cells beyond the margin covers them; wider levels serve the rest.
             xmin, ymin, xmax, ymax = self.domain.bounds
             scale = float(np.sqrt((xmax - xmin) * (ymax - ymin) / 400_000))
-            reach = _KERNEL_REACH_CELLS * scale
-            dom = SegmentBuckets(rings_segments(self.domain), reach, reach / 2, scale)
+            reach = _KERNEL_REACH_CELLS * scale * 4 ** len(levels)
+            status = scale if not levels else None
+            dom = SegmentBuckets(rings_segments(self.domain), reach, reach / 2, status)
             zones = None
             if self._zones_union is not None:
                 rz = reach + self.margin_m
-                zones = SegmentBuckets(rings_segments(self._zones_union), rz, rz / 2, scale)
-            k = (dom, zones)
-            object.__setattr__(self, "_edge_kernel", k)
-        return k
+                zones = SegmentBuckets(rings_segments(self._zones_union), rz, rz / 2, status)
+            levels.append((dom, zones))
+        return levels[level]
 
     def is_free(self, xy: np.ndarray) -> np.ndarray:
         """Whether points ``xy`` (n, 2) are in Δ (strictly positive clearance)."""
