@@ -17,10 +17,16 @@ grid cell they switch to the exact clearance. A stretch shorter than
 ``min_piece_m`` that still cannot be proven clear blocks its arc: the test errs
 on the safe side only, so no arc that cuts a corner between samples survives.
 
+Exact clearances enter the test as lower bounds c − 1e-9·(|x0|+|y0|+cell), the
+grid's own rounding guard, so float rounding cannot tip a certificate.
+
 Most candidate arcs cross a zone, so the work is ordered to refuse them
-cheaply: a first look at three interior samples with the grid's upper bound
-only, then the remaining samples for the survivors; a sample that is certainly
-not free (upper bound ≤ 0) blocks its arc at once and drops all its pieces.
+cheaply: a first look at three interior samples, testing only whether a
+sample is certainly not free (grid node value + the largest nearest-node
+slack ≤ 0); then all samples with full grid bounds for the survivors, and the
+first certificate round on a (samples, arcs) layout, block by block. Open
+stretches are then bisected together; an arc found blocked drops all its
+pieces at once.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ MAX_ROUNDS = 60
 BLOCK = 16384  # arcs per block of the dense first stages (cache-sized)
 
 # Rows of the (column-major) piece table: start abscissa, end points, end clearances
-# (certified lower bounds), |y''| at the ends (used when y'' is linear). Every piece
+# (certified lower bounds), guarded |y''| at the ends (used when y'' is linear). Every piece
 # of a round has the same length h in u, so the end abscissa is ua + h, and a piece
 # uses exact clearances exactly when chord·h < grid cell.
 UA, AX, AY, BX, BY, CA, CB, DA, DB = range(9)

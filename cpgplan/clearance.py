@@ -8,7 +8,8 @@ regular grid, it bounds the clearance anywhere:
 
 with g the grid node nearest to p. Lookups are a rounding and an indexing, so
 millions of arc samples are bounded in milliseconds; only samples whose bounds
-straddle zero need the exact (shapely) evaluation.
+straddle zero need the exact evaluation. The slack adds a rounding guard
+(see ``_guard``) so the bounds stay certified in floating point.
 """
 
 from __future__ import annotations

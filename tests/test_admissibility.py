@@ -83,3 +83,70 @@ def test_certified_result_agrees_with_dense_sampling_on_random_arcs(seed):
         # refusing a clear arc is allowed only when it passes within 1 cm of a zone
         elif not bad:
             assert air.clearance(pts[k]).min() < 0.05
+
+
+def _random_arcs(rng, n, order):
+    p0 = rng.uniform(0, 1000, (n, 2))
+    p1 = rng.uniform(0, 1000, (n, 2))
+    d = p1 - p0
+    L, th = np.hypot(*d.T), np.arctan2(d[:, 1], d[:, 0])
+    c = np.zeros((n, order + 1))
+    c[:, :4] = cubic_coef(L, rng.uniform(-1.5, 1.5, n), rng.uniform(-1.5, 1.5, n))
+    q = np.array([0.0, 0.0, 1.0, -2.0, 1.0])  # u²(1-u)²: keeps y(0) = y(1) = 0 and the end slopes
+    for j in range(order - 3):
+        c[:, j:j + 5] += rng.uniform(-2, 2, (n, 1)) * L[:, None] * q
+    return p0[:, 0], p0[:, 1], th, L, c
+
+
+def _zone_airspace():
+    poly = Polygon([(300, 300), (700, 320), (650, 500), (500, 420), (320, 650)], [[(400, 380), (450, 390), (420, 440)]])
+    return Airspace(O, box(0, 0, 1000, 1000), polygons=(PolygonZone(poly),),
+                    circles=(CircleZone(800, 800, 80),), margin_m=15)
+
+
+@pytest.mark.parametrize("order", [5, 7])
+def test_higher_order_arcs_agree_with_dense_sampling(order):
+    # Orders > 3 take the general Taylor bound of |y''| (QP arcs).
+    air = _zone_airspace()
+    arcs = _random_arcs(np.random.default_rng(order), 400, order)
+    ok = admissible(air, ClearanceGrid.build(air, max_nodes=40_000), *arcs)
+    pts = to_world(*arcs, np.linspace(0, 1, 4001))
+    assert 0 < ok.sum() < len(ok)
+    for k in range(len(ok)):
+        bad = sum(violations(air, pts[k]).values()) > 0
+        if ok[k]:
+            assert not bad, f"arc {k} accepted but dense sampling finds it inside a zone"
+        elif not bad:
+            assert air.clearance(pts[k]).min() < 0.05
+
+
+def test_padded_cubic_takes_the_general_path_with_the_same_answer():
+    air = _zone_airspace()
+    grid = ClearanceGrid.build(air, max_nodes=40_000)
+    x0, y0, th, L, c = _random_arcs(np.random.default_rng(1), 600, 3)
+    cubic = admissible(air, grid, x0, y0, th, L, c)
+    padded = admissible(air, grid, x0, y0, th, L, np.pad(c, ((0, 0), (0, 2))))
+    differ = np.flatnonzero(cubic != padded)
+    pts = to_world(x0[differ], y0[differ], th[differ], L[differ], c[differ], np.linspace(0, 1, 4001))
+    for k in range(len(differ)):  # only arcs within a centimetre of a margin may differ
+        assert air.clearance(pts[k]).min() < 0.05
+
+
+@pytest.mark.parametrize("ncoef", [1, 2, 3])
+def test_low_order_chords(ncoef):
+    # Straight (and parabolic) chord-frame polynomials with fewer coefficients.
+    air = _zone_airspace()
+    grid = ClearanceGrid.build(air, max_nodes=40_000)
+    rng = np.random.default_rng(ncoef)
+    x0, y0, th, L, c = _random_arcs(rng, 300, 3)
+    c = np.zeros((300, ncoef))
+    if ncoef == 3:
+        c[:, 1] = rng.uniform(-100, 100, 300)
+        c[:, 2] = -c[:, 1]  # y = a·u(1 - u)
+    ok = admissible(air, grid, x0, y0, th, L, c)
+    ref = admissible(air, grid, x0, y0, th, L, np.pad(c, ((0, 0), (0, 4 - ncoef))))
+    pts = to_world(x0, y0, th, L, c, np.linspace(0, 1, 2001))
+    for k in np.flatnonzero(ok != ref):
+        assert air.clearance(pts[k]).min() < 0.05
+    for k in np.flatnonzero(ok):
+        assert sum(violations(air, pts[k]).values()) == 0
