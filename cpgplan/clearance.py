@@ -102,7 +102,9 @@ class ClearanceGrid:
         Uses the largest slack of the nearest node, cell·√2/2, instead of the
         point's own distance, so it refuses a little less than ``upper <= 0``.
         A point off the grid lies outside the domain's bounding box by at least
-        half a cell, so it is not free either.
+        half a cell (for a grid made by :meth:`build`, which covers the domain
+        plus a cell), so it is not free either. On a hand-made grid that does
+        not cover the domain this refuses more, never less.
         """
         ny, nx = self.values.shape
         inv = 1.0 / self.cell_m
