@@ -166,7 +166,7 @@ def _first_round(grid, x0, y0, theta, chord, coef, n_initial, linear_d2):
     if linear_d2:
         T[DA], T[DB] = d2[piece, ai], d2[piece + 1, ai]
     del px, py, lo, hi, seg, open_, d2max
-    return blocked, alive, dead, La, PX, PY, C2r, ai, T
+    return blocked, alive, dead, La, PX, PY, C2r, ai, T, sa, ca
 
 
 def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, coef,
@@ -192,6 +192,7 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
     blocked_a = np.concatenate([p[2] for p in parts])  # blocked, indexed like the survivors
     La = np.concatenate([p[3] for p in parts])
     PXr, PYr, C2r, T = (np.concatenate([p[k] for p in parts], axis=1) for k in (4, 5, 6, 8))
+    Sa, Ca = (np.concatenate([p[k] for p in parts]) for k in (9, 10))
     ai = np.concatenate([p[7] + o for p, o in zip(parts, offsets)])
     del parts
     D0 = C2r[0]
@@ -251,7 +252,16 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
             break
         # Bisect every open stretch.
         um = T[UA] + h / 2
-        mx, my = _horner_take(PXr, ai, um), _horner_take(PYr, ai, um)
+        if linear_d2:
+            # y of degree <= 3: y(m) = (y(a) + y(b))/2 - h²/8·y''(m) exactly, and the chord-frame
+            # x is linear in u, so the world midpoint is the chord midpoint pushed along the normal.
+            # (Rounding adds ~2 ulp of the coordinates per round: far inside the 1e-9 guards.)
+            d2m = D0.take(ai) + D1.take(ai) * um
+            corr = d2m * (h * h / 8)
+            mx = (T[AX] + T[BX]) * 0.5 + corr * Sa.take(ai)
+            my = (T[AY] + T[BY]) * 0.5 - corr * Ca.take(ai)
+        else:
+            mx, my = _horner_take(PXr, ai, um), _horner_take(PYr, ai, um)
         if exact is True or (exact is not None and exact.all()):
             cm = airspace.clearance(np.column_stack([mx, my]))
             blocked_a[ai[cm <= 0]] = True
@@ -268,7 +278,7 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
         h /= 2
         # Keep only the halves that are still open.
         if linear_d2:
-            dm = _guarded(np.abs(D0.take(ai) + D1.take(ai) * um))
+            dm = _guarded(np.abs(d2m))
             d2l = np.maximum(T[DA], dm)
             d2r = np.maximum(dm, T[DB])
         else:
