@@ -13,25 +13,160 @@ stretch is clear when
 
 Clearances come first from the certified bounds of a :class:`ClearanceGrid`;
 stretches that the grid cannot decide are bisected, and once shorter than a
-grid cell they switch to the exact (shapely) clearance. A stretch shorter than
+grid cell they switch to the exact clearance. A stretch shorter than
 ``min_piece_m`` that still cannot be proven clear blocks its arc: the test errs
 on the safe side only, so no arc that cuts a corner between samples survives.
+
+Exact clearances enter the test as lower bounds c − 1e-9·(|x0|+|y0|+cell), the
+grid's own rounding guard, so float rounding cannot tip a certificate.
+
+Most candidate arcs cross a zone, so the work is ordered to refuse them
+cheaply: a first look at three interior samples, testing only whether a
+sample is certainly not free (grid node value + the largest nearest-node
+slack ≤ 0); then all samples with full grid bounds for the survivors, and the
+first certificate round on a (samples, arcs) layout, block by block. Open
+stretches are then bisected together; an arc found blocked drops all its
+pieces at once.
 """
 
 from __future__ import annotations
+
+from math import factorial
 
 import numpy as np
 
 from cpgplan.airspace import Airspace
 from cpgplan.clearance import ClearanceGrid
-from cpgplan.polynomials import abs_bound, polyder, to_world
+from cpgplan.polynomials import polyder
 
 N_INITIAL_PIECES = 8
 MIN_PIECE_M = 0.01
 MAX_ROUNDS = 60
+BLOCK = 16384  # arcs per block of the dense first stages (cache-sized)
 
-# Columns of the packed piece table.
-UA, UB, AX, AY, BX, BY, CA, CB, EXACT = range(9)
+# Rows of the (column-major) piece table: start abscissa, end points, end clearances
+# (certified lower bounds), guarded |y''| at the ends (used when y'' is linear). Every piece
+# of a round has the same length h in u, so the end abscissa is ua + h, and a piece
+# uses exact clearances exactly when chord·h < grid cell.
+UA, AX, AY, BX, BY, CA, CB, DA, DB = range(9)
+
+
+def _guarded(b):
+    """The rounding guard of :func:`cpgplan.polynomials.abs_bound`, for bounds computed here."""
+    return b * (1 + 1e-12) + 1e-12
+
+
+def _dist(dx, dy):
+    """sqrt(dx² + dy²) (np.hypot costs ~20 ns per element here; this ~2 ns, ≤ 2 ulp off)."""
+    out = dx * dx
+    out += dy * dy
+    return np.sqrt(out, out=out)
+
+
+def _polyval_rows(coef, u):
+    """Row-wise p_i(u_i): ``coef`` (n, d+1), ``u`` (n,) → (n,)."""
+    out = coef[:, -1].copy()
+    for k in range(coef.shape[1] - 2, -1, -1):
+        out *= u
+        out += coef[:, k]
+    return out
+
+
+def _abs_bound_rows(c2, a, b):
+    """Rigorous bound of |p(u)| on [a, b] row-wise, as :func:`abs_bound` (Taylor at the midpoint)."""
+    mid, half = (a + b) / 2, (b - a) / 2
+    total = np.zeros_like(mid)
+    c = c2
+    for k in range(c2.shape[1]):
+        total += np.abs(_polyval_rows(c, mid)) * half**k / factorial(k)
+        c = polyder(c)
+    return _guarded(total)
+
+
+def _horner_scalar(rows, u: float):
+    """Σ_k rows[k] u^k for coefficient rows (d+1, n) at one abscissa → (n,)."""
+    out = rows[-1] * u
+    for k in range(len(rows) - 2, 0, -1):
+        out += rows[k]
+        out *= u
+    return out + rows[0] if len(rows) > 1 else rows[0].copy()
+
+
+def _horner_take(rows, idx, u):
+    """Σ_k rows[k][idx] u^k for coefficient rows (d+1, n) → (len(idx),)."""
+    out = rows[-1].take(idx)
+    for k in range(len(rows) - 2, -1, -1):
+        out *= u
+        out += rows[k].take(idx)
+    return out
+
+
+def _first_round(grid, x0, y0, theta, chord, coef, n_initial, linear_d2):
+    """Refusal passes and the first certificate round for one block of arcs.
+
+    Returns (blocked (n,), alive (na,) rows of the block still undecided or proven,
+    their chords (na,), world polynomials PX, PY (l+1, na), y'' coefficients (l-1, na),
+    and the open pieces: arc column ``ai`` (m,) into the survivors, table T (9, m)).
+    """
+    n = len(chord)
+    deg = coef.shape[1] - 1
+    cos, sin = np.cos(theta), np.sin(theta)
+    u = np.linspace(0.0, 1.0, n_initial + 1)
+    cT = np.ascontiguousarray(coef.T)  # (l+1, n)
+    # (No matmul here: OpenBLAS threads cost more than they give on these thin products.)
+
+    # First look: a few interior samples, node value + the largest slack only.
+    first = sorted({k for k in (n_initial // 2, n_initial // 4, (3 * n_initial) // 4) if 0 < k < n_initial})
+    blocked = np.zeros(n, bool)
+    for k in first:
+        yl = _horner_scalar(cT, u[k])
+        xl = chord * u[k]
+        px = x0 + cos * xl - sin * yl
+        py = y0 + sin * xl + cos * yl
+        blocked |= grid._surely_blocked(px, py)
+    alive = np.flatnonzero(~blocked)
+
+    # The survivors' world coordinates as polynomials in u: x(u) = Σ PX[k] u^k, y likewise.
+    ca, sa, La = cos[alive], sin[alive], chord[alive]
+    cf = cT[:, alive]  # (l+1, na)
+    PX = -sa * cf
+    PX[0] += x0[alive]
+    PY = ca * cf
+    PY[0] += y0[alive]
+    if deg == 0:
+        PX, PY = np.vstack([PX, np.zeros_like(La)]), np.vstack([PY, np.zeros_like(La)])
+    PX[1] += ca * La
+    PY[1] += sa * La
+    # All samples for the survivors (sample-major (k+1, na)), with exact node distances.
+    px = np.stack([_horner_scalar(PX, uk) for uk in u])
+    py = np.stack([_horner_scalar(PY, uk) for uk in u])
+    lo, hi = grid._bounds_xy(px, py)
+    dead = (hi <= 0).any(axis=0)  # blocked survivors: kept in the tables, no pieces
+    na = len(alive)
+
+    # First round on the (k, n) layout: most stretches are proven clear here.
+    h = 1.0 / n_initial
+    C2r = np.ascontiguousarray(polyder(cf.T, 2).T)  # (l-1, na) coefficients of y''
+    if linear_d2:
+        D0 = C2r[0]
+        D1 = C2r[1] if len(C2r) > 1 else np.zeros(na)
+        d2 = _guarded(np.abs(D0 + D1 * u[:, None]))  # (k+1, na); the guard is monotone
+        d2max = np.maximum(d2[:-1], d2[1:])
+    else:
+        d2max = np.stack([_abs_bound_rows(C2r.T, np.full(na, u[j]), np.full(na, u[j + 1]))
+                          for j in range(n_initial)])
+    seg = _dist(px[1:] - px[:-1], py[1:] - py[:-1])
+    open_ = ~(lo[:-1] + lo[1:] > seg + 2 * (h * h / 8) * d2max) & ~dead
+    piece, ai = np.nonzero(open_)  # pieces refer to arcs by their column in the survivors' tables
+    T = np.empty((9, len(ai)))
+    T[UA] = u[piece]
+    T[AX], T[AY] = px[piece, ai], py[piece, ai]
+    T[BX], T[BY] = px[piece + 1, ai], py[piece + 1, ai]
+    T[CA], T[CB] = lo[piece, ai], lo[piece + 1, ai]
+    if linear_d2:
+        T[DA], T[DB] = d2[piece, ai], d2[piece + 1, ai]
+    del px, py, lo, hi, seg, open_, d2max
+    return blocked, alive, dead, La, PX, PY, C2r, ai, T, sa, ca
 
 
 def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, coef,
@@ -44,68 +179,130 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
     n = len(chord)
     if n == 0:
         return np.zeros(0, bool)
-    coef2 = polyder(coef, 2)
-    u = np.linspace(0.0, 1.0, n_initial + 1)
-    pts = to_world(x0, y0, theta, chord, coef, u)  # (n, k+1, 2)
-    lo, hi = grid.bounds(pts)
-    blocked = (hi <= 0).any(axis=1)
-
-    # First round on the (n, k) layout: most stretches are proven clear here.
+    x0, y0, theta, chord = (np.asarray(a, float) for a in (x0, y0, theta, chord))
+    coef = np.asarray(coef, float)
+    deg = coef.shape[1] - 1
+    linear_d2 = deg <= 3  # y'' is linear: its bound on a stretch is the larger end value
+    # The dense first stages run on cache-sized blocks; the rounds on all their open pieces.
+    parts = [_first_round(grid, x0[i:i + BLOCK], y0[i:i + BLOCK], theta[i:i + BLOCK], chord[i:i + BLOCK],
+                          coef[i:i + BLOCK], n_initial, linear_d2) for i in range(0, n, BLOCK)]
+    blocked = np.concatenate([p[0] for p in parts])
+    alive = np.concatenate([p[1] + i for p, i in zip(parts, range(0, n, BLOCK))])
+    offsets = np.cumsum([0] + [len(p[1]) for p in parts])
+    blocked_a = np.concatenate([p[2] for p in parts])  # blocked, indexed like the survivors
+    La = np.concatenate([p[3] for p in parts])
+    PXr, PYr, C2r, T = (np.concatenate([p[k] for p in parts], axis=1) for k in (4, 5, 6, 8))
+    Sa, Ca = (np.concatenate([p[k] for p in parts]) for k in (9, 10))
+    ai = np.concatenate([p[7] + o for p, o in zip(parts, offsets)])
+    del parts
+    D0 = C2r[0]
+    D1 = C2r[1] if len(C2r) > 1 else np.zeros(len(La))
     h = 1.0 / n_initial
-    d2max = abs_bound(np.repeat(coef2, n_initial, axis=0), np.tile(u[:-1], n), np.tile(u[1:], n)).reshape(n, -1)
-    seg = np.hypot(*np.moveaxis(pts[:, 1:] - pts[:, :-1], -1, 0))
-    open_ = ~(lo[:, :-1] + lo[:, 1:] > seg + 2 * (h * h / 8) * d2max) & ~blocked[:, None]
-    arc, piece = np.nonzero(open_)
-    T = np.empty((len(arc), 9))
-    T[:, UA] = u[piece]
-    T[:, UB] = u[piece + 1]
-    T[:, AX:AY + 1] = pts[arc, piece]
-    T[:, BX:BY + 1] = pts[arc, piece + 1]
-    T[:, CA] = lo[arc, piece]
-    T[:, CB] = lo[arc, piece + 1]
-    T[:, EXACT] = 0.0
+    Lmin, Lmax = (La.min(), La.max()) if len(La) else (0.0, 0.0)
 
-    for _ in range(MAX_ROUNDS):
-        if len(arc) == 0:
+    cell = grid.cell_m
+    eps = grid._guard  # exact clearances enter the certificate as lower bounds c - eps
+    for r in range(MAX_ROUNDS):
+        if len(ai) == 0:
             break
-        piece_m = (T[:, UB] - T[:, UA]) * chord[arc]
-        exact = T[:, EXACT] > 0
-        # Too short to split further and still not proven clear: block, safely.
-        blocked[arc[exact & (piece_m < min_piece_m)]] = True
-        # Pieces below a grid cell switch to exact endpoint clearances.
-        switch = ~exact & (piece_m < grid.cell_m)
-        if switch.any():
-            T[switch, CA] = airspace.clearance(T[switch, AX:AY + 1])
-            T[switch, CB] = airspace.clearance(T[switch, BX:BY + 1])
-            T[switch, EXACT] = 1.0
-            blocked[arc[switch & ((T[:, CA] <= 0) | (T[:, CB] <= 0))]] = True
-        live = ~blocked[arc]
-        arc, T = arc[live], T[live]
-        if len(arc) == 0:
+        newly = False  # pieces of newly blocked arcs to drop before bisecting?
+        if r > 0 and Lmin * h < min_piece_m:
+            # Too short to split further and still not proven clear: block, safely.
+            L = La.take(ai)
+            short = (L * (2 * h) < cell) & (L * h < min_piece_m)
+            if short.any():
+                blocked_a[ai[short]] = True
+                newly = True
+        # Pieces below a grid cell switch to exact end clearances.
+        if Lmin * h >= cell:
+            exact = switch = None  # none yet
+        elif Lmax * (2 * h) < cell and r > 0:
+            exact, switch = True, None  # all switched before
+        else:
+            L = La.take(ai)
+            exact = L * h < cell
+            switch = exact & ~(L * (2 * h) < cell) if r > 0 else exact
+            if not switch.any():
+                switch = None
+        if switch is not None:
+            newly = True
+            sw = np.flatnonzero(switch)
+            ex, ey = np.concatenate([T[AX, sw], T[BX, sw]]), np.concatenate([T[AY, sw], T[BY, sw]])
+            # Neighbouring open pieces share an end: evaluate each distinct (arc, u) once.
+            nk = int(round(1.0 / h)) + 1
+            if nk * (len(La) + 1) < 2**62:
+                j = np.rint(T[UA, sw] / h).astype(np.int64)
+                key = ai[sw].astype(np.int64) * nk + j
+                key, first_of, inv = np.unique(np.concatenate([key, key + 1]), return_index=True,
+                                               return_inverse=True)
+                ce = airspace.clearance(np.column_stack([ex[first_of], ey[first_of]]))[inv]
+            else:
+                ce = airspace.clearance(np.column_stack([ex, ey]))
+            cea, ceb = ce[:len(sw)], ce[len(sw):]
+            blocked_a[ai[sw[(cea <= 0) | (ceb <= 0)]]] = True
+            T[CA, sw], T[CB, sw] = cea - eps, ceb - eps
+        if newly:
+            live = ~blocked_a.take(ai)
+            if not live.all():
+                ai, T = ai[live], T[:, live]
+                if exact is not None and exact is not True:
+                    exact = exact[live]
+        m = len(ai)
+        if m == 0:
             break
         # Bisect every open stretch.
-        um = (T[:, UA] + T[:, UB]) / 2
-        pm = to_world(x0[arc], y0[arc], theta[arc], chord[arc], coef[arc], um[:, None])[:, 0, :]
-        exact = T[:, EXACT] > 0
-        cm = np.empty(len(arc))
-        if (~exact).any():
-            lo_m, hi_m = grid.bounds(pm[~exact])
-            cm[~exact] = lo_m
-            blocked[arc[~exact][hi_m <= 0]] = True
-        if exact.any():
-            cm[exact] = airspace.clearance(pm[exact])
-            blocked[arc[exact][cm[exact] <= 0]] = True
-        left, right = T.copy(), T
-        left[:, UB], left[:, BX:BY + 1], left[:, CB] = um, pm, cm
-        right[:, UA], right[:, AX:AY + 1], right[:, CA] = um, pm, cm
-        arc = np.concatenate([arc, arc])
-        T = np.concatenate([left, right])
+        um = T[UA] + h / 2
+        if linear_d2:
+            # y of degree <= 3: y(m) = (y(a) + y(b))/2 - h²/8·y''(m) exactly, and the chord-frame
+            # x is linear in u, so the world midpoint is the chord midpoint pushed along the normal.
+            # (Rounding adds ~2 ulp of the coordinates per round: far inside the 1e-9 guards.)
+            d2m = D0.take(ai) + D1.take(ai) * um
+            corr = d2m * (h * h / 8)
+            mx = (T[AX] + T[BX]) * 0.5 + corr * Sa.take(ai)
+            my = (T[AY] + T[BY]) * 0.5 - corr * Ca.take(ai)
+        else:
+            mx, my = _horner_take(PXr, ai, um), _horner_take(PYr, ai, um)
+        if exact is True or (exact is not None and exact.all()):
+            cm = airspace.clearance(np.column_stack([mx, my]))
+            blocked_a[ai[cm <= 0]] = True
+            cm -= eps
+        else:
+            cm, hi_m = grid._bounds_xy(mx, my)
+            if exact is None or not exact.any():
+                blocked_a[ai[hi_m <= 0]] = True
+            else:
+                blocked_a[ai[(hi_m <= 0) & ~exact]] = True
+                ce = airspace.clearance(np.column_stack([mx[exact], my[exact]]))
+                blocked_a[ai[exact][ce <= 0]] = True
+                cm[exact] = ce - eps
+        h /= 2
         # Keep only the halves that are still open.
-        hh = T[:, UB] - T[:, UA]
-        dev = hh * hh / 8 * abs_bound(coef2[arc], T[:, UA], T[:, UB])
-        seg = np.hypot(T[:, BX] - T[:, AX], T[:, BY] - T[:, AY])
-        open_ = ~(T[:, CA] + T[:, CB] > seg + 2 * dev) & ~blocked[arc]
-        arc, T = arc[open_], T[open_]
+        if linear_d2:
+            dm = _guarded(np.abs(d2m))
+            d2l = np.maximum(T[DA], dm)
+            d2r = np.maximum(dm, T[DB])
+        else:
+            c2 = C2r[:, ai].T
+            d2l = _abs_bound_rows(c2, T[UA], um)
+            d2r = _abs_bound_rows(c2, um, um + h)
+        k = h * h / 4  # 2·dev = 2·h²/8·max|y''|
+        live = ~blocked_a.take(ai)
+        ol = ~(T[CA] + cm > _dist(mx - T[AX], my - T[AY]) + k * d2l) & live
+        orr = ~(cm + T[CB] > _dist(T[BX] - mx, T[BY] - my) + k * d2r) & live
+        nl = int(np.count_nonzero(ol))
+        Tn = np.empty((9, nl + int(np.count_nonzero(orr))))
+        for row, left, right in ((UA, T[UA], um), (AX, T[AX], mx), (AY, T[AY], my), (BX, mx, T[BX]),
+                                 (BY, my, T[BY]), (CA, T[CA], cm), (CB, cm, T[CB])):
+            np.compress(ol, left, out=Tn[row, :nl])
+            np.compress(orr, right, out=Tn[row, nl:])
+        if linear_d2:
+            np.compress(ol, T[DA], out=Tn[DA, :nl])
+            np.compress(orr, dm, out=Tn[DA, nl:])
+            np.compress(ol, dm, out=Tn[DB, :nl])
+            np.compress(orr, T[DB], out=Tn[DB, nl:])
+        ai = np.concatenate([ai[ol], ai[orr]])
+        T = Tn
     else:
-        blocked[arc] = True  # undecided after MAX_ROUNDS: refuse, never guess
+        blocked_a[ai] = True  # undecided after MAX_ROUNDS: refuse, never guess
+    blocked[alive[blocked_a]] = True
     return ~blocked
