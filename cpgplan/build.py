@@ -31,6 +31,7 @@ from cpgplan.poses import wrap_angle
 from cpgplan.sides import SideZones
 from cpgplan.sigma import Sigma, position_pairs
 
+_BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 CHUNK_ARCS = 25_000  # target candidates per work unit (cut at source-node boundaries)
 
 
@@ -113,7 +114,8 @@ def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int):
         ok_end = np.abs(rel) < lim
         mask = (ok_end & (ta >= 0))[:, :, None] & (ok_end & (tb >= 0))[:, None, :] & turn[None]
         q, ki, kj = np.nonzero(mask)
-        out.append((ta[q, ki], tb[q, kj], th[q], chord_p[sl][q], np.tan(rel[q, ki]), np.tan(rel[q, kj])))
+        slope = np.tan(rel)  # (m, K): once per position pair and direction, not per candidate
+        out.append((ta[q, ki], tb[q, kj], th[q], chord_p[sl][q], slope[q, ki], slope[q, kj]))
     if not out:
         z = np.zeros(0)
         return z.astype(np.int64), z.astype(np.int64), z, z, z, z
@@ -146,7 +148,7 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     rep.n_positions, rep.n_nodes = len(nodes.positions), len(nodes)
     lap("nodes")
     src, dst, theta, chord, m0, m1 = candidate_arcs(nodes, sigma, rules.directions)
-    o = np.lexsort((dst, src))
+    o = np.argsort(src.astype(np.int64) * len(nodes) + dst, kind="stable")  # (src, dst) order
     src, dst, theta, chord, m0, m1 = src[o], dst[o], theta[o], chord[o], m0[o], m1[o]
     rep.n_candidates = len(src)
     lap("pairs")
@@ -161,6 +163,10 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     # A pool only pays for its interpreters (~0.5 s each) when there are several chunks.
     pool = (ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn"))
             if workers > 1 and len(jobs) > 1 else None)
+    # Workers are the parallelism: BLAS threads in each would only fight over the same cores.
+    saved_env = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
+    if pool is not None:
+        os.environ.update(dict.fromkeys(_BLAS_THREAD_VARS, "1"))
     try:
         if pool is None:
             for job in jobs:
@@ -175,6 +181,11 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
+        for k, v in saved_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
         if bar is not None:
             bar.close()
     lap("arcs")

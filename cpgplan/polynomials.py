@@ -60,7 +60,7 @@ def to_world(x0, y0, theta, chord, coef, u) -> np.ndarray:
 def arc_length(chord: np.ndarray, coef: np.ndarray) -> np.ndarray:
     """True arc length (m), ∫₀¹ sqrt(L² + (dy/du)²) du by composite Gauss–Legendre."""
     dy = polyval(polyder(coef), GL_U)
-    return np.sqrt(chord[:, None] ** 2 + dy**2) @ GL_W
+    return (np.sqrt(chord[:, None] ** 2 + dy**2) * GL_W).sum(axis=1)  # no BLAS threads
 
 
 def abs_bound(coef: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
