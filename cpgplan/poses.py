@@ -65,3 +65,42 @@ class Pose2D:
 
     def __str__(self) -> str:
         return f"(E {self.east_m:.1f} m, N {self.north_m:.1f} m, hdg {self.heading_deg:.1f}°)"
+
+
+@dataclass(frozen=True, slots=True)
+class Pose3D:
+    """A 3-D pose: ENU position (m), direction ψ (rad from east, CCW) and flight-path angle γ (rad, up > 0)."""
+
+    east_m: float
+    north_m: float
+    up_m: float
+    psi: float
+    gamma: float = 0.0
+
+    @classmethod
+    def from_compass(cls, east_m: float, north_m: float, up_m: float, heading_deg: float,
+                     gamma_deg: float = 0.0) -> "Pose3D":
+        return cls(float(east_m), float(north_m), float(up_m), compass_deg_to_psi(heading_deg),
+                   math.radians(gamma_deg))
+
+    @classmethod
+    def from_paper(cls, x_m: float, y_m: float, z_m: float, psi_deg: float) -> "Pose3D":
+        """From the paper's (x, y, z, ψ): ψ in degrees from the x axis, CCW."""
+        return cls(float(x_m), float(y_m), float(z_m), wrap_angle(math.radians(psi_deg)))
+
+    @property
+    def horizontal(self) -> Pose2D:
+        return Pose2D(self.east_m, self.north_m, self.psi)
+
+    @property
+    def heading_deg(self) -> float:
+        return psi_to_compass_deg(self.psi)
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.array([self.east_m, self.north_m])
+
+    def __str__(self) -> str:
+        g = f", γ {math.degrees(self.gamma):.1f}°" if self.gamma else ""
+        return (f"(E {self.east_m:.1f} m, N {self.north_m:.1f} m, U {self.up_m:.1f} m, "
+                f"hdg {self.heading_deg:.1f}°{g})")

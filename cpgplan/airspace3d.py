@@ -1,0 +1,183 @@
+"""The 3-D operational space: zones with altitude bands, domain altitude limits (paper Sec. II n = 3, Sec. V.C).
+
+A 3-D airspace is the 2-D :class:`~cpgplan.airspace.Airspace` (domain, all
+zones, margin, origin) plus, per zone, an altitude band [floor, ceiling] in
+metres above the origin's altitude (``None``: the zone extends over all
+altitudes: a cylinder or an infinite prism), and the domain's altitude limits.
+Polygons with a band are prisms (a building with a height, an airspace volume
+with lower and upper limits); circles with a band are finite cylinders.
+
+A point (x, y, z) is forbidden when, for some zone, (x, y) is within the
+margin of the zone *and* z is within the margin of its band: the band is
+inflated by the margin too, which contains the 3-D Minkowski inflation (safe side).
+
+Admissibility of a 3-D arc (:func:`admissible_3d`) reuses the certified 2-D
+machinery: the arc is cut into pieces in u; on each piece the altitude range
+is exact (:func:`cpgplan.vertical.poly_range`), the zones whose band meets that
+range form a 2-D airspace (built once per zone subset, with its clearance
+grid) and the horizontal piece must be provably clear of it
+(:func:`cpgplan.admissibility.admissible`). A piece that fails while some
+zone's band covers only part of its altitude range is bisected (up to
+``max_depth`` times), so an arc that climbs over a low zone is not refused
+for the altitudes it had before reaching it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cpgplan.admissibility import admissible
+from cpgplan.airspace import Airspace, canonical_json
+from cpgplan.clearance import ClearanceGrid
+from cpgplan.errors import CpgError
+from cpgplan.vertical import poly_range, shift_scale
+
+Band = tuple  # (floor_m | None, ceiling_m | None)
+
+
+@dataclass(frozen=True)
+class Airspace3D:
+    """Δ in 3-D: ``base`` (every zone), ``bands`` aligned with ``base.polygons + base.circles``."""
+
+    base: Airspace
+    bands: tuple[Band | None, ...]
+    floor_m: float
+    ceiling_m: float
+    _lo: np.ndarray = field(init=False, repr=False, compare=False)
+    _hi: np.ndarray = field(init=False, repr=False, compare=False)
+    _cache: dict = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        if len(self.bands) != self.base.n_zones:
+            raise CpgError(f"3-D airspace: {len(self.bands)} bands for {self.base.n_zones} zones")
+        if not self.floor_m < self.ceiling_m:
+            raise CpgError(f"3-D airspace: min altitude {self.floor_m} must be below max altitude {self.ceiling_m}")
+        m = self.base.margin_m
+        lo = np.array([-np.inf if b is None or b[0] is None else b[0] - m for b in self.bands], float)
+        hi = np.array([np.inf if b is None or b[1] is None else b[1] + m for b in self.bands], float)
+        for i, b in enumerate(self.bands):
+            if b is not None and b[0] is not None and b[1] is not None and not b[0] < b[1]:
+                raise CpgError(f"zone {i}: floor_m {b[0]} must be below ceiling_m {b[1]}")
+        object.__setattr__(self, "_lo", lo)
+        object.__setattr__(self, "_hi", hi)
+        object.__setattr__(self, "_cache", {})
+
+    @property
+    def origin(self):
+        return self.base.origin
+
+    @property
+    def n_zones(self) -> int:
+        return self.base.n_zones
+
+    @property
+    def always(self) -> np.ndarray:
+        """(n_zones,) bool: zones that block at every altitude of the domain."""
+        return (self._lo <= self.floor_m) & (self._hi >= self.ceiling_m)
+
+    def band_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Inflated bands (lo, hi) (n_zones,) m; ±inf where unbounded."""
+        return self._lo, self._hi
+
+    def zones_meeting(self, zlo, zhi) -> np.ndarray:
+        """(n, n_zones) bool: the zone's inflated band meets the altitude interval [zlo, zhi] (n,)."""
+        zlo, zhi = np.atleast_1d(zlo)[:, None], np.atleast_1d(zhi)[:, None]
+        return (zhi >= self._lo[None]) & (zlo <= self._hi[None])
+
+    def zones_covering(self, zlo, zhi) -> np.ndarray:
+        """(n, n_zones) bool: the zone's inflated band contains all of [zlo, zhi]."""
+        zlo, zhi = np.atleast_1d(zlo)[:, None], np.atleast_1d(zhi)[:, None]
+        return (self._lo[None] <= zlo) & (zhi <= self._hi[None])
+
+    def layer(self, mask) -> tuple[Airspace, ClearanceGrid]:
+        """The 2-D airspace of the zones in ``mask`` (n_zones,) bool and its clearance grid (cached)."""
+        key = bytes(np.packbits(np.asarray(mask, bool)))
+        got = self._cache.get(key)
+        if got is None:
+            np_ = len(self.base.polygons)
+            m = np.asarray(mask, bool)
+            sub = Airspace(origin=self.base.origin, domain=self.base.domain,
+                           polygons=tuple(z for z, k in zip(self.base.polygons, m[:np_]) if k),
+                           circles=tuple(c for c, k in zip(self.base.circles, m[np_:]) if k),
+                           margin_m=self.base.margin_m)
+            got = (sub, ClearanceGrid.build(sub))
+            self._cache[key] = got
+        return got
+
+    def at_altitude(self, z: float) -> tuple[Airspace, ClearanceGrid]:
+        """The 2-D airspace (and grid) of the zones that block at altitude ``z`` m."""
+        return self.layer(self.zones_meeting(z, z)[0])
+
+    def clearance_3d(self, xyz: np.ndarray) -> np.ndarray:
+        """Exact signed horizontal clearance (n,) m of points ``xyz`` (n, 3) at their own altitudes.
+
+        −inf outside the altitude limits. For independent checks and start/goal poses.
+        """
+        xyz = np.asarray(xyz, float).reshape(-1, 3)
+        out = np.full(len(xyz), -np.inf)
+        inside = (xyz[:, 2] >= self.floor_m) & (xyz[:, 2] <= self.ceiling_m)
+        masks = self.zones_meeting(xyz[:, 2], xyz[:, 2])
+        for key in np.unique(masks[inside], axis=0):
+            sel = inside & (masks == key).all(axis=1)
+            out[sel] = self.layer(key)[0].clearance(xyz[sel, :2])
+        return out
+
+    # -- storage ---------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {"base": self.base.to_dict(), "bands": [None if b is None else list(b) for b in self.bands],
+                "floor_m": float(self.floor_m), "ceiling_m": float(self.ceiling_m)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Airspace3D":
+        return cls(Airspace.from_dict(d["base"]), tuple(None if b is None else tuple(b) for b in d["bands"]),
+                   d["floor_m"], d["ceiling_m"])
+
+    def fingerprint(self) -> str:
+        return hashlib.sha256(canonical_json(self.to_dict()).encode()).hexdigest()
+
+
+def admissible_3d(a3: Airspace3D, x0, y0, theta, chord, coef, zcoef, n_initial: int = 4,
+                  max_depth: int = 4) -> np.ndarray:
+    """Whether each 3-D arc lies in the 3-D Δ → (n,) bool (certified; see the module docstring).
+
+    ``x0, y0`` (n,) chord origin, m; ``theta`` (n,) rad; ``chord`` (n,) m;
+    ``coef`` (n, l+1) horizontal chord-frame polynomial, m; ``zcoef`` (n, ≤4) altitude polynomial on u, m.
+    """
+    n = len(chord)
+    if n == 0:
+        return np.zeros(0, bool)
+    zmin, zmax = poly_range(zcoef, np.zeros(n), np.ones(n))
+    ok = (zmin >= a3.floor_m) & (zmax <= a3.ceiling_m)
+    arc = np.repeat(np.nonzero(ok)[0], n_initial)
+    a = np.tile(np.arange(n_initial) / n_initial, int(ok.sum()))
+    b = a + 1.0 / n_initial
+    for depth in range(max_depth + 1):
+        if len(arc) == 0:
+            break
+        zlo, zhi = poly_range(zcoef[arc], a, b)
+        meet = a3.zones_meeting(zlo, zhi)
+        partial = (meet & ~a3.zones_covering(zlo, zhi)).any(axis=1)
+        clear = np.zeros(len(arc), bool)
+        keys, inv = np.unique(meet, axis=0, return_inverse=True)
+        inv = inv.ravel()
+        for k, key in enumerate(keys):
+            sel = np.nonzero(inv == k)[0]
+            sub, grid = a3.layer(key)
+            i = arc[sel]
+            w = b[sel] - a[sel]
+            L = chord[i]
+            c, s = np.cos(theta[i]), np.sin(theta[i])
+            xs = x0[i] + L * a[sel] * c
+            ys = y0[i] + L * a[sel] * s
+            clear[sel] = admissible(sub, grid, xs, ys, theta[i], L * w, shift_scale(coef[i], a[sel], w))
+        bad = ~clear
+        hard = bad & (~partial | (depth == max_depth))
+        ok[arc[hard]] = False
+        split = bad & ~hard & ok[arc]
+        mid = (a[split] + b[split]) / 2
+        arc = np.concatenate([arc[split], arc[split]])
+        a, b = np.concatenate([a[split], mid]), np.concatenate([mid, b[split]])
+    return ok

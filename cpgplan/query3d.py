@@ -1,0 +1,281 @@
+"""Online 3-D queries (paper Sec. III.B, Sec. V.C): enlargement with 3-D poses, Dijkstra, waypoints.
+
+As :class:`cpgplan.query.Planner`, with 3-D nodes: a pose (E, N, U, ψ, γ) is
+joined to the 2-D nodes within Σ reach by horizontal arcs (the build's 2-D
+pipeline), and each horizontal arc to every layer at which its node exists
+and that the climb limit allows (certified slope; banded admissibility).
+The goal's distances are cached; :meth:`Planner3D.plan_via` plans through a
+sequence of poses, one leg per consecutive pair: the legs share the pose's
+direction and flight-path angle at each joint, so the path is C1.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from cpgplan.admissibility import admissible
+from cpgplan.airspace3d import admissible_3d
+from cpgplan.arcs import ArcSettings
+from cpgplan.connect import connect
+from cpgplan.errors import CpgError
+from cpgplan.graph3d import CoreGraph3D, Trajectory3D
+from cpgplan.nodes import segment_clear
+from cpgplan.poses import Pose2D, Pose3D
+from cpgplan.query import QueryResult, QueryStatus
+from cpgplan.sides import SideZones
+from cpgplan.sigma import Sigma, compatible
+from cpgplan.vertical import arc_length_3d, poly_range, profile_coef, slope_lower_bound_ok, slope_within
+
+
+@dataclass(frozen=True)
+class _Arcs3:
+    node: np.ndarray  # 3-D node at the other end (-1: the other pose)
+    x0: np.ndarray
+    y0: np.ndarray
+    theta: np.ndarray
+    chord: np.ndarray
+    coef: np.ndarray
+    zcoef: np.ndarray
+    length: np.ndarray  # 3-D length, m
+
+    def columns(self, k: int) -> tuple:
+        sl = slice(k, k + 1)
+        return self.x0[sl], self.y0[sl], self.theta[sl], self.chord[sl], self.coef[sl], self.zcoef[sl]
+
+    @classmethod
+    def empty(cls, order: int) -> "_Arcs3":
+        z = np.zeros(0)
+        return cls(np.zeros(0, np.int64), z, z, z, z, np.zeros((0, order + 1)), np.zeros((0, 4)), z)
+
+
+@dataclass(frozen=True)
+class _Goal:
+    pose: Pose3D
+    arcs: _Arcs3
+    arc_of_node: np.ndarray
+    dist: np.ndarray
+    succ: np.ndarray
+    status: QueryStatus
+    reason: str
+
+
+def _as_3d(pose, what: str) -> Pose3D:
+    if isinstance(pose, Pose3D):
+        return pose
+    if isinstance(pose, Pose2D):
+        raise CpgError(f"{what} {pose} has no altitude; a 3-D graph needs E,N,U,HDG poses")
+    raise TypeError(f"{what} must be a Pose3D, got {type(pose).__name__}")
+
+
+class Planner3D:
+    """Queries on one stored 3-D graph; cache the goal once, replan from many starts."""
+
+    def __init__(self, graph: CoreGraph3D):
+        if not isinstance(graph, CoreGraph3D):
+            raise CpgError("Planner3D needs a 3-D graph (built from a config with a [vertical] section); "
+                           "for a 2-D graph use cpgplan.query.Planner with E,N,HDG poses")
+        self.graph = graph
+        s = graph.settings
+        self.sigma = Sigma(**s["sigma"])
+        self.arc_settings = ArcSettings(**s["arcs"])
+        self.vertical = graph.vertical
+        a3 = graph.airspace
+        self._always = a3.layer(a3.always)
+        self._banded = bool((~a3.always).any())
+        self._zones = SideZones.from_airspace(self._always[0], self.arc_settings.side_pad_m)
+        self.compat_distance_m = float(s["nodes"].get("compat_distance_m", 0.0))
+        self._tree = cKDTree(graph.nodes.positions)
+        self._pos_start = np.searchsorted(graph.nodes.pos, np.arange(len(graph.nodes.positions) + 1))
+        self._xy = graph.nodes.xy
+        self._psi = graph.nodes.psi
+        wt = graph.weights().T.tocsr()
+        wt.sort_indices()
+        self._wt = (wt.indptr, wt.indices, wt.data)
+        self._goal: _Goal | None = None
+
+    # -- enlargement -------------------------------------------------------------------
+    def _pose_ok(self, pose: Pose3D) -> tuple[bool, str]:
+        a3 = self.graph.airspace
+        if not (a3.floor_m <= pose.up_m <= a3.ceiling_m):
+            return False, f"{pose} is outside the altitude limits [{a3.floor_m:g}, {a3.ceiling_m:g}] m"
+        if abs(np.tan(pose.gamma)) > self.vertical.tan_max:
+            return False, f"{pose}: flight-path angle beyond ±{self.vertical.max_climb_deg:g}°"
+        air, _ = a3.at_altitude(pose.up_m)
+        xy = pose.xy[None, :]
+        c = float(air.clearance(xy)[0])
+        if c <= 0:
+            return False, f"{pose} is inside a zone (at its altitude), its margin, or outside the domain"
+        if not segment_clear(air, xy, np.array([pose.psi]), self.compat_distance_m)[0]:
+            return False, f"{pose} points into a zone or out of the domain within {self.compat_distance_m:.0f} m"
+        return True, ""
+
+    def _near_nodes(self, pose: Pose3D) -> np.ndarray:
+        p = np.asarray(self._tree.query_ball_point(pose.xy, self.sigma.max_chord_m), dtype=np.intp)
+        if len(p) == 0:
+            return p
+        a, b = self._pos_start[p], self._pos_start[p + 1]
+        n = b - a
+        return np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+
+    def _horizontal(self, x0, y0, theta, chord, m0, m1):
+        air, grid = self._always
+        c = connect(air, grid, self._zones, self.arc_settings, x0, y0, theta, chord, m0, m1)
+        return c.ok, c.coef, c.length
+
+    def _vertical(self, x0, y0, theta, chord, coef, length, z0, z1, tan0, tan1):
+        """(n,) ok and zcoef for horizontal arcs with end altitudes z0 → z1 and end tan γ."""
+        v = self.vertical
+        pre = slope_lower_bound_ok(z1 - z0, length, v.tan_max)
+        zc = profile_coef(v.profile, z0, z1, chord, coef, tan0, tan1)
+        ok = pre.copy()
+        k = np.nonzero(pre)[0]
+        ok[k] = slope_within(chord[k], coef[k], zc[k], v.tan_max)
+        k = np.nonzero(ok)[0]
+        a3 = self.graph.airspace
+        if len(k):
+            zmin, zmax = poly_range(zc[k], np.zeros(len(k)), np.ones(len(k)))
+            ok[k] = (zmin >= a3.floor_m) & (zmax <= a3.ceiling_m)
+            k = np.nonzero(ok)[0]
+        if len(k) and self._banded:
+            free = admissible(a3.base, a3.layer(np.ones(a3.n_zones, bool))[1],
+                              x0[k], y0[k], theta[k], chord[k], coef[k])
+            kk = k[~free]
+            if len(kk):
+                ok[kk] = admissible_3d(a3, x0[kk], y0[kk], theta[kk], chord[kk], coef[kk], zc[kk])
+        return ok, zc
+
+    def _arcs(self, nodes2: np.ndarray, pose: Pose3D, outgoing: bool) -> _Arcs3:
+        g = self.graph
+        px, py, pp = pose.east_m, pose.north_m, pose.psi
+        nx, ny, npsi = self._xy[nodes2, 0], self._xy[nodes2, 1], self._psi[nodes2]
+        if outgoing:
+            mask, theta, chord, m0, m1 = compatible(self.sigma, px, py, pp, nx, ny, npsi)
+        else:
+            mask, theta, chord, m0, m1 = compatible(self.sigma, nx, ny, npsi, px, py, pp)
+        nodes2, theta, chord, m0, m1 = nodes2[mask], theta[mask], chord[mask], m0[mask], m1[mask]
+        x0 = np.full(len(nodes2), px) if outgoing else self._xy[nodes2, 0]
+        y0 = np.full(len(nodes2), py) if outgoing else self._xy[nodes2, 1]
+        ok, coef, hlen = self._horizontal(x0, y0, theta, chord, m0, m1)
+        nodes2, x0, y0, theta, chord = nodes2[ok], x0[ok], y0[ok], theta[ok], chord[ok]
+        if len(nodes2) == 0:
+            return _Arcs3.empty(self.arc_settings.order)
+        # replicate over the layers at which the node exists and the climb limit allows
+        layers = g.layers
+        li, hi = np.nonzero(g.node_ok[:, nodes2] & slope_lower_bound_ok(
+            layers[:, None] - pose.up_m, hlen[None, :], self.vertical.tan_max))
+        zl = layers[li]
+        zp = np.full(len(li), pose.up_m)
+        tp = np.full(len(li), np.tan(pose.gamma))
+        z0, z1 = (zp, zl) if outgoing else (zl, zp)
+        t0, t1 = (tp, 0.0 * tp) if outgoing else (0.0 * tp, tp)
+        okv, zc = self._vertical(x0[hi], y0[hi], theta[hi], chord[hi], coef[hi], hlen[hi], z0, z1, t0, t1)
+        li, hi, zc = li[okv], hi[okv], zc[okv]
+        length = arc_length_3d(chord[hi], coef[hi], zc)
+        node3 = li.astype(np.int64) * g.n_nodes_2d + nodes2[hi]
+        return _Arcs3(node3, x0[hi], y0[hi], theta[hi], chord[hi], coef[hi], zc, length)
+
+    def _direct(self, start: Pose3D, goal: Pose3D) -> _Arcs3:
+        one = lambda v: np.array([v], float)  # noqa: E731
+        mask, theta, chord, m0, m1 = compatible(self.sigma, one(start.east_m), one(start.north_m), one(start.psi),
+                                                one(goal.east_m), one(goal.north_m), one(goal.psi))
+        if not mask[0]:
+            return _Arcs3.empty(self.arc_settings.order)
+        x0, y0 = one(start.east_m), one(start.north_m)
+        ok, coef, hlen = self._horizontal(x0, y0, theta, chord, m0, m1)
+        if not ok[0]:
+            return _Arcs3.empty(self.arc_settings.order)
+        okv, zc = self._vertical(x0, y0, theta, chord, coef, hlen, one(start.up_m), one(goal.up_m),
+                                 one(np.tan(start.gamma)), one(np.tan(goal.gamma)))
+        if not okv[0]:
+            return _Arcs3.empty(self.arc_settings.order)
+        return _Arcs3(np.array([-1]), x0, y0, theta, chord, coef, zc, arc_length_3d(chord, coef, zc))
+
+    # -- goal, start, waypoints -----------------------------------------------------
+    def set_goal(self, goal) -> QueryStatus:
+        goal = _as_3d(goal, "goal")
+        if self._goal is not None and self._goal.pose == goal:
+            return self._goal.status
+        N = self.graph.n_nodes
+        ok, why = self._pose_ok(goal)
+        arcs = self._arcs(self._near_nodes(goal), goal, outgoing=False) if ok else _Arcs3.empty(
+            self.arc_settings.order)
+        dist = np.full(N, np.inf)
+        succ = np.full(N, -1, np.int64)
+        arc_of_node = np.full(N, -1, np.int64)
+        status = QueryStatus.OK
+        if not ok:
+            status = QueryStatus.GOAL_BLOCKED
+        elif len(arcs.node) == 0:
+            status, why = QueryStatus.GOAL_BLOCKED, f"no admissible arc reaches the goal {goal}"
+        else:
+            arc_of_node[arcs.node] = np.arange(len(arcs.node))
+            indptr, indices, data = self._wt
+            nnz = len(indices)
+            wt = csr_matrix((np.concatenate([data, arcs.length]), np.concatenate([indices, arcs.node]),
+                             np.concatenate([indptr, [nnz + len(arcs.node)]])), shape=(N + 1, N + 1))
+            d, pred = dijkstra(wt, directed=True, indices=N, return_predecessors=True)
+            dist, succ = d[:N], pred[:N].astype(np.int64)
+        self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
+        return status
+
+    def replan(self, start) -> QueryResult:
+        t0 = time.perf_counter()
+        start = _as_3d(start, "start")
+        g = self._goal
+        if g is None:
+            raise RuntimeError("Planner3D.replan needs a goal: call set_goal(goal) first")
+        done = lambda status, **kw: QueryResult(status, query_ms=(time.perf_counter() - t0) * 1e3, **kw)  # noqa: E731
+        if g.status is not QueryStatus.OK:
+            return done(g.status, reason=g.reason)
+        ok, why = self._pose_ok(start)
+        if not ok:
+            return done(QueryStatus.START_BLOCKED, reason=why)
+        arcs = self._arcs(self._near_nodes(start), start, outgoing=True)
+        direct = self._direct(start, g.pose)
+        if len(arcs.node) == 0 and len(direct.node) == 0:
+            return done(QueryStatus.START_BLOCKED, reason=f"no admissible arc leaves the start {start}")
+        total = arcs.length + g.dist[arcs.node]
+        best = int(np.argmin(total)) if len(total) else -1
+        best_cost = total[best] if best >= 0 else np.inf
+        if len(direct.node) and direct.length[0] <= best_cost:
+            return done(QueryStatus.OK, trajectory=Trajectory3D(*direct.columns(0)))
+        if not np.isfinite(best_cost):
+            return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {g.pose}")
+        N = self.graph.n_nodes
+        path = [int(arcs.node[best])]
+        while g.succ[path[-1]] != N:
+            path.append(int(g.succ[path[-1]]))
+        p = np.asarray(path)
+        mid = self.graph.arc_columns(self.graph.arc_ids(p[:-1], p[1:]))
+        parts = [arcs.columns(best), mid, g.arcs.columns(int(g.arc_of_node[path[-1]]))]
+        traj = Trajectory3D(*(np.concatenate(col) for col in zip(*parts)))
+        return done(QueryStatus.OK, trajectory=traj, nodes=tuple(path))
+
+    def plan(self, start, goal) -> QueryResult:
+        t0 = time.perf_counter()
+        self.set_goal(goal)
+        r = self.replan(start)
+        return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3)
+
+    def plan_via(self, poses) -> QueryResult:
+        """A path through ``poses`` (≥ 2 Pose3D) in order: one leg per pair, joined C1 at each waypoint."""
+        t0 = time.perf_counter()
+        poses = [_as_3d(p, f"waypoint {i}") for i, p in enumerate(poses)]
+        if len(poses) < 2:
+            raise CpgError("plan_via needs at least two poses")
+        legs, nodes = [], []
+        for i, (a, b) in enumerate(zip(poses[:-1], poses[1:])):
+            r = self.plan(a, b)
+            if not r:
+                why = f"leg {i + 1} ({a} -> {b}): {r.reason}"
+                return QueryResult(r.status, reason=why, query_ms=(time.perf_counter() - t0) * 1e3)
+            legs.append(r.trajectory)
+            nodes += list(r.nodes)
+        traj = Trajectory3D.concat(legs)
+        return QueryResult(QueryStatus.OK, traj, tuple(nodes), "", (time.perf_counter() - t0) * 1e3)
