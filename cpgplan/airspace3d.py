@@ -36,6 +36,7 @@ from cpgplan.errors import CpgError
 from cpgplan.vertical import poly_range, shift_scale
 
 Band = tuple  # (floor_m | None, ceiling_m | None)
+LIMIT_TOL_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,19 @@ class Airspace3D:
     def always(self) -> np.ndarray:
         """(n_zones,) bool: zones that block at every altitude of the domain."""
         return (self._lo <= self.floor_m) & (self._hi >= self.ceiling_m)
+
+    def within_limits(self, zmin, zmax) -> np.ndarray:
+        """(n,) bool: [zmin, zmax] within the domain's altitude limits (1 µm of rounding allowed)."""
+        return (np.asarray(zmin) >= self.floor_m - LIMIT_TOL_M) & (np.asarray(zmax) <= self.ceiling_m + LIMIT_TOL_M)
+
+    def warm(self, altitudes) -> None:
+        """Build the zone-subset airspaces and grids that queries at these altitudes (m) use."""
+        z = np.asarray(altitudes, float)
+        mids = (z[1:] + z[:-1]) / 2 if len(z) > 1 else z
+        for key in np.unique(np.concatenate([self.zones_meeting(z, z), self.zones_meeting(mids, mids),
+                                             self.zones_meeting(z.min(), z.max()),
+                                             np.ones((1, self.n_zones), bool), self.always[None]]), axis=0):
+            self.layer(key)
 
     def band_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """Inflated bands (lo, hi) (n_zones,) m; ±inf where unbounded."""
@@ -150,7 +164,7 @@ def admissible_3d(a3: Airspace3D, x0, y0, theta, chord, coef, zcoef, n_initial: 
     if n == 0:
         return np.zeros(0, bool)
     zmin, zmax = poly_range(zcoef, np.zeros(n), np.ones(n))
-    ok = (zmin >= a3.floor_m) & (zmax <= a3.ceiling_m)
+    ok = a3.within_limits(zmin, zmax)
     arc = np.repeat(np.nonzero(ok)[0], n_initial)
     a = np.tile(np.arange(n_initial) / n_initial, int(ok.sum()))
     b = a + 1.0 / n_initial

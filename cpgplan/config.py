@@ -36,15 +36,17 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 from cpgplan.airspace import Airspace, CircleZone, PolygonZone
+from cpgplan.airspace3d import Airspace3D
 from cpgplan.arcs import ArcSettings
 from cpgplan.errors import ConfigError, CpgError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.geojson import GeoZones, read_zones
 from cpgplan.nodes import NodeRules
-from cpgplan.poses import Pose2D
+from cpgplan.poses import Pose2D, Pose3D
 from cpgplan.shapecheck import polygon_problem, ring_problem
 from cpgplan.sigma import Sigma
 from cpgplan.textfile import read_text
+from cpgplan.vertical import PROFILES, VerticalSettings
 
 # -- the result ---------------------------------------------------------------------------
 
@@ -54,8 +56,13 @@ class NamedQuery:
     """An example planning request from the ``[[query]]`` tables."""
 
     name: str
-    start: Pose2D
-    goal: Pose2D
+    start: Pose2D | Pose3D
+    goal: Pose2D | Pose3D
+    via: tuple = ()  # intermediate Pose3D waypoints (3-D configs only)
+
+    @property
+    def poses(self) -> tuple:
+        return (self.start, *self.via, self.goal)
 
 
 @dataclass(frozen=True)
@@ -69,10 +76,23 @@ class PlannerConfig:
     arcs: ArcSettings
     queries: tuple[NamedQuery, ...] = ()
     companion: dict = field(default_factory=dict)  # [companion], passed through unvalidated
+    vertical: VerticalSettings | None = None  # [vertical]: a 3-D graph
+    bands: tuple = ()  # (floor_m, ceiling_m) or None per zone, aligned with polygons + circles
 
     @property
     def origin(self) -> GeoOrigin:
         return self.airspace.origin
+
+    @property
+    def dims(self) -> int:
+        return 3 if self.vertical is not None else 2
+
+    @property
+    def airspace3d(self) -> Airspace3D:
+        """The 3-D airspace (zone bands, the [vertical] altitude limits); 3-D configs only."""
+        if self.vertical is None:
+            raise CpgError(f"{self.path}: no [vertical] section: this is a 2-D configuration")
+        return Airspace3D(self.airspace, self.bands, self.vertical.floor_m, self.vertical.ceiling_m)
 
 
 # -- the schema language ------------------------------------------------------------------
@@ -219,6 +239,30 @@ class Ring(Spec):
         return pts
 
 
+class PoseVec(Spec):
+    """[east_m, north_m, heading_deg] or, for 3-D configs, [east_m, north_m, up_m, heading_deg]."""
+
+    what = "[east_m, north_m, heading_deg] or [east_m, north_m, up_m, heading_deg] (finite numbers)"
+
+    def check(self, v, path, ctx):
+        if not isinstance(v, list) or len(v) not in (3, 4) or not all(_is_number(x) and math.isfinite(x) for x in v):
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        return tuple(float(x) for x in v)
+
+
+class OneOf(Spec):
+    """One of a fixed set of strings."""
+
+    def __init__(self, *choices: str):
+        self.choices = choices
+        self.what = "one of " + ", ".join(f'"{c}"' for c in choices)
+
+    def check(self, v, path, ctx):
+        if v not in self.choices:
+            ctx.fail(path, f"must be {self.what}, got {_show(v)}")
+        return v
+
+
 @dataclass(frozen=True)
 class Key:
     """One key of a table: its type, whether it is required, its default and a hint."""
@@ -280,7 +324,8 @@ class AnyTable(Spec):
 # -- the schema ---------------------------------------------------------------------------
 
 _XY = Vec("east_m", "north_m")
-_POSE = Vec("east_m", "north_m", "heading_deg")
+_POSE = PoseVec()
+_BAND = {"floor_m": Key(Num()), "ceiling_m": Key(Num())}  # altitude band, m above the origin's altitude
 _FILES = ListOf(Str(), "a list of file names (relative to this file)")
 
 SECTIONS: dict[str, Key] = {
@@ -298,11 +343,13 @@ SECTIONS: dict[str, Key] = {
             "name": Key(Str(), default=""),
             "center": Key(_XY, required=True),
             "radius_m": Key(Num(0, lo_open=True), required=True),
+            **_BAND,
         }), "airspace.circle"), default=()),
         "polygon": Key(TableArray(Table({
             "name": Key(Str(), default=""),
             "exterior": Key(Ring(), required=True),
             "holes": Key(ListOf(Ring(), "a list of rings"), default=()),
+            **_BAND,
         }), "airspace.polygon"), default=()),
     }), required=True),
     "nodes": Key(Table({
@@ -335,7 +382,20 @@ SECTIONS: dict[str, Key] = {
         "name": Key(Str()),
         "from": Key(_POSE, required=True),
         "to": Key(_POSE, required=True),
+        "via": Key(ListOf(_POSE, "a list of [east_m, north_m, up_m, heading_deg] waypoints"), default=()),
     }), "query"), default=()),
+    # A 3-D graph (Sec. V.C): altitude layers, climb/descent limit, vertical profile.
+    "vertical": Key(Table({
+        "layers_m": Key(ListOf(Num(), "a list of altitudes (m above the origin's altitude)", min_len=1)),
+        "floor_m": Key(Num()),
+        "ceiling_m": Key(Num()),
+        "count": Key(Int(1)),
+        "spacing_m": Key(Num(0, lo_open=True)),
+        "max_climb_deg": Key(Num(0, 90, lo_open=True, hi_open=True), default=4.0),
+        "profile": Key(OneOf(*PROFILES), default="cubic"),
+        "min_alt_m": Key(Num()),
+        "max_alt_m": Key(Num()),
+    })),
     # Defined by the companion package; only its being a table is checked here.
     "companion": Key(AnyTable(), default={}),
 }
@@ -378,16 +438,58 @@ def load_config(path, zones_files=()) -> PlannerConfig:
     ctx = _Ctx(str(path))
     d = SCHEMA.check(read_toml(path), "", ctx)
     origin = GeoOrigin(d["origin"]["lat_deg"], d["origin"]["lon_deg"], d["origin"]["alt_m"])
-    airspace = _airspace(d["airspace"], origin, path, tuple(zones_files), ctx)
+    airspace, bands = _airspace(d["airspace"], origin, path, tuple(zones_files), ctx)
+    vertical = _vertical(d["vertical"], ctx) if d["vertical"] is not None else None
+    a3 = None
+    if vertical is not None:
+        try:
+            a3 = Airspace3D(airspace, bands, vertical.floor_m, vertical.ceiling_m)
+        except CpgError as e:
+            ctx.fail("vertical", str(e))
     return PlannerConfig(
         path=path,
         airspace=airspace,
         nodes=_node_rules(d["nodes"], ctx),
         sigma=Sigma(**d["sigma"]),
         arcs=_arc_settings(d["arcs"], ctx),
-        queries=_queries(d["query"], airspace, ctx),
+        queries=_queries(d["query"], airspace, ctx, a3),
         companion=d["companion"],
+        vertical=vertical,
+        bands=bands,
     )
+
+
+def _vertical(v: dict, ctx: _Ctx) -> VerticalSettings:
+    kw = {"max_climb_deg": v["max_climb_deg"], "profile": v["profile"], "min_alt_m": v["min_alt_m"],
+          "max_alt_m": v["max_alt_m"]}
+    try:
+        if v["layers_m"] is not None:
+            for k in ("floor_m", "ceiling_m", "count", "spacing_m"):
+                if v[k] is not None:
+                    ctx.fail(f"vertical.{k}", "give either vertical.layers_m or floor_m/ceiling_m with count or "
+                                              "spacing_m, not both")
+            return VerticalSettings(tuple(v["layers_m"]), **kw)
+        if v["floor_m"] is None or v["ceiling_m"] is None:
+            ctx.fail("vertical.layers_m", "missing; give layers_m = [...] or floor_m, ceiling_m and count "
+                                          "(or spacing_m)")
+        if not v["floor_m"] < v["ceiling_m"] and (v["count"] or 0) != 1:
+            ctx.fail("vertical.ceiling_m", f"must be above vertical.floor_m = {v['floor_m']:g}")
+        if (v["count"] is None) == (v["spacing_m"] is None):
+            ctx.fail("vertical.count", "give exactly one of vertical.count and vertical.spacing_m")
+        return VerticalSettings.from_range(v["floor_m"], v["ceiling_m"], v["count"], v["spacing_m"], **kw)
+    except CpgError as e:
+        if isinstance(e, ConfigError):
+            raise
+        ctx.fail("vertical", str(e).removeprefix("vertical: "))
+
+
+def _band(z: dict, path: str, ctx: _Ctx):
+    f, c = z["floor_m"], z["ceiling_m"]
+    if f is None and c is None:
+        return None
+    if f is not None and c is not None and not f < c:
+        ctx.fail(f"{path}.ceiling_m", f"must be greater than floor_m = {f:g}, got {c:g}")
+    return (f, c)
 
 
 def _arc_settings(d: dict, ctx: _Ctx) -> ArcSettings:
@@ -423,6 +525,8 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
 
     polygons: list[PolygonZone] = []
     circles: list[CircleZone] = []
+    pbands: list = []
+    cbands: list = []
     domain: Polygon | None = None
     if zones_files:
         # --zones replaces every zone of the configuration, and its domain if a file has one.
@@ -436,12 +540,16 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
                 domain, domain_from = gz.domain, zf
             polygons += gz.polygons
             circles += gz.circles
+            pbands += [_geo_band(b) for b in gz.polygon_bands]
+            cbands += [_geo_band(b) for b in gz.circle_bands]
     else:
         for i, c in enumerate(a["circle"]):
             circles.append(CircleZone(c["center"][0], c["center"][1], c["radius_m"], c["name"]))
+            cbands.append(_band(c, f"airspace.circle[{i}]", ctx))
         for i, p in enumerate(a["polygon"]):
             polygons.append(PolygonZone(_polygon(p["exterior"], p["holes"], f"airspace.polygon[{i}]", ctx),
                                         p["name"]))
+            pbands.append(_band(p, f"airspace.polygon[{i}]", ctx))
         domain_file = (base / a["domain_geojson"]).resolve() if a["domain_geojson"] is not None else None
         zone_paths = set()
         for i, name in enumerate(a["zones_geojson"]):
@@ -453,6 +561,8 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
                              "to use it as the domain (zones_geojson only adds zones)")
             polygons += gz.polygons
             circles += gz.circles
+            pbands += [_geo_band(b) for b in gz.polygon_bands]
+            cbands += [_geo_band(b) for b in gz.circle_bands]
 
     if domain is None:
         if a["domain"] is not None:
@@ -470,10 +580,14 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
             ctx.fail("airspace.domain", "missing; give airspace.domain = [[east_m, north_m], ...] "
                                         "or airspace.domain_geojson = FILE (or a --zones file with a domain)")
     try:
-        return Airspace(origin=origin, domain=domain, polygons=tuple(polygons), circles=tuple(circles),
-                        margin_m=a["margin_m"])
+        return (Airspace(origin=origin, domain=domain, polygons=tuple(polygons), circles=tuple(circles),
+                         margin_m=a["margin_m"]), tuple(pbands + cbands))
     except CpgError as e:  # the checks above should have caught it; still name the section
         ctx.fail("airspace", str(e))
+
+
+def _geo_band(b):
+    return None if b is None else (b.floor_m, b.ceiling_m)
 
 
 def _node_rules(n: dict, ctx: _Ctx) -> NodeRules:
@@ -502,19 +616,35 @@ def _why_blocked(airspace: Airspace, xy: np.ndarray) -> str:
     return "not in free airspace"
 
 
-def _queries(qs: tuple, airspace: Airspace, ctx: _Ctx) -> tuple[NamedQuery, ...]:
+def _queries(qs: tuple, airspace: Airspace, ctx: _Ctx, a3: Airspace3D | None = None) -> tuple[NamedQuery, ...]:
     out, seen = [], {}
+    n_pose = 3 if a3 is None else 4
+    form = "[east_m, north_m, heading_deg]" if a3 is None else "[east_m, north_m, up_m, heading_deg]"
     for i, q in enumerate(qs):
         name = q["name"] if q["name"] is not None else f"query[{i}]"
         if name in seen:
             ctx.fail(f"query[{i}].name", f"duplicate name {_show(name)} (also query[{seen[name]}])")
         seen[name] = i
+        if q["via"] and a3 is None:
+            ctx.fail(f"query[{i}].via", "waypoints need a 3-D configuration (a [vertical] section)")
         poses = {}
-        for key, what in (("from", "start"), ("to", "goal")):
-            e, n, hdg = q[key]
-            xy = np.array([e, n])
-            if not airspace.clearance(xy[None, :])[0] > 0.0:
-                ctx.fail(f"query[{i}].{key}", f"{what} ({e:g}, {n:g}) is {_why_blocked(airspace, xy)}")
-            poses[key] = Pose2D.from_compass(e, n, hdg)
-        out.append(NamedQuery(name, poses["from"], poses["to"]))
+        items = [("from", "start", q["from"]), ("to", "goal", q["to"])]
+        items += [(f"via[{k}]", "waypoint", p) for k, p in enumerate(q["via"])]
+        for key, what, p in items:
+            if len(p) != n_pose:
+                ctx.fail(f"query[{i}].{key}", f"must be {form} in a {n_pose - 1}-D configuration, got {_show(list(p))}")
+            xy = np.array([p[0], p[1]])
+            if a3 is None:
+                e, n, hdg = p
+                if not airspace.clearance(xy[None, :])[0] > 0.0:
+                    ctx.fail(f"query[{i}].{key}", f"{what} ({e:g}, {n:g}) is {_why_blocked(airspace, xy)}")
+                poses[key] = Pose2D.from_compass(e, n, hdg)
+            else:
+                e, n, up, hdg = p
+                if not a3.clearance_3d(np.array([[e, n, up]]))[0] > 0.0:
+                    ctx.fail(f"query[{i}].{key}", f"{what} ({e:g}, {n:g}, {up:g}) is outside the altitude limits, "
+                                                  "in a zone at that altitude, or outside the domain")
+                poses[key] = Pose3D.from_compass(e, n, up, hdg)
+        via = tuple(poses[f"via[{k}]"] for k in range(len(q["via"])))
+        out.append(NamedQuery(name, poses["from"], poses["to"], via))
     return tuple(out)

@@ -86,6 +86,7 @@ class Planner3D:
         self.arc_settings = ArcSettings(**s["arcs"])
         self.vertical = graph.vertical
         a3 = graph.airspace
+        a3.warm(np.concatenate([graph.layers, [a3.floor_m, a3.ceiling_m]]))
         self._always = a3.layer(a3.always)
         self._banded = bool((~a3.always).any())
         self._zones = SideZones.from_airspace(self._always[0], self.arc_settings.side_pad_m)
@@ -96,13 +97,19 @@ class Planner3D:
         self._psi = graph.nodes.psi
         wt = graph.weights().T.tocsr()
         wt.sort_indices()
-        self._wt = (wt.indptr, wt.indices, wt.data)
+        # The transposed graph plus one row for the goal, allocated once: a goal fills row N in place.
+        N, nnz = graph.n_nodes, wt.nnz
+        self._nnz = nnz
+        self._t_indptr = np.concatenate([wt.indptr, [nnz]]).astype(wt.indptr.dtype)
+        self._t_indices = np.concatenate([wt.indices, np.zeros(N, wt.indices.dtype)])
+        self._t_data = np.concatenate([wt.data, np.zeros(N)])
+        graph._arc_keys  # noqa: B018 (built once here, not in the first query)
         self._goal: _Goal | None = None
 
     # -- enlargement -------------------------------------------------------------------
     def _pose_ok(self, pose: Pose3D) -> tuple[bool, str]:
         a3 = self.graph.airspace
-        if not (a3.floor_m <= pose.up_m <= a3.ceiling_m):
+        if not a3.within_limits(pose.up_m, pose.up_m):
             return False, f"{pose} is outside the altitude limits [{a3.floor_m:g}, {a3.ceiling_m:g}] m"
         if abs(np.tan(pose.gamma)) > self.vertical.tan_max:
             return False, f"{pose}: flight-path angle beyond ±{self.vertical.max_climb_deg:g}°"
@@ -140,7 +147,7 @@ class Planner3D:
         a3 = self.graph.airspace
         if len(k):
             zmin, zmax = poly_range(zc[k], np.zeros(len(k)), np.ones(len(k)))
-            ok[k] = (zmin >= a3.floor_m) & (zmax <= a3.ceiling_m)
+            ok[k] = a3.within_limits(zmin, zmax)
             k = np.nonzero(ok)[0]
         if len(k) and self._banded:
             free = admissible(a3.base, a3.layer(np.ones(a3.n_zones, bool))[1],
@@ -215,10 +222,12 @@ class Planner3D:
             status, why = QueryStatus.GOAL_BLOCKED, f"no admissible arc reaches the goal {goal}"
         else:
             arc_of_node[arcs.node] = np.arange(len(arcs.node))
-            indptr, indices, data = self._wt
-            nnz = len(indices)
-            wt = csr_matrix((np.concatenate([data, arcs.length]), np.concatenate([indices, arcs.node]),
-                             np.concatenate([indptr, [nnz + len(arcs.node)]])), shape=(N + 1, N + 1))
+            nnz, k = self._nnz, len(arcs.node)  # at most one goal arc per node: k <= N
+            self._t_indices[nnz:nnz + k] = arcs.node
+            self._t_data[nnz:nnz + k] = arcs.length
+            self._t_indptr[-1] = nnz + k
+            wt = csr_matrix((self._t_data[:nnz + k], self._t_indices[:nnz + k], self._t_indptr),
+                            shape=(N + 1, N + 1))
             d, pred = dijkstra(wt, directed=True, indices=N, return_predecessors=True)
             dist, succ = d[:N], pred[:N].astype(np.int64)
         self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
