@@ -2,7 +2,9 @@
 
 Poses on the command line are ``EAST,NORTH,HEADING``: local ENU metres about
 the airspace origin and a compass heading in degrees (from north, clockwise);
-with ``--geo`` they are ``LAT,LON,HEADING`` (WGS84 degrees).
+with ``--geo`` they are ``LAT,LON,HEADING`` (WGS84 degrees). On 3-D graphs
+they are ``EAST,NORTH,UP,HEADING`` (``LAT,LON,UP,HEADING``), UP in metres
+above the origin's altitude.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from cpgplan.errors import CpgError
-from cpgplan.poses import Pose2D
+from cpgplan.poses import Pose2D, Pose3D
 
 POSE_FLAGS = ("--from", "--to", "--via")
 
@@ -36,6 +38,28 @@ def parse_pose(text: str, geo: bool = False, origin=None) -> Pose2D:
         e, n, _ = origin.to_enu(a, b)
         a, b = float(e), float(n)
     return Pose2D.from_compass(a, b, h)
+
+
+def parse_pose_nd(text: str, dims: int, geo: bool = False, origin=None):
+    """A pose for a ``dims``-D graph: ``E,N,HDG`` → Pose2D, ``E,N,U,HDG`` → Pose3D (``geo``: LAT,LON first)."""
+    parts = text.split(",")
+    if dims == 2:
+        if len(parts) == 4:
+            raise CpgError(f"pose {text!r}: this is a 2-D graph (no altitude layers): give EAST,NORTH,HEADING, "
+                           "or build a 3-D graph (a config with [vertical]) for EAST,NORTH,UP,HEADING")
+        return parse_pose(text, geo, origin)
+    if len(parts) != 4:
+        what = "LAT,LON,UP,HEADING" if geo else "EAST,NORTH,UP,HEADING"
+        raise CpgError(f"pose {text!r}: this is a 3-D graph: expected {what} as four comma-separated numbers "
+                       "(UP in m above the origin's altitude)")
+    try:
+        a, b, u, h = (float(v) for v in parts)
+    except ValueError:
+        raise CpgError(f"pose {text!r}: expected four comma-separated numbers") from None
+    if not all(np.isfinite([a, b, u, h])):
+        raise CpgError(f"pose {text!r}: values must be finite numbers")
+    p2 = parse_pose(f"{a},{b},{h}", geo, origin)
+    return Pose3D(p2.east_m, p2.north_m, u, p2.psi)
 
 
 def _fix_negative_values(argv: list[str]) -> list[str]:
@@ -60,6 +84,8 @@ def cmd_build(args) -> int:
     cfg = _apply_overrides(cfg, args)
     print(f"airspace: {cfg.airspace.n_zones} zones, margin {cfg.airspace.margin_m:g} m, "
           f"hash {cfg.airspace.fingerprint()[:12]}")
+    if cfg.dims == 3:
+        return _build_3d(cfg, args)
     graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=not args.no_progress,
                              **_build_kwargs(args))
     out = graph.save(args.output)
@@ -81,6 +107,19 @@ def cmd_build(args) -> int:
               f"{np.median(rep.arcs.secs()) * 1e6:.0f} us per solve")
     print(f"admissible arcs: {rep.n_admissible}")
     print(f"time: {rep.total_s:.2f} s (" + ", ".join(f"{k} {v:.2f} s" for k, v in rep.seconds.items()) + ")")
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+def _build_3d(cfg, args) -> int:
+    from cpgplan.build3d import build_graph3d
+
+    v = cfg.vertical
+    print(f"3-D: {len(v.layers_m)} layers {v.layers_m[0]:g}..{v.layers_m[-1]:g} m, altitude limits "
+          f"[{v.floor_m:g}, {v.ceiling_m:g}] m, climb/descent within ±{v.max_climb_deg:g}°, {v.profile} profile")
+    graph, rep = build_graph3d(cfg.airspace3d, cfg.nodes, cfg.sigma, cfg.arcs, v, **_build_kwargs(args))
+    out = graph.save(args.output)
+    print(rep.summary())
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
     return 0
 
@@ -118,20 +157,57 @@ def _build_kwargs(args) -> dict:
 
 # -- plan ---------------------------------------------------------------------
 def _plan(args):
-    from cpgplan.graph import CoreGraph
-    from cpgplan.query import Planner
+    from cpgplan.graph3d import load_graph
 
-    graph = CoreGraph.load(args.graph)
+    graph = load_graph(args.graph)
+    dims = getattr(graph, "dims", 2)
     if getattr(args, "config", None):
         from cpgplan.config import load_config
 
         cfg = load_config(args.config, zones_files=getattr(args, "zones", []) or [])
-        graph.check_airspace(cfg.airspace, source=str(args.config))
+        if cfg.dims != dims:
+            raise CpgError(f"{args.config} describes a {cfg.dims}-D airspace but {args.graph} is a {dims}-D graph")
+        graph.check_airspace(cfg.airspace3d if dims == 3 else cfg.airspace, source=str(args.config))
     origin = graph.airspace.origin
-    start = parse_pose(args.from_, args.geo, origin)
-    goal = parse_pose(args.to, args.geo, origin)
+    start = parse_pose_nd(args.from_, dims, args.geo, origin)
+    goal = parse_pose_nd(args.to, dims, args.geo, origin)
+    via = [parse_pose_nd(v, dims, args.geo, origin) for v in (getattr(args, "via", None) or [])]
+    return graph, start, goal, _query(graph, [start, *via, goal])
+
+
+def _query(graph, poses):
+    """Plan through ``poses`` (one leg per pair) on a 2-D or 3-D graph."""
+    if getattr(graph, "dims", 2) == 3:
+        from cpgplan.query3d import Planner3D
+
+        return Planner3D(graph).plan_via(poses)
+    from cpgplan.query import Planner, QueryResult, QueryStatus
+    from cpgplan.trajectory import Trajectory
+
     planner = Planner(graph)
-    return graph, start, goal, planner.plan(start, goal)
+    if len(poses) == 2:
+        return planner.plan(*poses)
+    t0 = time.perf_counter()
+    legs = []
+    for i, (a, b) in enumerate(zip(poses[:-1], poses[1:])):
+        r = planner.plan(a, b)
+        if not r:
+            return QueryResult(r.status, reason=f"leg {i + 1} ({a} -> {b}): {r.reason}",
+                               query_ms=(time.perf_counter() - t0) * 1e3)
+        legs.append(r.trajectory)
+    return QueryResult(QueryStatus.OK, Trajectory.concat(legs), query_ms=(time.perf_counter() - t0) * 1e3)
+
+
+def _pose_json(p) -> dict:
+    d = {"east_m": p.east_m, "north_m": p.north_m}
+    if isinstance(p, Pose3D):
+        d["up_m"] = p.up_m
+    d["heading_deg"] = p.heading_deg
+    return d
+
+
+def _vias(args, graph):
+    return [parse_pose_nd(v, 3, args.geo, graph.airspace.origin) for v in (args.via or [])]
 
 
 def cmd_plan(args) -> int:
@@ -143,17 +219,24 @@ def cmd_plan(args) -> int:
             "length_m": round(res.length_m, 3) if res else None,
             "query_ms": round(res.query_ms, 3),
             "origin": origin.as_list(),
-            "from": {"east_m": start.east_m, "north_m": start.north_m, "heading_deg": start.heading_deg},
-            "to": {"east_m": goal.east_m, "north_m": goal.north_m, "heading_deg": goal.heading_deg},
+            "from": _pose_json(start),
+            "to": _pose_json(goal),
             "reason": res.reason,
             "path": [],
             "path_geo": [],
         }
+        if getattr(graph, "dims", 2) == 3:
+            out["dims"] = 3
+            out["via"] = [_pose_json(p) for p in _vias(args, graph)]
+            if res:
+                out["length_horizontal_m"] = round(res.trajectory.horizontal_length_m, 3)
         if res:
             pts = res.trajectory.sample(args.spacing * 0.999)  # ≤ spacing after rounding to mm
-            lat, lon, _ = origin.to_geodetic(pts[:, 0], pts[:, 1], 0.0)
-            out["path"] = np.round(pts, 3).tolist()
-            out["path_geo"] = np.round(np.column_stack([lat, lon]), 8).tolist()
+            up = pts[:, 2] if pts.shape[1] == 3 else 0.0
+            lat, lon, alt = origin.to_geodetic(pts[:, 0], pts[:, 1], up)
+            out["path"] = np.round(pts, 3).tolist()  # [east_m, north_m] or, 3-D, [east_m, north_m, up_m]
+            geo = [lat, lon, alt] if pts.shape[1] == 3 else [lat, lon]  # 3-D: altitude m above the ellipsoid
+            out["path_geo"] = np.round(np.column_stack(geo), 8).tolist()
         print(json.dumps(out))
     else:
         print(f"status: {res.status.value}")
@@ -162,6 +245,8 @@ def cmd_plan(args) -> int:
         else:
             print(f"reason: {res.reason}")
         print(f"query: {res.query_ms:.1f} ms")
+    if res and getattr(graph, "dims", 2) == 3 and (args.csv or args.geojson):
+        raise CpgError("--csv and --geojson are 2-D only for now; use --json for 3-D paths")
     if res and args.csv:
         Path(args.csv).write_text(res.trajectory.to_csv(origin, args.spacing))
     if res and args.geojson:
@@ -171,11 +256,13 @@ def cmd_plan(args) -> int:
 
 # -- plot ---------------------------------------------------------------------
 def cmd_plot(args) -> int:
-    from cpgplan.graph import CoreGraph
+    from cpgplan.graph3d import load_graph
     from cpgplan.plotting import plot_graph
     from cpgplan.query import Planner
 
-    graph = CoreGraph.load(args.graph)
+    graph = load_graph(args.graph)
+    if getattr(graph, "dims", 2) == 3:
+        return _plot_3d(graph, args)
     paths = []
     if args.from_ or args.to:
         if not (args.from_ and args.to):
@@ -188,6 +275,30 @@ def cmd_plot(args) -> int:
             paths.append(("path", res.trajectory))
     out = plot_graph(graph, args.output, paths=paths, arcs_from=args.arcs_from, show_arcs=args.arcs)
     print(f"wrote {out}")
+    return 0
+
+
+def _plot_3d(graph, args) -> int:
+    """A 3-D view (-o) and an altitude profile (-o with _profile before the suffix)."""
+    from cpgplan.plotting3d import plot_3d, plot_profile
+
+    paths, poses = [], []
+    if args.from_ or args.to:
+        if not (args.from_ and args.to):
+            raise CpgError("plot: --from and --to go together")
+        o = graph.airspace.origin
+        poses = [parse_pose_nd(p, 3, args.geo, o) for p in [args.from_, *(args.via or []), args.to]]
+        res = _query(graph, poses)
+        if not res:
+            print(f"no path: {res.status.value}: {res.reason}", file=sys.stderr)
+        else:
+            paths.append(("path", res.trajectory))
+    out = Path(args.output)
+    plot_3d(graph, out, paths, poses)
+    print(f"wrote {out}")
+    if paths:
+        prof = plot_profile(graph, out.with_name(out.stem + "_profile" + out.suffix), paths)
+        print(f"wrote {prof}")
     return 0
 
 
@@ -251,9 +362,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_build)
 
     def pose_args(sp, required: bool):
-        sp.add_argument("--from", dest="from_", required=required, metavar="E,N,HDG",
-                        help="start pose: east m, north m, compass heading deg (with --geo: lat,lon,hdg)")
-        sp.add_argument("--to", required=required, metavar="E,N,HDG", help="goal pose, same form as --from")
+        sp.add_argument("--from", dest="from_", required=required, metavar="E,N[,U],HDG",
+                        help="start pose: east m, north m, [up m on 3-D graphs,] compass heading deg (with --geo: lat,lon first)")
+        sp.add_argument("--to", required=required, metavar="E,N[,U],HDG", help="goal pose, same form as --from")
+        sp.add_argument("--via", action="append", default=[], metavar="E,N[,U],HDG",
+                        help="intermediate waypoint, in order; repeatable (each leg is one query)")
         sp.add_argument("--geo", action="store_true", help="poses are LAT,LON,HEADING (WGS84 deg)")
 
     q = sub.add_parser("plan", help="plan a path on a stored graph (online part, Sec. III.B)")

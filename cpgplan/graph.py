@@ -138,6 +138,9 @@ class CoreGraph:
                     raise GraphFileError(
                         path, f"graph format version {header.get('version')} is not supported "
                         f"(this cpgplan reads version {FORMAT_VERSION}); rebuild it with `cpgplan build`")
+                if header.get("dims", 2) != 2:
+                    raise GraphFileError(path, "is a 3-D graph: load it with cpgplan.graph3d.load_graph and plan "
+                                               "with E,N,U,HDG poses")
                 missing = [k for k in _ARRAYS if k not in names]
                 if missing:
                     raise GraphFileError(path, f"graph file lacks arrays {missing}: truncated or corrupted")

@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 
 from cpgplan.arcs import ArcSettings
 from cpgplan.connect import connect
+from cpgplan.errors import CpgError
 from cpgplan.graph import CoreGraph
 from cpgplan.nodes import segment_clear
 from cpgplan.poses import Pose2D
@@ -85,6 +86,12 @@ class _Goal:
     succ: np.ndarray  # (N,) next node towards the goal (N = the goal itself)
     status: QueryStatus
     reason: str
+
+
+def _check_2d(pose, what: str) -> None:
+    if not isinstance(pose, Pose2D):
+        raise CpgError(f"{what} {pose} is not a 2-D pose: this is a 2-D graph (built without [vertical]); "
+                       "plan on it with E,N,HDG poses, or build a 3-D graph for E,N,U,HDG poses")
 
 
 class Planner:
@@ -159,6 +166,7 @@ class Planner:
     # -- the goal (step 1) -----------------------------------------------------
     def set_goal(self, goal: Pose2D) -> QueryStatus:
         """Enlarge with Ef and cache every node's distance to it; returns the goal's status."""
+        _check_2d(goal, "goal")
         if self._goal is not None and self._goal.pose == goal:
             return self._goal.status
         N = self.graph.n_nodes
@@ -189,6 +197,7 @@ class Planner:
     def replan(self, start: Pose2D) -> QueryResult:
         """Best trajectory from ``start`` to the cached goal (call :meth:`set_goal` first)."""
         t0 = time.perf_counter()
+        _check_2d(start, "start")
         g = self._goal
         if g is None:
             raise RuntimeError("Planner.replan needs a goal: call set_goal(goal) first")
