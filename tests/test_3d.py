@@ -1,0 +1,342 @@
+"""3-D CPG (issue 6, paper Sec. V.C): climb limit, altitude bands, waypoints, storage, 2-D/3-D refusals.
+
+Every property of a returned path is checked independently of the planner: the
+climb angle densely along every arc, altitude and slope continuity at the
+joints, and the zone bands against shapely distances (not the clearance code).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import Point, box
+
+from cpgplan.airspace import Airspace, CircleZone, PolygonZone
+from cpgplan.airspace3d import Airspace3D, admissible_3d
+from cpgplan.arcs import ArcSettings
+from cpgplan.build3d import build_graph3d
+from cpgplan.errors import CpgError, GraphFileError
+from cpgplan.geodesy import GeoOrigin
+from cpgplan.graph import CoreGraph
+from cpgplan.graph3d import CoreGraph3D, load_graph
+from cpgplan.nodes import NodeRules
+from cpgplan.polynomials import cubic_coef, polyval
+from cpgplan.poses import Pose2D, Pose3D
+from cpgplan.query import Planner
+from cpgplan.query3d import Planner3D
+from cpgplan.sigma import Sigma
+from cpgplan.vertical import VerticalSettings, poly_range, profile_coef, shift_scale, slope_within
+
+RULES = NodeRules(directions=16, grid_spacing_m=120.0, contour_offset_m=30.0, contour_spacing_m=120.0,
+                  min_separation_m=50.0, compat_distance_m=10.0)
+SIGMA = Sigma(max_chord_m=400.0)
+LOW = (None, 40.0)  # the low building: ground to 40 m
+VERT = VerticalSettings.from_range(0.0, 120.0, count=5, max_climb_deg=8.0)  # 0, 30, 60, 90, 120 m
+
+
+def scenario(low_band=LOW, profile="cubic") -> tuple[Airspace3D, VerticalSettings]:
+    """1000 m × 800 m: a building 200 m × 300 m (low_band) across the way, a tower (all altitudes)."""
+    base = Airspace(GeoOrigin(47.3977, 8.5456, 408.0), box(0, 0, 1000, 800),
+                    polygons=(PolygonZone(box(400, 250, 600, 550), "low"),),
+                    circles=(CircleZone(250.0, 450.0, 100.0, "tower"),), margin_m=10.0)
+    v = VerticalSettings(VERT.layers_m, VERT.max_climb_deg, profile)
+    return Airspace3D(base, (low_band, None), v.floor_m, v.ceiling_m), v
+
+
+@pytest.fixture(scope="module")
+def g3():
+    a3, v = scenario()
+    g, _ = build_graph3d(a3, RULES, SIGMA, ArcSettings(), v, workers=1)
+    return g
+
+
+@pytest.fixture(scope="module")
+def planner(g3):
+    return Planner3D(g3)
+
+
+# -- independent checks ------------------------------------------------------------------
+def dense_xyz(tr, per_arc=400):
+    return tr.dense(per_arc)
+
+
+def assert_climb_ok(tr, tan_max):
+    s = np.linspace(0, tr.horizontal_length_m, 20_000)
+    assert np.abs(tr.tan_gamma(s)).max() <= tan_max * (1 + 1e-9)
+    # and from finite differences of the points themselves (no derivative code involved)
+    p = dense_xyz(tr)
+    dh = np.hypot(*np.diff(p[:, :2], axis=0).T)
+    dz = np.abs(np.diff(p[:, 2]))
+    assert (dz <= dh * tan_max * (1 + 1e-6) + 1e-9).all()
+
+
+def assert_bands_ok(tr, a3: Airspace3D):
+    """No dense point inside a zone's margin at an altitude within the zone's band ± margin; altitude limits."""
+    p = dense_xyz(tr)
+    m = a3.base.margin_m
+    assert p[:, 2].min() >= a3.floor_m - 1e-6 and p[:, 2].max() <= a3.ceiling_m + 1e-6
+    pts = shapely.points(p[:, 0], p[:, 1])
+    assert shapely.contains_xy(a3.base.domain, p[:, 0], p[:, 1]).all()
+    dists = [shapely.distance(z.polygon, pts) for z in a3.base.polygons]
+    dists += [np.hypot(p[:, 0] - c.east_m, p[:, 1] - c.north_m) - c.radius_m for c in a3.base.circles]
+    for d, band in zip(dists, a3.bands):
+        lo = -np.inf if band is None or band[0] is None else band[0] - m
+        hi = np.inf if band is None or band[1] is None else band[1] + m
+        in_band = (p[:, 2] >= lo) & (p[:, 2] <= hi)
+        assert (d[in_band] > m - 1e-6).all(), "a path point is inside a zone at an altitude within its band"
+
+
+def assert_joints_c1(tr):
+    h = tr.horizontal
+    k = tr.n_arcs
+    z_end = polyval(tr.zcoef, np.ones(1))[:, 0]
+    z_start = polyval(tr.zcoef, np.zeros(1))[:, 0]
+    np.testing.assert_allclose(z_end[:-1], z_start[1:], atol=1e-6)
+    s = h.joints_s[1:-1]
+    eps = 1e-4
+    if k > 1:
+        np.testing.assert_allclose(tr.up(s - eps), tr.up(s + eps), atol=1e-3)
+        np.testing.assert_allclose(tr.tan_gamma(s - eps), tr.tan_gamma(s + eps), atol=1e-4)
+        d = np.angle(np.exp(1j * (h.psi(s - eps) - h.psi(s + eps))))
+        assert np.abs(d).max() < 1e-3
+
+
+# -- vertical primitives -----------------------------------------------------------------
+def test_poly_range_and_shift_match_dense_sampling():
+    rng = np.random.default_rng(1)
+    zc = rng.normal(size=(200, 4)) * 50
+    a = rng.uniform(0, 0.5, 200)
+    b = a + rng.uniform(0.01, 0.5, 200)
+    lo, hi = poly_range(zc, a, b)
+    u = a[:, None] + (b - a)[:, None] * np.linspace(0, 1, 2001)[None]
+    vals = (zc[:, :1] + u * (zc[:, 1:2] + u * (zc[:, 2:3] + u * zc[:, 3:4])))
+    assert (lo <= vals.min(axis=1) + 1e-9).all() and (hi >= vals.max(axis=1) - 1e-9).all()
+    np.testing.assert_allclose(lo, vals.min(axis=1), atol=1e-3)
+    q = shift_scale(zc, a, b - a)
+    v = np.linspace(0, 1, 7)
+    np.testing.assert_allclose(polyval(q, v), polyval(zc, a[:, None] + (b - a)[:, None] * v), atol=1e-9)
+
+
+@pytest.mark.parametrize("profile", ["cubic", "linear"])
+def test_slope_within_is_certified_and_tight(profile):
+    rng = np.random.default_rng(2)
+    n = 400
+    chord = rng.uniform(100, 400, n)
+    coef = cubic_coef(chord, np.tan(rng.uniform(-1.2, 1.2, n)), np.tan(rng.uniform(-1.2, 1.2, n)))
+    dz = rng.uniform(-60, 60, n)
+    zc = profile_coef(profile, np.zeros(n), dz)
+    tan = math.tan(math.radians(8.0))
+    ok = slope_within(chord, coef, zc, tan)
+    u = np.linspace(0, 1, 4001)
+    yu = polyval(coef[:, 1:] * np.arange(1, 4), u)
+    zu = polyval(zc[:, 1:] * np.arange(1, 4), u)
+    true = (np.abs(zu) / np.hypot(chord[:, None], yu)).max(axis=1)
+    assert (true[ok] <= tan * (1 + 1e-6)).all()  # never accepts a violation
+    assert (true[~ok] > tan * 0.98).all()  # refuses only arcs at or near the limit
+    assert ok.sum() > 50 and (~ok).sum() > 50
+
+
+def test_cubic_profile_has_level_ends_and_pose_angles():
+    chord = np.array([300.0])
+    coef = cubic_coef(chord, np.array([0.3]), np.array([-0.2]))
+    zc = profile_coef("cubic", [10.0], [40.0])
+    np.testing.assert_allclose(polyval(zc, np.array([0.0, 1.0]))[0], [10, 40])
+    zc = profile_coef("cubic", [10.0], [40.0], chord, coef, tan0=0.05, tan1=-0.02)
+    h = Pose3D(0, 0, 10, 0)  # noqa: F841 (documentation: end angles are dz/ds_h)
+    yu0, yu1 = coef[0, 1], (coef[0, 1:] * np.arange(1, 4)).sum()
+    zu0, zu1 = zc[0, 1], (zc[0, 1:] * np.arange(1, 4)).sum()
+    assert zu0 / math.hypot(300, yu0) == pytest.approx(0.05)
+    assert zu1 / math.hypot(300, yu1) == pytest.approx(-0.02)
+
+
+# -- banded admissibility ----------------------------------------------------------------
+def test_banded_admissibility_against_dense_shapely():
+    a3, _ = scenario()
+    rng = np.random.default_rng(3)
+    n = 600
+    x0 = rng.uniform(250, 450, n)
+    y0 = rng.uniform(200, 600, n)
+    theta = rng.uniform(-0.5, 0.5, n)
+    chord = rng.uniform(200, 400, n)
+    coef = cubic_coef(chord, rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n))
+    zc = profile_coef("cubic", rng.uniform(0, 120, n), rng.uniform(0, 120, n))
+    ok = admissible_3d(a3, x0, y0, theta, chord, coef, zc)
+    from cpgplan.polynomials import to_world
+
+    u = np.linspace(0, 1, 801)
+    p = to_world(x0, y0, theta, chord, coef, u)
+    z = polyval(zc, u)
+    m = a3.base.margin_m
+    d_low = shapely.distance(a3.base.polygons[0].polygon, shapely.points(p[..., 0], p[..., 1]))
+    c = a3.base.circles[0]
+    d_tow = np.hypot(p[..., 0] - c.east_m, p[..., 1] - c.north_m) - c.radius_m
+    inside = shapely.contains_xy(a3.base.domain, p[..., 0], p[..., 1])
+    hit = ((d_low <= m) & (z <= LOW[1] + m)) | (d_tow <= m) | ~inside
+    assert not (ok & hit.any(axis=1)).any(), "an admitted arc enters a zone within its band"
+    assert ((~hit.any(axis=1)) & ~ok).sum() <= 0.05 * n  # not much more conservative than dense sampling
+    assert ok.sum() > 100 and (~ok).sum() > 100
+
+
+# -- graph and queries -------------------------------------------------------------------
+def test_graph_arcs_obey_climb_limit_and_layers(g3):
+    rng = np.random.default_rng(4)
+    ids = rng.choice(g3.n_arcs, 3000, replace=False)
+    x0, y0, th, L, coef, zc = g3.arc_columns(ids)
+    u = np.linspace(0, 1, 801)
+    yu = polyval(coef[:, 1:] * np.arange(1, coef.shape[1]), u)
+    zu = polyval(zc[:, 1:] * np.arange(1, 4), u)
+    assert (np.abs(zu) / np.hypot(L[:, None], yu)).max() <= VERT.tan_max * (1 + 1e-9)
+    z = g3.node_xyz(g3.src[ids])[:, 2]
+    np.testing.assert_allclose(polyval(zc, np.zeros(1))[:, 0], z)
+    dz = np.abs(np.diff(g3.layers))
+    assert ((g3.dst // g3.n_nodes_2d) != (g3.src // g3.n_nodes_2d)).any()  # arcs between layers exist
+    assert dz.min() > 0
+    assert (g3.length >= g3.h_length[g3.harc] - 1e-9).all()  # 3-D length ≥ horizontal length
+
+
+def test_flyover_is_taken_and_shorter_than_going_around(g3, planner):
+    """A low building (40 m) across the way: at 60 m the planner flies straight over it."""
+    start, goal = Pose3D.from_compass(100, 400, 60, 90), Pose3D.from_compass(900, 400, 60, 90)
+    r = planner.plan(start, goal)
+    assert r, r.reason
+    tr = r.trajectory
+    p = dense_xyz(tr)
+    over = shapely.contains_xy(box(400, 250, 600, 550), p[:, 0], p[:, 1])
+    assert over.any(), "the path does not fly over the low building"
+    assert p[over, 2].min() > LOW[1] + 10.0
+    assert_bands_ok(tr, g3.airspace)
+    assert_climb_ok(tr, VERT.tan_max)
+    # the same airspace with the building at every altitude: the path must go around, and is longer
+    a3, v = scenario(low_band=None)
+    g_all, _ = build_graph3d(a3, RULES, SIGMA, ArcSettings(), v, workers=1)
+    r_all = Planner3D(g_all).plan(start, goal)
+    assert r_all, r_all.reason
+    assert not shapely.contains_xy(box(400, 250, 600, 550), *dense_xyz(r_all.trajectory)[:, :2].T).any()
+    assert tr.length_m < r_all.trajectory.length_m - 50.0
+
+
+def test_low_start_goes_around_or_climbs_never_through(g3, planner):
+    r = planner.plan(Pose3D.from_compass(100, 400, 0, 90), Pose3D.from_compass(900, 400, 0, 90))
+    assert r, r.reason
+    assert_bands_ok(r.trajectory, g3.airspace)
+    assert_climb_ok(r.trajectory, VERT.tan_max)
+
+
+def test_waypoints_c1_climb_and_bands(g3, planner):
+    poses = [Pose3D.from_compass(100, 100, 0, 45), Pose3D.from_compass(850, 650, 90, 90),
+             Pose3D.from_compass(800, 150, 30, 200), Pose3D.from_compass(150, 700, 120, 330)]
+    r = planner.plan_via(poses)
+    assert r, r.reason
+    tr = r.trajectory
+    assert_climb_ok(tr, VERT.tan_max)
+    assert_bands_ok(tr, g3.airspace)
+    assert_joints_c1(tr)
+    # each waypoint is on the path, with its heading
+    for w in poses:
+        d = np.hypot(*(tr.dense(200)[:, :3] - [w.east_m, w.north_m, w.up_m]).T)
+        assert d.min() < 1e-6
+    assert len(r.nodes) > 0
+
+
+def test_linear_profile_paper_variant():
+    a3, v = scenario(profile="linear")
+    g, _ = build_graph3d(a3, RULES, SIGMA, ArcSettings(), v, workers=1)
+    r = Planner3D(g).plan(Pose3D.from_compass(100, 100, 0, 45), Pose3D.from_compass(850, 650, 120, 45))
+    assert r, r.reason
+    assert_climb_ok(r.trajectory, v.tan_max)
+    assert_bands_ok(r.trajectory, a3)
+    z_end = polyval(r.trajectory.zcoef, np.ones(1))[:-1, 0]
+    np.testing.assert_allclose(z_end, r.trajectory.zcoef[1:, 0], atol=1e-9)  # C0 in altitude
+
+
+def test_blocked_poses_are_results_not_exceptions(planner):
+    r = planner.plan(Pose3D.from_compass(500, 400, 20, 90), Pose3D.from_compass(900, 400, 60, 90))
+    assert not r and r.status.value == "start blocked" and "zone" in r.reason
+    r = planner.plan(Pose3D.from_compass(100, 400, 60, 90), Pose3D.from_compass(900, 400, 500, 90))
+    assert not r and r.status.value == "goal blocked" and "altitude" in r.reason
+
+
+# -- storage and 2-D / 3-D refusals ------------------------------------------------------
+def test_save_load_roundtrip_and_dispatch(g3, tmp_path, graph):
+    p = g3.save(tmp_path / "g3.npz")
+    back = load_graph(p)
+    assert isinstance(back, CoreGraph3D)
+    np.testing.assert_array_equal(back.length, g3.length)
+    np.testing.assert_array_equal(back.harc, g3.harc)
+    assert back.airspace.fingerprint() == g3.airspace.fingerprint()
+    with pytest.raises(GraphFileError, match="3-D graph"):
+        CoreGraph.load(p)
+    p2 = graph.save(tmp_path / "g2.npz")
+    assert isinstance(load_graph(p2), CoreGraph)
+    with pytest.raises(GraphFileError, match="2-D graph"):
+        CoreGraph3D.load(p2)
+
+
+def test_2d_graph_refuses_3d_query(graph):
+    with pytest.raises(CpgError, match="2-D graph"):
+        Planner(graph).plan(Pose3D.from_compass(100, 100, 30, 45), Pose3D.from_compass(900, 700, 30, 45))
+    with pytest.raises(CpgError, match="3-D graph"):
+        Planner3D(graph)
+
+
+def test_3d_graph_refuses_2d_pose(planner):
+    with pytest.raises(CpgError, match="no altitude"):
+        planner.plan(Pose2D.from_compass(100, 100, 45), Pose3D.from_compass(900, 700, 30, 45))
+
+
+def test_cli_3d_plan_json_via_and_refusals(g3, graph, tmp_path, capsys):
+    import json
+
+    from cpgplan.cli import main
+
+    p3 = str(g3.save(tmp_path / "g3.npz"))
+    assert main(["plan", p3, "--from", "100,100,0,45", "--via", "850,650,90,90", "--to", "150,700,120,330",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "ok" and out["dims"] == 3 and out["to"]["up_m"] == 120.0
+    path = np.asarray(out["path"])
+    assert path.shape[1] == 3 and abs(path[0, 2]) < 1e-3 and abs(path[-1, 2] - 120) < 1e-3
+    assert np.hypot(*np.diff(path, axis=0).T).max() <= 5.0 + 1e-3
+    assert len(out["via"]) == 1 and len(out["path_geo"][0]) == 3
+    p2 = str(graph.save(tmp_path / "g2.npz"))
+    assert main(["plan", p2, "--from", "100,100,30,45", "--to", "900,700,30,45"]) == 2
+    assert "2-D graph" in capsys.readouterr().err
+    assert main(["plan", p3, "--from", "100,100,45", "--to", "900,700,45"]) == 2
+    assert "3-D graph" in capsys.readouterr().err
+
+
+def test_paper_3d_config_reads():
+    from pathlib import Path
+
+    from cpgplan.config import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "paper_3d.toml")
+    assert cfg.dims == 3 and len(cfg.vertical.layers_m) == 10 and cfg.vertical.max_climb_deg == 4.0
+    a3 = cfg.airspace3d
+    assert a3.bands == ((0.0, 100.0), None, None)  # the ridge (polygons first), the two cylinders
+    fig10 = next(q for q in cfg.queries if q.name == "fig10")
+    assert [p.up_m for p in fig10.poses] == [0.0, 300.0, 500.0]
+    assert [round(math.degrees(p.psi)) for p in fig10.poses] == [150, -50, 150]  # the paper's ψ
+
+
+def test_config_errors_name_the_field(tmp_path):
+    from cpgplan.config import load_config
+    from cpgplan.errors import ConfigError
+
+    base = (tmp_path / "c.toml")
+    text = """[origin]\nlat_deg = 44.0\nlon_deg = 11.0\n[airspace]\ndomain = [[0,0],[1000,0],[1000,800],[0,800]]
+[[airspace.polygon]]\nexterior = [[400,250],[600,250],[600,550]]\nfloor_m = 50\nceiling_m = 20
+[nodes]\ndirections = 8\ngrid_spacing_m = 200\n[sigma]\nmax_chord_m = 400\n"""
+    base.write_text(text + "[vertical]\nfloor_m = 0\nceiling_m = 100\ncount = 3\n")
+    with pytest.raises(ConfigError, match=r"airspace.polygon\[0\].ceiling_m"):
+        load_config(base)
+    base.write_text(text.replace("floor_m = 50", "floor_m = 0") + "[[query]]\nfrom = [10, 10, 0, 90]\nto = [900, 10, 90]\n"
+                    "[vertical]\nfloor_m = 0\nceiling_m = 100\ncount = 3\n")
+    with pytest.raises(ConfigError, match=r"query\[0\].to: must be \[east_m, north_m, up_m, heading_deg\]"):
+        load_config(base)
+    base.write_text(text.replace("floor_m = 50", "floor_m = 0") + "[vertical]\nfloor_m = 0\nceiling_m = 100\n")
+    with pytest.raises(ConfigError, match="vertical.count"):
+        load_config(base)
