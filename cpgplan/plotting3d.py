@@ -89,14 +89,15 @@ def plot_profile(graph: CoreGraph3D, out, paths: list[tuple[str, Trajectory3D]],
             inside = shapely.contains_xy(shp, p[:, 0], p[:, 1])
             if inside.any():
                 ax.fill_between(s * 1e-3, max(zl, a3.floor_m), min(zh, a3.ceiling_m), where=inside,
-                                color="tab:brown", alpha=0.3, lw=0)
+                                color=line.get_color(), alpha=0.2, lw=0, hatch="//",
+                                label=f"band of a zone under {name}")
     tmax = np.degrees(np.arctan(graph.vertical.tan_max))
     for v in (-tmax, tmax):
         ax2.axhline(v, color="r", ls="--", lw=0.8)
     ax.set_ylabel("up [m]")
     ax.set_ylim(a3.floor_m - 10, a3.ceiling_m + 10)
     ax.legend(loc="upper left", fontsize=8)
-    ax.set_title(title or "altitude profile (shaded: banded zones under the path, with margin)")
+    ax.set_title(title or "altitude profile (hatched: altitude band ± margin of a zone under that path)")
     ax2.set_ylabel("γ [deg]")
     ax2.set_xlabel("horizontal distance [km]")
     fig.tight_layout()
