@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -347,7 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     def pose_args(sp, required: bool):
         sp.add_argument("--from", dest="from_", required=required, metavar="E,N[,U],HDG",
-                        help="start pose: east m, north m, [up m on 3-D graphs,] compass heading deg (with --geo: lat,lon first)")
+                        help="start pose: east m, north m, [up m on 3-D graphs,] compass heading deg "
+                             "(with --geo: lat,lon first)")
         sp.add_argument("--to", required=required, metavar="E,N[,U],HDG", help="goal pose, same form as --from")
         sp.add_argument("--via", action="append", default=[], metavar="E,N[,U],HDG",
                         help="intermediate waypoint, in order; repeatable (each leg is one query)")

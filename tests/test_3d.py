@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 import shapely
-from shapely.geometry import Point, box
+from shapely.geometry import box
 
 from cpgplan.airspace import Airspace, CircleZone, PolygonZone
 from cpgplan.airspace3d import Airspace3D, admissible_3d
@@ -333,7 +333,8 @@ def test_config_errors_name_the_field(tmp_path):
     base.write_text(text + "[vertical]\nfloor_m = 0\nceiling_m = 100\ncount = 3\n")
     with pytest.raises(ConfigError, match=r"airspace.polygon\[0\].ceiling_m"):
         load_config(base)
-    base.write_text(text.replace("floor_m = 50", "floor_m = 0") + "[[query]]\nfrom = [10, 10, 0, 90]\nto = [900, 10, 90]\n"
+    ok_text = text.replace("floor_m = 50", "floor_m = 0")
+    base.write_text(ok_text + "[[query]]\nfrom = [10, 10, 0, 90]\nto = [900, 10, 90]\n"
                     "[vertical]\nfloor_m = 0\nceiling_m = 100\ncount = 3\n")
     with pytest.raises(ConfigError, match=r"query\[0\].to: must be \[east_m, north_m, up_m, heading_deg\]"):
         load_config(base)
