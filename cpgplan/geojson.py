@@ -17,8 +17,9 @@ Convention for features:
 * a ``Point`` with a numeric ``radius_m`` property > 0 is an exact circular
   zone;
 * ``name`` names the zone; ``floor_m`` / ``ceiling_m`` (numbers, floor <
-  ceiling) are kept as an :class:`AltitudeBand` per zone for a later 3-D
-  airspace and not otherwise used. Other properties are ignored.
+  ceiling; metres above the origin's altitude, the local ENU up axis) are
+  kept as an :class:`AltitudeBand` per zone: 3-D graphs use them
+  (:mod:`cpgplan.airspace3d`), 2-D graphs ignore them. Other properties are ignored.
 
 Any other geometry, or a malformed file, raises :class:`ConfigError` naming the
 file and the JSON path of the fault, e.g. ``features[3].geometry.coordinates[0]``.

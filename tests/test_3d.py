@@ -341,3 +341,28 @@ def test_config_errors_name_the_field(tmp_path):
     base.write_text(text.replace("floor_m = 50", "floor_m = 0") + "[vertical]\nfloor_m = 0\nceiling_m = 100\n")
     with pytest.raises(ConfigError, match="vertical.count"):
         load_config(base)
+
+
+def test_geojson_bands_reach_the_3d_airspace(tmp_path):
+    import json
+
+    from cpgplan.config import load_config
+
+    feats = [
+        {"type": "Feature", "properties": {"name": "bldg", "floor_m": 0, "ceiling_m": 35},
+         "geometry": {"type": "Polygon", "coordinates": [[[11.001, 44.001], [11.002, 44.001], [11.002, 44.002],
+                                                          [11.001, 44.002], [11.001, 44.001]]]}},
+        {"type": "Feature", "properties": {"name": "tma", "floor_m": 60},
+         "geometry": {"type": "Point", "coordinates": [11.004, 44.004]}},
+        {"type": "Feature", "properties": {"name": "r", "radius_m": 50},
+         "geometry": {"type": "Point", "coordinates": [11.006, 44.006]}},
+    ]
+    feats[1]["properties"]["radius_m"] = 80
+    (tmp_path / "z.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    (tmp_path / "c.toml").write_text(
+        '[origin]\nlat_deg = 44.0\nlon_deg = 11.0\n[airspace]\nzones_geojson = ["z.geojson"]\n'
+        "domain = [[0,0],[1000,0],[1000,1000],[0,1000]]\n[nodes]\ndirections = 8\ngrid_spacing_m = 200\n"
+        "[sigma]\nmax_chord_m = 400\n[vertical]\nlayers_m = [20, 50, 100]\n")
+    a3 = load_config(tmp_path / "c.toml").airspace3d
+    assert a3.bands == ((0.0, 35.0), (60.0, None), None)
+    assert list(a3.always) == [False, False, True]
