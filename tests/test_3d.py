@@ -366,3 +366,29 @@ def test_geojson_bands_reach_the_3d_airspace(tmp_path):
     a3 = load_config(tmp_path / "c.toml").airspace3d
     assert a3.bands == ((0.0, 35.0), (60.0, None), None)
     assert list(a3.always) == [False, False, True]
+
+
+def test_pose_flight_path_angle_is_the_arc_end_slope(planner):
+    start = Pose3D.from_compass(100, 100, 0, 45, gamma_deg=5.0)
+    goal = Pose3D.from_compass(850, 650, 90, 90, gamma_deg=-2.0)
+    r = planner.plan(start, goal)
+    assert r, r.reason
+    tr = r.trajectory
+    assert tr.tan_gamma([0.0])[0] == pytest.approx(math.tan(math.radians(5.0)), abs=1e-9)
+    assert tr.tan_gamma([tr.horizontal_length_m])[0] == pytest.approx(math.tan(math.radians(-2.0)), abs=1e-6)
+    assert_climb_ok(tr, VERT.tan_max)
+    assert_bands_ok(tr, planner.graph.airspace)
+    r = planner.plan(Pose3D.from_compass(100, 100, 0, 45, gamma_deg=9.0), goal)
+    assert not r and "flight-path angle" in r.reason
+
+
+def test_qp_horizontal_arcs_in_3d():
+    a3, v = scenario()
+    rules = NodeRules(directions=8, grid_spacing_m=200.0, contour_offset_m=30.0, contour_spacing_m=200.0,
+                      min_separation_m=80.0, compat_distance_m=10.0)
+    g, rep = build_graph3d(a3, rules, SIGMA, ArcSettings(order=5, side_zones=1), v, workers=1)
+    assert g.h_coef.shape[1] == 6 and rep.n_arcs > 0
+    r = Planner3D(g).plan(Pose3D.from_compass(100, 400, 60, 90), Pose3D.from_compass(900, 400, 90, 90))
+    assert r, r.reason
+    assert_climb_ok(r.trajectory, v.tan_max)
+    assert_bands_ok(r.trajectory, a3)
