@@ -72,6 +72,10 @@ class _Arcs:
     coef: np.ndarray
     length: np.ndarray
 
+    def select(self, mask: np.ndarray) -> "_Arcs":
+        return _Arcs(self.node[mask], self.x0[mask], self.y0[mask], self.theta[mask], self.chord[mask],
+                     self.coef[mask], self.length[mask])
+
     def columns(self, k: int) -> tuple:
         sl = slice(k, k + 1)
         return self.x0[sl], self.y0[sl], self.theta[sl], self.chord[sl], self.coef[sl]
@@ -133,10 +137,14 @@ class Planner:
         n = b - a
         return np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
 
-    def _arcs(self, nodes: np.ndarray, pose: Pose2D, outgoing: bool) -> _Arcs:
-        """Admissible arcs pose → nodes (``outgoing``) or nodes → pose."""
+    def _arcs(self, nodes: np.ndarray, pose: Pose2D, outgoing: bool, goal: Pose2D | None = None) -> _Arcs:
+        """Admissible arcs pose → nodes (``outgoing``) or nodes → pose. With ``goal``, the
+        direct arc pose → goal is solved in the same batch, as node ``-1``."""
         px, py, pp = pose.east_m, pose.north_m, pose.psi
         nx, ny, npsi = self._xy[nodes, 0], self._xy[nodes, 1], self._psi[nodes]
+        if goal is not None:
+            nodes = np.append(nodes, -1)
+            nx, ny, npsi = (np.append(nx, goal.east_m), np.append(ny, goal.north_m), np.append(npsi, goal.psi))
         if outgoing:
             mask, theta, chord, m0, m1 = compatible(self.sigma, px, py, pp, nx, ny, npsi)
         else:
@@ -154,14 +162,8 @@ class Planner:
         return connect(g.airspace, g.grid, self._zones, self.arc_settings, x0, y0, theta, chord, m0, m1)
 
     def _direct(self, start: Pose2D, goal: Pose2D) -> _Arcs:
-        mask, theta, chord, m0, m1 = compatible(
-            self.sigma, np.array([start.east_m]), np.array([start.north_m]), np.array([start.psi]),
-            np.array([goal.east_m]), np.array([goal.north_m]), np.array([goal.psi]))
-        x0, y0 = np.array([start.east_m]), np.array([start.north_m])
-        k = np.nonzero(mask)[0]
-        c = self._connect(x0[k], y0[k], theta[k], chord[k], m0[k], m1[k])
-        k = k[c.ok]
-        return _Arcs(np.full(len(k), -1), x0[k], y0[k], theta[k], chord[k], c.coef, c.length)
+        """The direct arc start → goal alone (empty if Σ or Δ forbid it)."""
+        return self._arcs(np.zeros(0, np.intp), start, outgoing=True, goal=goal)
 
     # -- the goal (step 1) -----------------------------------------------------
     def set_goal(self, goal: Pose2D) -> QueryStatus:
@@ -207,8 +209,9 @@ class Planner:
         ok, why = self._pose_ok(start)
         if not ok:
             return done(QueryStatus.START_BLOCKED, reason=why)
-        arcs = self._arcs(self._near_nodes(start), start, outgoing=True)
-        direct = self._direct(start, g.pose)
+        both = self._arcs(self._near_nodes(start), start, outgoing=True, goal=g.pose)
+        is_direct = both.node < 0
+        arcs, direct = both.select(~is_direct), both.select(is_direct)
         if len(arcs.node) == 0 and len(direct.node) == 0:
             return done(QueryStatus.START_BLOCKED, reason=f"no admissible arc leaves the start {start}")
         total = arcs.length + g.dist[arcs.node]
