@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "urban.toml"))
-    ap.add_argument("--seconds", type=float, default=30.0, help="wall seconds of flight")
+    ap.add_argument("--seconds", type=float, default=60.0, help="wall seconds of flight")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "companion.json"))
     a = ap.parse_args(argv)
     cfg = load_config(a.config)
@@ -53,12 +53,16 @@ def main(argv=None) -> int:
         sim.kill()
         sim.wait()
         link.close()
-    lat = np.array([e.data["latency_ms"] for e in comp.events if e.kind == "replan"])
+    reps = [e for e in comp.events if e.kind == "replan"]
+    # replans in flight (every 50 m); a hover departure tries 12 extra headings and is reported apart
+    lat = np.array([e.data["latency_ms"] for e in reps if e.data["trigger"] != "start"])
+    dep = [e.data["latency_ms"] for e in reps if e.data["trigger"] == "start"]
     ticks = np.diff(np.array(stats.tick_times_ns)) * 1e-6
     period = 1e3 / comp.s.setpoint_rate_hz
     jitter = np.abs(ticks - period)
     res = {
-        "cores": os.cpu_count(), "seconds": wall, "replans": int(len(lat)),
+        "cores": os.cpu_count(), "seconds": wall, "replans_in_flight": int(len(lat)),
+        "departure_search_ms": float(dep[0]) if dep else None,
         "replan_ms_p50": float(np.percentile(lat, 50)), "replan_ms_p99": float(np.percentile(lat, 99)),
         "setpoints": stats.ticks, "setpoint_period_ms_median": float(np.median(ticks)),
         "setpoint_jitter_ms_p99": float(np.percentile(jitter, 99)),

@@ -195,7 +195,8 @@ def _plot_flight(graph, track, first_plan, comp, out: Path, title: str) -> None:
     draw_airspace(ax, graph.airspace)
     if first_plan is not None:
         ax.plot(first_plan[:, 0], first_plan[:, 1], "k--", lw=1.2, label="nominal trajectory (first plan)")
-    ax.plot(track[:, 0], track[:, 1], "tab:red", lw=1.6, label="flown (replanned every 50 m)")
+    how = f"replanned every {comp.s.replan_distance_m:g} m" if comp.replanning else "no replanning"
+    ax.plot(track[:, 0], track[:, 1], "tab:red", lw=1.6, label=f"flown ({how})")
     rp = np.array([e.data["start"][:2] for e in comp.events if e.kind == "replan" and "start" in e.data])
     if len(rp):
         ax.plot(rp[:, 0], rp[:, 1], ".", color="tab:blue", ms=4, label="replans")
