@@ -29,9 +29,13 @@ def urban():
 
 
 @pytest.fixture(scope="session")
-def paper2d():
+def paper2d_r300():
+    """paper_2d with the paper's case 2 arcs: order 6, turn radius >= 300 m (a plane can fly them)."""
+    from dataclasses import replace
+
     cfg = load_config(ROOT / "configs" / "paper_2d.toml")
-    graph, _ = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs)
+    arcs = replace(cfg.arcs, order=6, min_radius_m=300.0)
+    graph, _ = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, arcs)
     return cfg, graph
 
 

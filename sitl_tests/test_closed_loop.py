@@ -107,8 +107,8 @@ def test_a_graph_for_another_airspace_is_refused(urban, tmp_path):
     assert rc == 2
 
 
-def test_plane_profile_flies_the_paper_2d_mission_with_a_carrot(paper2d):
-    cfg, graph = paper2d
+def test_plane_profile_flies_the_paper_2d_mission_with_a_carrot(paper2d_r300):
+    cfg, graph = paper2d_r300  # order-6 arcs with R >= 300 m: within a 20 m/s, 30° bank plane's turns
     s = CompanionSettings(profile="plane", cruise_speed_mps=20.0, target_tolerance_m=150.0,
                           carrot_lookahead_m=250.0, lat_accel_max_mps2=4.0)
     f = fly(cfg, graph, vehicle="plane", settings=s, duration_s=600, dt_s=0.05)
