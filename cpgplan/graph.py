@@ -112,14 +112,8 @@ class CoreGraph:
             "settings": {k: v for k, v in self.settings.items() if k != "path"},
             "settings_hash": settings_hash({k: v for k, v in self.settings.items() if k != "path"}),
             "grid": {"x0": self.grid.x0, "y0": self.grid.y0, "cell_m": self.grid.cell_m},
-            "checksum": _checksum(arrays),
         }
-        blob = np.frombuffer(json.dumps(header).encode(), np.uint8)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, header=blob, **arrays)
-        tmp.replace(path)
-        return path
+        return write_graph_file(path, header, arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> "CoreGraph":
@@ -149,7 +143,7 @@ class CoreGraph:
             raise
         except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, UnicodeDecodeError) as e:
             raise GraphFileError(path, f"cannot read graph file (truncated or corrupted: {e}); rebuild it") from None
-        if _checksum(arrays) != header.get("checksum"):
+        if array_checksum(arrays) != header.get("checksum"):
             raise GraphFileError(path, "checksum mismatch: the graph file is corrupted; rebuild it")
         airspace = Airspace.from_dict(header["airspace"])
         if airspace.fingerprint() != header.get("airspace_hash"):
@@ -166,9 +160,20 @@ class CoreGraph:
         )
 
 
-def _checksum(arrays: dict) -> str:
+def write_graph_file(path: Path, header: dict, arrays: dict, names=_ARRAYS) -> Path:
+    """Write ``arrays`` and the JSON ``header`` (plus the checksum of ``names``) atomically."""
+    header = dict(header, checksum=array_checksum(arrays, names))
+    blob = np.frombuffer(json.dumps(header).encode(), np.uint8)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, header=blob, **arrays)
+    tmp.replace(path)
+    return path
+
+
+def array_checksum(arrays: dict, names=_ARRAYS) -> str:
     h = hashlib.sha256()
-    for k in _ARRAYS:
+    for k in names:
         a = np.ascontiguousarray(arrays[k])
         h.update(k.encode())
         h.update(str(a.dtype).encode())

@@ -16,7 +16,6 @@ Storage: the same ``.npz`` + JSON header as :class:`~cpgplan.graph.CoreGraph`
 
 from __future__ import annotations
 
-import hashlib
 import json
 import zipfile
 from dataclasses import dataclass
@@ -29,7 +28,7 @@ import scipy.sparse as sp
 from cpgplan.airspace3d import Airspace3D
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
-from cpgplan.graph import FORMAT, FORMAT_VERSION, settings_hash
+from cpgplan.graph import FORMAT, FORMAT_VERSION, array_checksum, settings_hash, write_graph_file
 from cpgplan.nodes import Nodes
 from cpgplan.polynomials import polyder, polyval
 from cpgplan.trajectory import Trajectory
@@ -143,14 +142,8 @@ class CoreGraph3D:
             "vertical": self.vertical.as_dict(),
             "settings": settings, "settings_hash": settings_hash(settings),
             "grid": {"x0": self.grid.x0, "y0": self.grid.y0, "cell_m": self.grid.cell_m},
-            "checksum": _checksum(arrays),
         }
-        blob = np.frombuffer(json.dumps(header).encode(), np.uint8)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, header=blob, **arrays)
-        tmp.replace(path)
-        return path
+        return write_graph_file(path, header, arrays, _ARRAYS)
 
     @classmethod
     def load(cls, path) -> "CoreGraph3D":
@@ -223,14 +216,7 @@ def load_graph(path):
 
 
 def _checksum(arrays: dict) -> str:
-    h = hashlib.sha256()
-    for k in _ARRAYS:
-        a = np.ascontiguousarray(arrays[k])
-        h.update(k.encode())
-        h.update(str(a.dtype).encode())
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
+    return array_checksum(arrays, _ARRAYS)
 
 
 # -- 3-D trajectories ------------------------------------------------------------------

@@ -98,6 +98,27 @@ def _check_2d(pose, what: str) -> None:
                        "plan on it with E,N,HDG poses, or build a 3-D graph for E,N,U,HDG poses")
 
 
+def choose_route(arcs, direct, goal, n_nodes: int, start) -> tuple:
+    """Step 3 on the enlarged graph: the best of the direct arc and start arc + distance to the goal.
+
+    Returns (status, reason, best, path): ``best`` is the index of the chosen start arc, or -1 for
+    the direct arc; ``path`` the graph nodes from the start arc's end to the goal arc's start.
+    """
+    if len(arcs.node) == 0 and len(direct.node) == 0:
+        return QueryStatus.START_BLOCKED, f"no admissible arc leaves the start {start}", None, ()
+    total = arcs.length + goal.dist[arcs.node]
+    best = int(np.argmin(total)) if len(total) else -1
+    best_cost = total[best] if best >= 0 else np.inf
+    if len(direct.node) and direct.length[0] <= best_cost:
+        return QueryStatus.OK, "", -1, ()
+    if not np.isfinite(best_cost):
+        return QueryStatus.UNREACHABLE, f"the graph joins no arc from {start} to the goal {goal.pose}", None, ()
+    path = [int(arcs.node[best])]
+    while goal.succ[path[-1]] != n_nodes:
+        path.append(int(goal.succ[path[-1]]))
+    return QueryStatus.OK, "", best, tuple(path)
+
+
 class Planner:
     """Queries on one stored graph; cache the goal once, replan from many starts."""
 
@@ -212,19 +233,11 @@ class Planner:
         both = self._arcs(self._near_nodes(start), start, outgoing=True, goal=g.pose)
         is_direct = both.node < 0
         arcs, direct = both.select(~is_direct), both.select(is_direct)
-        if len(arcs.node) == 0 and len(direct.node) == 0:
-            return done(QueryStatus.START_BLOCKED, reason=f"no admissible arc leaves the start {start}")
-        total = arcs.length + g.dist[arcs.node]
-        best = int(np.argmin(total)) if len(total) else -1
-        best_cost = total[best] if best >= 0 else np.inf
-        if len(direct.node) and direct.length[0] <= best_cost:
+        status, reason, best, path = choose_route(arcs, direct, g, self.graph.n_nodes, start)
+        if status is not QueryStatus.OK:
+            return done(status, reason=reason)
+        if best < 0:
             return done(QueryStatus.OK, trajectory=Trajectory(*direct.columns(0)))
-        if not np.isfinite(best_cost):
-            return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {g.pose}")
-        N = self.graph.n_nodes
-        path = [int(arcs.node[best])]
-        while g.succ[path[-1]] != N:
-            path.append(int(g.succ[path[-1]]))
         path_arr = np.asarray(path)
         ids = self.graph.arc_ids(path_arr[:-1], path_arr[1:])
         G, xy = self.graph, self._xy

@@ -27,7 +27,7 @@ from cpgplan.errors import CpgError
 from cpgplan.graph3d import CoreGraph3D, Trajectory3D
 from cpgplan.nodes import segment_clear
 from cpgplan.poses import Pose2D, Pose3D
-from cpgplan.query import QueryResult, QueryStatus
+from cpgplan.query import QueryResult, QueryStatus, choose_route
 from cpgplan.sides import SideZones
 from cpgplan.sigma import Sigma, compatible
 from cpgplan.vertical import arc_length_3d, poly_range, profile_coef, slope_lower_bound_ok, slope_within
@@ -247,19 +247,11 @@ class Planner3D:
             return done(QueryStatus.START_BLOCKED, reason=why)
         arcs = self._arcs(self._near_nodes(start), start, outgoing=True)
         direct = self._direct(start, g.pose)
-        if len(arcs.node) == 0 and len(direct.node) == 0:
-            return done(QueryStatus.START_BLOCKED, reason=f"no admissible arc leaves the start {start}")
-        total = arcs.length + g.dist[arcs.node]
-        best = int(np.argmin(total)) if len(total) else -1
-        best_cost = total[best] if best >= 0 else np.inf
-        if len(direct.node) and direct.length[0] <= best_cost:
+        status, reason, best, path = choose_route(arcs, direct, g, self.graph.n_nodes, start)
+        if status is not QueryStatus.OK:
+            return done(status, reason=reason)
+        if best < 0:
             return done(QueryStatus.OK, trajectory=Trajectory3D(*direct.columns(0)))
-        if not np.isfinite(best_cost):
-            return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {g.pose}")
-        N = self.graph.n_nodes
-        path = [int(arcs.node[best])]
-        while g.succ[path[-1]] != N:
-            path.append(int(g.succ[path[-1]]))
         p = np.asarray(path)
         mid = self.graph.arc_columns(self.graph.arc_ids(p[:-1], p[1:]))
         parts = [arcs.columns(best), mid, g.arcs.columns(int(g.arc_of_node[path[-1]]))]
