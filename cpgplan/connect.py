@@ -135,6 +135,44 @@ def connect(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings:
     return Connected(good, coef[good], arc_length(chord[good], coef[good]), st)
 
 
+LAZY_BATCHES = (16, 64, 256)  # candidates checked per lazy round, cheapest first
+
+
+def connect_best(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings: ArcSettings,
+                 x0, y0, theta, chord, m0, m1, extra: np.ndarray) -> tuple[int, np.ndarray, float] | None:
+    """The candidate minimizing arc length + ``extra`` (m, e.g. the distance on to a goal) among
+    the admissible ones → (index, coef (l+1,), length m), or None if none is admissible.
+
+    Same arcs as :func:`connect`, found lazily: lengths are exact before admissibility, so the
+    first admissible candidate in order of total cost is the best one, and only the cheapest
+    few are checked. Obstacle sides are not lazy: with them this calls :func:`connect`.
+    """
+    if settings.has_freedom and settings.side_zones > 0 and zones.n_zones > 0:
+        c = connect(airspace, grid, zones, settings, x0, y0, theta, chord, m0, m1)
+        idx = np.nonzero(c.ok)[0]
+        if len(idx) == 0:
+            return None
+        k = int(np.argmin(c.length + extra[idx]))
+        return int(idx[k]), c.coef[k], float(c.length[k])
+    batch = solve_arcs(settings, chord, m0, m1)
+    idx = np.nonzero(batch.ok & np.isfinite(extra))[0]
+    length = arc_length(chord[idx], batch.coef[idx])
+    order = np.argsort(length + extra[idx], kind="stable")
+    idx, length = idx[order], length[order]
+    start = 0
+    for size in (*LAZY_BATCHES, len(idx)):
+        sl = slice(start, start + size)
+        if sl.start >= len(idx):
+            break
+        j = idx[sl]
+        good = admissible(airspace, grid, x0[j], y0[j], theta[j], chord[j], batch.coef[j])
+        if good.any():
+            k = int(np.argmax(good))  # sorted: the first admissible is the cheapest
+            return int(j[k]), batch.coef[j[k]], float(length[sl][k])
+        start += size
+    return None
+
+
 def length_lower_bound(chord: np.ndarray, y_lo: np.ndarray, y_hi: np.ndarray) -> np.ndarray:
     """A lower bound (n,) m on the length of any arc with y_lo ≤ y'(u_j) ≤ y_hi at the side nodes.
 

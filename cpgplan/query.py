@@ -25,7 +25,7 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from cpgplan.arcs import ArcSettings
-from cpgplan.connect import connect
+from cpgplan.connect import connect, connect_best
 from cpgplan.errors import CpgError
 from cpgplan.graph import CoreGraph
 from cpgplan.nodes import segment_clear
@@ -177,6 +177,26 @@ class Planner:
         k = c.ok
         return _Arcs(nodes[k], x0[k], y0[k], theta[k], chord[k], c.coef, c.length)
 
+    def _best_start_arc(self, start: Pose2D, g: "_Goal") -> _Arcs | None:
+        """The one start arc (to a node, or straight to the goal as node -1) that minimizes
+        arc length + distance on to the goal; admissibility is checked lazily, cheapest first."""
+        nodes = np.append(self._near_nodes(start), -1)
+        nx = np.append(self._xy[nodes[:-1], 0], g.pose.east_m)
+        ny = np.append(self._xy[nodes[:-1], 1], g.pose.north_m)
+        npsi = np.append(self._psi[nodes[:-1]], g.pose.psi)
+        mask, theta, chord, m0, m1 = compatible(self.sigma, start.east_m, start.north_m, start.psi, nx, ny, npsi)
+        nodes, theta, chord, m0, m1 = nodes[mask], theta[mask], chord[mask], m0[mask], m1[mask]
+        extra = np.where(nodes >= 0, g.dist[np.maximum(nodes, 0)], 0.0)
+        x0, y0 = np.full(len(nodes), start.east_m), np.full(len(nodes), start.north_m)
+        gr = self.graph
+        best = connect_best(gr.airspace, gr.grid, self._zones, self.arc_settings, x0, y0, theta, chord, m0, m1,
+                            extra)
+        if best is None:
+            return None
+        k, coef, length = best
+        sl = slice(k, k + 1)
+        return _Arcs(nodes[sl], x0[sl], y0[sl], theta[sl], chord[sl], coef[None, :], np.array([length]))
+
     def _connect(self, x0, y0, theta, chord, m0, m1):
         """The offline build's arc pipeline (solve, Σ1, admissibility, sides, weights)."""
         g = self.graph
@@ -230,7 +250,9 @@ class Planner:
         ok, why = self._pose_ok(start)
         if not ok:
             return done(QueryStatus.START_BLOCKED, reason=why)
-        both = self._arcs(self._near_nodes(start), start, outgoing=True, goal=g.pose)
+        both = self._best_start_arc(start, g)
+        if both is None:  # none admissible with a finite cost: the full enlargement says why
+            both = self._arcs(self._near_nodes(start), start, outgoing=True, goal=g.pose)
         is_direct = both.node < 0
         arcs, direct = both.select(~is_direct), both.select(is_direct)
         status, reason, best, path = choose_route(arcs, direct, g, self.graph.n_nodes, start)

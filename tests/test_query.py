@@ -141,3 +141,27 @@ def test_every_returned_path_stays_in_the_domain_and_out_of_every_zone(scn):
     gap, jump = joint_errors(r.trajectory)
     assert gap < 1e-6 and jump < 1e-9
     np.testing.assert_allclose(r.trajectory.position([0.0])[0], start.xy, atol=1e-6)
+
+
+def test_lazy_replan_equals_the_full_enlargement(graph):
+    """The replan checks admissibility cheapest-first; its result must be the full search's."""
+    rng = np.random.default_rng(5)
+    pl = Planner(graph)
+    goal = Pose2D.from_compass(950, 740, 0)
+    pl.set_goal(goal)
+    g = pl._goal
+    n = 0
+    while n < 25:
+        p = rng.uniform([10, 10], [990, 790])
+        if graph.airspace.clearance(p[None])[0] <= 5:
+            continue
+        start = Pose2D(p[0], p[1], rng.uniform(-np.pi, np.pi))
+        n += 1
+        lazy = pl._best_start_arc(start, g)
+        full = pl._arcs(pl._near_nodes(start), start, outgoing=True, goal=goal)
+        cost = full.length + np.where(full.node >= 0, g.dist[np.maximum(full.node, 0)], 0.0)
+        if lazy is None:
+            assert not np.isfinite(cost).any()
+            continue
+        lazy_cost = lazy.length[0] + (g.dist[lazy.node[0]] if lazy.node[0] >= 0 else 0.0)
+        assert lazy_cost == pytest.approx(cost.min(), rel=1e-12)
