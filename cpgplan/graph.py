@@ -69,10 +69,7 @@ class CoreGraph:
 
     def weights(self) -> sp.csr_matrix:
         """CSR matrix (N, N): W[i, j] = length of arc i → j; entry k is arc k."""
-        n = self.n_nodes
-        indptr = np.zeros(n + 1, np.int64)
-        np.cumsum(np.bincount(self.src, minlength=n), out=indptr[1:])
-        return sp.csr_matrix((self.length, self.dst, indptr), shape=(n, n))
+        return csr_weights(self.src, self.dst, self.length, self.n_nodes)
 
     @cached_property
     def _arc_keys(self) -> np.ndarray:
@@ -158,6 +155,13 @@ class CoreGraph:
             grid=ClearanceGrid(g["x0"], g["y0"], g["cell_m"], arrays["grid_values"]),
             settings=settings,
         )
+
+
+def csr_weights(src: np.ndarray, dst: np.ndarray, length: np.ndarray, n: int) -> sp.csr_matrix:
+    """CSR (n, n) of arcs sorted by (src, dst): the k-th stored entry is arc k (no copy, no sort)."""
+    indptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
+    return sp.csr_matrix((length, dst, indptr), shape=(n, n))
 
 
 def write_graph_file(path: Path, header: dict, arrays: dict, names=_ARRAYS) -> Path:

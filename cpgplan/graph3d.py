@@ -28,7 +28,7 @@ import scipy.sparse as sp
 from cpgplan.airspace3d import Airspace3D
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
-from cpgplan.graph import FORMAT, FORMAT_VERSION, array_checksum, settings_hash, write_graph_file
+from cpgplan.graph import FORMAT, FORMAT_VERSION, array_checksum, csr_weights, settings_hash, write_graph_file
 from cpgplan.nodes import Nodes
 from cpgplan.polynomials import polyder, polyval
 from cpgplan.trajectory import Trajectory
@@ -101,10 +101,7 @@ class CoreGraph3D:
         return np.column_stack([xy, self.layers[ids // self.n_nodes_2d]])
 
     def weights(self) -> sp.csr_matrix:
-        n = self.n_nodes
-        indptr = np.zeros(n + 1, np.int64)
-        np.cumsum(np.bincount(self.src, minlength=n), out=indptr[1:])
-        return sp.csr_matrix((self.length, self.dst, indptr), shape=(n, n))
+        return csr_weights(self.src, self.dst, self.length, self.n_nodes)
 
     @cached_property
     def _arc_keys(self) -> np.ndarray:

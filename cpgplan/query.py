@@ -98,6 +98,17 @@ def _check_2d(pose, what: str) -> None:
                        "plan on it with E,N,HDG poses, or build a 3-D graph for E,N,U,HDG poses")
 
 
+def nodes_within(tree: cKDTree, pos_start: np.ndarray, xy: np.ndarray, radius_m: float) -> np.ndarray:
+    """Ids of the nodes whose position is within ``radius_m`` of ``xy`` (nodes sorted by position;
+    ``pos_start[p]`` is the first node of position p)."""
+    p = np.asarray(tree.query_ball_point(xy, radius_m), dtype=np.intp)
+    if len(p) == 0:
+        return p
+    a, b = pos_start[p], pos_start[p + 1]
+    n = b - a
+    return np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+
+
 def choose_route(arcs, direct, goal, n_nodes: int, start) -> tuple:
     """Step 3 on the enlarged graph: the best of the direct arc and start arc + distance to the goal.
 
@@ -151,12 +162,7 @@ class Planner:
         return True, ""
 
     def _near_nodes(self, pose: Pose2D) -> np.ndarray:
-        p = np.asarray(self._tree.query_ball_point(pose.xy, self.sigma.max_chord_m), dtype=np.intp)
-        if len(p) == 0:
-            return p
-        a, b = self._pos_start[p], self._pos_start[p + 1]
-        n = b - a
-        return np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+        return nodes_within(self._tree, self._pos_start, pose.xy, self.sigma.max_chord_m)
 
     def _arcs(self, nodes: np.ndarray, pose: Pose2D, outgoing: bool, goal: Pose2D | None = None) -> _Arcs:
         """Admissible arcs pose → nodes (``outgoing``) or nodes → pose. With ``goal``, the

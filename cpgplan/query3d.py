@@ -27,7 +27,7 @@ from cpgplan.errors import CpgError
 from cpgplan.graph3d import CoreGraph3D, Trajectory3D
 from cpgplan.nodes import segment_clear
 from cpgplan.poses import Pose2D, Pose3D
-from cpgplan.query import QueryResult, QueryStatus, choose_route
+from cpgplan.query import QueryResult, QueryStatus, choose_route, nodes_within
 from cpgplan.sides import SideZones
 from cpgplan.sigma import Sigma, compatible
 from cpgplan.vertical import arc_length_3d, poly_range, profile_coef, slope_lower_bound_ok, slope_within
@@ -123,12 +123,7 @@ class Planner3D:
         return True, ""
 
     def _near_nodes(self, pose: Pose3D) -> np.ndarray:
-        p = np.asarray(self._tree.query_ball_point(pose.xy, self.sigma.max_chord_m), dtype=np.intp)
-        if len(p) == 0:
-            return p
-        a, b = self._pos_start[p], self._pos_start[p + 1]
-        n = b - a
-        return np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+        return nodes_within(self._tree, self._pos_start, pose.xy, self.sigma.max_chord_m)
 
     def _horizontal(self, x0, y0, theta, chord, m0, m1):
         air, grid = self._always
