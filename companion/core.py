@@ -322,7 +322,8 @@ class Companion:
                 (sp.east_m, sp.north_m, sp.up_m), self.origin, self.ekf_origin,
                 velocity_enu=(sp.v_east_mps, sp.v_north_mps, 0.0),
                 acceleration_enu=None if sp.hold else (sp.a_east_mps2, sp.a_north_mps2, 0.0),
-                psi=sp.psi, time_boot_ms=tb, target_system=ap.system_id, target_component=ap.component_id)
+                psi=sp.psi, time_boot_ms=tb, target_system=ap.system_id, target_component=ap.component_id,
+                ned_model=self._ned_model())
             return msg
         lat, lon, alt = frames.enu_to_global_int(sp.east_m, sp.north_m, sp.up_m, self.origin)
         vn, ve, vd = frames.enu_to_ned(sp.v_east_mps, sp.v_north_mps, 0.0)
@@ -382,6 +383,12 @@ class Companion:
         if self.s.profile != "auto":
             return self.s.profile
         return "plane" if self.autopilot is not None and self.autopilot.vehicle == "plane" else "copter"
+
+    def _ned_model(self) -> str:
+        """How this autopilot maps its EKF NED to lat/lon (ArduPilot: its own spherical model)."""
+        if self.s.ned_model != "auto":
+            return self.s.ned_model
+        return "ardupilot" if self.autopilot is not None and self.autopilot.autopilot == "ardupilot" else "wgs84"
 
     def _up(self) -> float:
         return self._up_m if self._up_m is not None else 0.0

@@ -7,6 +7,7 @@ from dataclasses import dataclass, fields
 from cpgplan.errors import ConfigError
 
 PROFILES = ("auto", "copter", "plane")
+NED_MODELS = ("auto", "wgs84", "ardupilot")
 CLOCKS = ("wall", "autopilot")
 STALE_ACTIONS = ("hold", "stop")
 
@@ -38,6 +39,9 @@ class CompanionSettings:
     target_component: int = 1
     system_id: int = 1  # our MAVLink system id (component is always 191)
     clock: str = "wall"  # 'wall' (monotonic) | 'autopilot' (time_boot_ms)
+    # local NED setpoints: 'auto' = ArduPilot's own spherical model for ArduPilot, the exact WGS84
+    # tangent plane otherwise; or force 'ardupilot' | 'wgs84' (see companion.frames)
+    ned_model: str = "auto"
 
     def __post_init__(self):
         if self.stale_action not in STALE_ACTIONS:
@@ -66,7 +70,8 @@ class CompanionSettings:
                 if default is not None and value < 0:
                     raise ConfigError(source, field, f"must be >= 0, got {value}")
             elif isinstance(default, str):
-                choices = {"profile": PROFILES, "clock": CLOCKS, "stale_action": STALE_ACTIONS}[key]
+                choices = {"profile": PROFILES, "clock": CLOCKS, "stale_action": STALE_ACTIONS,
+                           "ned_model": NED_MODELS}[key]
                 if value not in choices:
                     raise ConfigError(source, field, f"must be one of {', '.join(choices)}, got {value!r}")
             kw[key] = value

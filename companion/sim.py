@@ -161,7 +161,7 @@ class SimConfig:
     wind: WindConfig = field(default_factory=WindConfig)
     copter: CopterParams = field(default_factory=CopterParams)
     plane: PlaneParams = field(default_factory=PlaneParams)
-    ned_model: str = "wgs84"
+    ned_model: str = "ardupilot"  # how the simulated ArduPilot maps its EKF NED (as the real one does)
     max_substep_s: float = 0.01
     system_id: int = 1
     component_id: int = 1
@@ -893,7 +893,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     p.add_argument("--airspeed", type=float, default=PlaneParams().airspeed_mps, help="plane airspeed, m/s")
     p.add_argument("--max-bank", type=float, default=PlaneParams().max_bank_deg, help="plane bank limit, degrees")
-    p.add_argument("--ned-model", choices=F.NED_MODELS, default="wgs84",
+    p.add_argument("--ned-model", choices=F.NED_MODELS, default="ardupilot",
                    help="how LOCAL_NED maps to lat/lon: wgs84 tangent plane or ardupilot's spherical model")
     return p
 

@@ -66,7 +66,7 @@ class _Capture:
 
 def fly(cfg, graph, *, vehicle="copter", wind=WindConfig(), copter=CopterParams(), settings=None,
         replanning=True, duration_s=200.0, setup=None, start=None, goal=None, dt_s=0.02,
-        during=None) -> Flight:
+        during=None, ekf_origin=None) -> Flight:
     """Fly the config's first query in lock step with the simulator over loopback UDP."""
     q = cfg.queries[0]
     start, goal = start or q.start, goal or q.goal
@@ -76,7 +76,7 @@ def fly(cfg, graph, *, vehicle="copter", wind=WindConfig(), copter=CopterParams(
     sim = Simulator.open(f"udpout:127.0.0.1:{link.local_address[1]}", SimConfig(
         vehicle=vehicle, origin=graph.airspace.origin, start_east_m=start.east_m, start_north_m=start.north_m,
         start_heading_deg=start.heading_deg, start_alt_m=60.0 if vehicle == "plane" else 30.0,
-        wind=wind, copter=copter))
+        wind=wind, copter=copter, ekf_origin=ekf_origin))
     holder["sim"] = sim
     if setup is not None:
         setup(sim)

@@ -6,6 +6,7 @@ compensate along the path (moving_pos_gain = 0).
 """
 
 import numpy as np
+import pytest
 
 from companion.core import State
 from companion.settings import CompanionSettings
@@ -121,3 +122,33 @@ def test_plane_profile_flies_the_paper_2d_mission_with_a_carrot(paper2d_r300):
     reps = [m for m in f.sent if isinstance(m, M.CommandInt) and m.command == M.MAV_CMD_DO_REPOSITION]
     assert len(reps) > 20
     assert not any(type(m).__name__.startswith("SetPositionTarget") for m in f.sent)
+
+
+@pytest.mark.parametrize("ned_model", ["auto", "wgs84"])
+def test_setpoints_about_a_distant_ekf_origin_land_where_planned(urban, ned_model):
+    """EKF origin 3 km from the graph origin: ArduPilot reads LOCAL_NED with its own spherical
+    model, so 'auto' (which picks that model for ArduPilot) lands on the planned point, while the
+    exact tangent plane would be metres off."""
+    from companion import frames as F
+    from companion import messages as M
+    from cpgplan.geodesy import GeoOrigin
+
+    cfg, graph = urban
+    o = graph.airspace.origin
+    lat, lon, _ = o.to_geodetic(-2500.0, -1800.0, 0.0)
+    ekf = GeoOrigin(float(lat), float(lon), o.alt_m)
+    f = fly(cfg, graph, settings=CompanionSettings(ned_model=ned_model), duration_s=20, ekf_origin=ekf)
+    sent = [m for m in f.sent if isinstance(m, M.SetPositionTargetLocalNed)]
+    assert len(sent) > 50, "with GPS_GLOBAL_ORIGIN known, setpoints are LOCAL_NED"
+    last = sent[-1]
+    la, lo, _ = F.ekf_ned_to_geodetic(last.x, last.y, last.z, ekf, "ardupilot")  # as ArduPilot reads it
+    e, n, _ = o.to_enu(la, lo, o.alt_m)
+    if ned_model == "auto":  # it lands on the companion's own setpoint, and the flight is safe
+        planned = f.companion.streamer.last
+        assert planned is not None, f.companion.state
+        assert float(np.hypot(float(e) - planned.east_m, float(n) - planned.north_m)) < 0.05
+        assert in_zone(graph.airspace, f.track[:, 1:]) == 0
+    else:  # meant in the exact tangent plane, read by ArduPilot's model: metres off at 3 km
+        la2, lo2, _ = F.ekf_ned_to_geodetic(last.x, last.y, last.z, ekf, "wgs84")
+        e2, n2, _ = o.to_enu(la2, lo2, o.alt_m)
+        assert float(np.hypot(float(e - e2), float(n - n2))) > 1.0

@@ -104,7 +104,7 @@ def test_copter_reaches_a_local_ned_setpoint_about_a_different_ekf_origin(world)
     seen = w.ekf_origin()
     assert abs(seen.lat_deg - ekf.lat_deg) < 1e-7 and abs(seen.alt_m - ekf.alt_m) < 1e-3
     goal = (120.0, -80.0, 40.0)
-    w.send(F.setpoint_local_ned(goal, ORIGIN, seen, psi=0.0))
+    w.send(F.setpoint_local_ned(goal, ORIGIN, seen, psi=0.0, ned_model="ardupilot"))  # as ArduPilot reads it
     w.run(40.0)
     pose = w.pose()
     assert math.dist((pose.east_m, pose.north_m, pose.up_m), goal) < 0.3
