@@ -98,6 +98,32 @@ def _check_2d(pose, what: str) -> None:
                        "plan on it with E,N,HDG poses, or build a 3-D graph for E,N,U,HDG poses")
 
 
+class GoalSearch:
+    """Distances to a goal: Dijkstra on the transposed graph plus one row for the goal (Sec. III.B
+    step 1). The row is allocated once, so a new goal costs its arcs and one search, not a copy of
+    the arc table."""
+
+    def __init__(self, weights):
+        wt = weights.T.tocsr()
+        wt.sort_indices()
+        n, nnz = wt.shape[0], wt.nnz
+        self.n, self._nnz = n, nnz
+        self._indptr = np.concatenate([wt.indptr, [nnz]]).astype(wt.indptr.dtype)
+        self._indices = np.concatenate([wt.indices, np.zeros(n, wt.indices.dtype)])
+        self._data = np.concatenate([wt.data, np.zeros(n)])
+
+    def distances(self, nodes: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dist (n,) m to the goal, succ (n,) next node towards it; n = the goal itself) for goal
+        arcs node → goal of ``lengths`` m (at most one per node)."""
+        nnz, k, n = self._nnz, len(nodes), self.n
+        self._indices[nnz:nnz + k] = nodes
+        self._data[nnz:nnz + k] = lengths
+        self._indptr[-1] = nnz + k
+        wt = csr_matrix((self._data[:nnz + k], self._indices[:nnz + k], self._indptr), shape=(n + 1, n + 1))
+        d, pred = dijkstra(wt, directed=True, indices=n, return_predecessors=True)
+        return d[:n], pred[:n].astype(np.int64)
+
+
 def nodes_within(tree: cKDTree, pos_start: np.ndarray, xy: np.ndarray, radius_m: float) -> np.ndarray:
     """Ids of the nodes whose position is within ``radius_m`` of ``xy`` (nodes sorted by position;
     ``pos_start[p]`` is the first node of position p)."""
@@ -144,9 +170,7 @@ class Planner:
         self._pos_start = np.searchsorted(graph.nodes.pos, np.arange(len(graph.nodes.positions) + 1))
         self._xy = graph.nodes.xy
         self._psi = graph.nodes.psi
-        wt = graph.weights().T.tocsr()
-        wt.sort_indices()
-        self._wt = (wt.indptr, wt.indices, wt.data)
+        self._search = GoalSearch(graph.weights())
         self._goal: _Goal | None = None
 
     # -- enlargement -----------------------------------------------------------
@@ -231,14 +255,7 @@ class Planner:
             status, why = QueryStatus.GOAL_BLOCKED, f"no admissible arc reaches the goal {goal}"
         else:
             arc_of_node[arcs.node] = np.arange(len(arcs.node))
-            indptr, indices, data = self._wt
-            nnz = len(indices)
-            wt = csr_matrix(
-                (np.concatenate([data, arcs.length]), np.concatenate([indices, arcs.node]),
-                 np.concatenate([indptr, [nnz + len(arcs.node)]])),
-                shape=(N + 1, N + 1))
-            d, pred = dijkstra(wt, directed=True, indices=N, return_predecessors=True)
-            dist, succ = d[:N], pred[:N].astype(np.int64)
+            dist, succ = self._search.distances(arcs.node, arcs.length)
         self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
         return status
 

@@ -15,8 +15,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from cpgplan.admissibility import admissible
@@ -27,7 +25,7 @@ from cpgplan.errors import CpgError
 from cpgplan.graph3d import CoreGraph3D, Trajectory3D
 from cpgplan.nodes import segment_clear
 from cpgplan.poses import Pose2D, Pose3D
-from cpgplan.query import QueryResult, QueryStatus, choose_route, nodes_within
+from cpgplan.query import GoalSearch, QueryResult, QueryStatus, choose_route, nodes_within
 from cpgplan.sides import SideZones
 from cpgplan.sigma import Sigma, compatible
 from cpgplan.vertical import arc_length_3d, poly_range, profile_coef, slope_lower_bound_ok, slope_within
@@ -95,14 +93,7 @@ class Planner3D:
         self._pos_start = np.searchsorted(graph.nodes.pos, np.arange(len(graph.nodes.positions) + 1))
         self._xy = graph.nodes.xy
         self._psi = graph.nodes.psi
-        wt = graph.weights().T.tocsr()
-        wt.sort_indices()
-        # The transposed graph plus one row for the goal, allocated once: a goal fills row N in place.
-        N, nnz = graph.n_nodes, wt.nnz
-        self._nnz = nnz
-        self._t_indptr = np.concatenate([wt.indptr, [nnz]]).astype(wt.indptr.dtype)
-        self._t_indices = np.concatenate([wt.indices, np.zeros(N, wt.indices.dtype)])
-        self._t_data = np.concatenate([wt.data, np.zeros(N)])
+        self._search = GoalSearch(graph.weights())
         graph._arc_keys  # noqa: B018 (built once here, not in the first query)
         self._goal: _Goal | None = None
 
@@ -217,14 +208,7 @@ class Planner3D:
             status, why = QueryStatus.GOAL_BLOCKED, f"no admissible arc reaches the goal {goal}"
         else:
             arc_of_node[arcs.node] = np.arange(len(arcs.node))
-            nnz, k = self._nnz, len(arcs.node)  # at most one goal arc per node: k <= N
-            self._t_indices[nnz:nnz + k] = arcs.node
-            self._t_data[nnz:nnz + k] = arcs.length
-            self._t_indptr[-1] = nnz + k
-            wt = csr_matrix((self._t_data[:nnz + k], self._t_indices[:nnz + k], self._t_indptr),
-                            shape=(N + 1, N + 1))
-            d, pred = dijkstra(wt, directed=True, indices=N, return_predecessors=True)
-            dist, succ = d[:N], pred[:N].astype(np.int64)
+            dist, succ = self._search.distances(arcs.node, arcs.length)
         self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
         return status
 
