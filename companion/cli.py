@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -24,16 +25,36 @@ from cpgplan.errors import AirspaceMismatchError, CpgError
 
 log = logging.getLogger("companion")
 DEFAULT_CONFIG = Path("configs") / "urban.toml"
+POSE_FLAGS = ("--target", "--target-geo")  # values may start with '-' (west, south)
 
 
-def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path | None = None):
+def _parse_set(item: str) -> tuple[str, object]:
+    """``KEY=VALUE`` of ``--set``: VALUE is read as a TOML value (22.5, true, "plane")."""
+    from cpgplan.config import tomllib
+
+    key, sep, value = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise CompanionError(f"--set {item!r}: expected KEY=VALUE, e.g. --set cruise_speed_mps=22")
+    try:
+        return key, tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        return key, value.strip()  # a bare word: a string (profile=plane)
+
+
+def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path | None = None,
+          overrides: tuple[str, ...] = ()):
     """Config, settings and a graph that matches the config's airspace (built if asked)."""
     from companion.settings import CompanionSettings
     from cpgplan.config import load_config
     from cpgplan.graph import CoreGraph
 
     cfg = load_config(config, zones_files=zones)
-    settings = CompanionSettings.from_dict(cfg.companion, source=str(config))
+    table = dict(cfg.companion)
+    for item in overrides:
+        key, value = _parse_set(item)
+        table[key] = value
+    settings = CompanionSettings.from_dict(table, source=f"{config} (with --set)" if overrides else str(config))
     if graph_path is None:  # demo: build the default graph once
         from cpgplan.build import cached_graph
 
@@ -61,7 +82,7 @@ def cmd_run(args) -> int:
     from companion.runner import run_live
     from cpgplan.query import Planner
 
-    cfg, settings, graph = _load(args.config, args.zones, args.graph)
+    cfg, settings, graph = _load(args.config, args.zones, args.graph, overrides=tuple(args.set))
     if args.clock:
         settings = _replace(settings, clock=args.clock)
     if args.request_mode:
@@ -220,6 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="udpin:HOST:PORT | udpout:HOST:PORT | tcp:HOST:PORT | /dev/ttyX[,BAUD]")
     r.add_argument("--target", metavar="E,N,HDG", help="target pose: east m, north m, compass heading deg")
     r.add_argument("--target-geo", metavar="LAT,LON,HDG", help="target pose in WGS84 degrees")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a [companion] setting of the config, e.g. --set cruise_speed_mps=22 (repeatable)")
     r.add_argument("--clock", choices=("wall", "autopilot"), help="loop clock (default: the config's, wall)")
     r.add_argument("--request-mode", action="store_true", help="ask for GUIDED (ArduPilot) / OFFBOARD (PX4)")
     r.add_argument("--arm", action="store_true", help="arm and take off if disarmed (implies --request-mode)")
@@ -248,6 +271,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _stop_on_sigterm(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["sim"]:
@@ -262,18 +289,10 @@ def main(argv: list[str] | None = None) -> int:
         from companion.cli_mcap import replay_main
 
         return replay_main(argv[1:])
-    fixed = []
-    i = 0
-    while i < len(argv):  # allow --target -20,-30,90
-        if argv[i] in ("--target",) and i + 1 < len(argv) and argv[i + 1].startswith("-"):
-            fixed.append(f"{argv[i]}={argv[i + 1]}")
-            i += 2
-        else:
-            fixed.append(argv[i])
-            i += 1
-    args = build_parser().parse_args(_fix_negative_values(fixed))
+    args = build_parser().parse_args(_fix_negative_values(argv, POSE_FLAGS))
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(message)s")
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)  # `kill`, systemd: stop as Ctrl-C does, closing the log
     try:
         return args.func(args)
     except (CpgError, CompanionError) as e:

@@ -62,11 +62,12 @@ def parse_pose_nd(text: str, dims: int, geo: bool = False, origin=None):
     return Pose3D(p2.east_m, p2.north_m, u, p2.psi)
 
 
-def _fix_negative_values(argv: list[str]) -> list[str]:
-    """Let ``--from -2000,-1000,80`` through argparse, which takes it for an option."""
+def _fix_negative_values(argv: list[str], flags=POSE_FLAGS) -> list[str]:
+    """Let ``--from -2000,-1000,80`` through argparse, which takes it for an option:
+    a value of one of ``flags`` that starts with '-' and has a comma is joined to its flag."""
     out, i = [], 0
     while i < len(argv):
-        if argv[i] in POSE_FLAGS and i + 1 < len(argv) and argv[i + 1].startswith("-") and "," in argv[i + 1]:
+        if argv[i] in flags and i + 1 < len(argv) and argv[i + 1].startswith("-") and "," in argv[i + 1]:
             out.append(f"{argv[i]}={argv[i + 1]}")
             i += 2
         else:

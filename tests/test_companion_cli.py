@@ -1,0 +1,85 @@
+"""`companion run` on the command line: negative poses (south, west), --set, one-line errors."""
+
+from __future__ import annotations
+
+import re
+
+import pymap3d
+import pytest
+
+from companion.cli import main
+from cpgplan.cli import main as cpgplan_main
+
+CMAC = (-35.363261, 149.165230)  # ArduPilot's default SITL home: south of the equator
+
+CONFIG = f"""
+[origin]
+lat_deg = {CMAC[0]}
+lon_deg = {CMAC[1]}
+alt_m = 584.0
+
+[airspace]
+margin_m = 20.0
+domain = [[-3000, -3000], [3000, -3000], [3000, 3000], [-3000, 3000]]
+
+[[airspace.circle]]
+center = [0, 0]
+radius_m = 300
+
+[nodes]
+directions = 12
+grid_spacing_m = 1000
+contour_offset_m = 200
+contour_spacing_m = 800
+min_separation_m = 400
+compat_distance_m = 50
+
+[sigma]
+max_chord_m = 3000
+"""
+
+
+@pytest.fixture(scope="module")
+def southern(tmp_path_factory):
+    d = tmp_path_factory.mktemp("south")
+    cfg = d / "cmac.toml"
+    cfg.write_text(CONFIG)
+    graph = d / "cmac.npz"
+    assert cpgplan_main(["build", str(cfg), "-o", str(graph), "--no-progress"]) == 0
+    return cfg, graph
+
+
+def _run(cfg, graph, *extra):
+    return main(["run", "--config", str(cfg), "--graph", str(graph), "--connect", "udpin:127.0.0.1:0",
+                 "--duration", "0.2", "--no-record", *extra])
+
+
+def test_a_southern_hemisphere_target_geo_is_taken_and_converted(southern, capsys):
+    cfg, graph = southern
+    lat, lon = -35.355, 149.155  # 917 m north, 929 m west of the origin
+    assert _run(cfg, graph, "--target-geo", f"{lat},{lon},45") == 0
+    out = capsys.readouterr().out
+    m = re.search(r"target \(E (-?[\d.]+) m, N (-?[\d.]+) m, hdg 45\.0°\)", out)
+    assert m, out
+    e, n, _ = pymap3d.geodetic2enu(lat, lon, 584.0, *CMAC, 584.0)
+    assert float(m.group(1)) == pytest.approx(e, abs=0.1) and float(m.group(2)) == pytest.approx(n, abs=0.1)
+    assert e < -900 and n > 900
+
+
+def test_negative_local_target_and_set_overrides(southern, capsys):
+    cfg, graph = southern
+    assert _run(cfg, graph, "--target", "-2000,-1500,270", "--set", "cruise_speed_mps=22",
+                "--set", "profile=plane") == 0
+    assert "target (E -2000.0 m, N -1500.0 m, hdg 270.0°)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("item, message", [
+    ("cruise_speed_mps=fast", "companion.cruise_speed_mps: must be a number, got 'fast'"),
+    ("no_such_key=1", "companion.no_such_key: unknown key"),
+    ("cruise_speed_mps", "--set 'cruise_speed_mps': expected KEY=VALUE"),
+])
+def test_bad_set_is_one_line_and_exit_2(southern, capsys, item, message):
+    cfg, graph = southern
+    assert _run(cfg, graph, "--target", "-2000,-1500,270", "--set", item) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("companion: error:") and message in err and "\n" not in err
