@@ -36,6 +36,7 @@ from companion.errors import FrameError
 from companion.profile import SpeedLimits
 from companion.settings import CompanionSettings
 from companion.streamer import Setpoint, Streamer, hold_setpoint
+from companion.telemetry import TelemetryRequests
 from cpgplan.airspace import Airspace
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import Pose2D
@@ -50,6 +51,19 @@ MASK_POS_VEL_YAW = MASK_POS_VEL_ACC_YAW | 64 | 128 | 256
 OFFBOARD_PRESTREAM_S = 1.0
 HOVER_DEPARTURES = 12  # departure headings tried when a copter replans from a hover
 MARGIN_LOOKAHEAD_S = 1.0  # replan early when the vehicle will be in a margin this soon, s
+# ArduPlane parameters the plane carrot law reads (PARAM_REQUEST_READ), and the settings used until they come
+PLANE_PARAMS = {"WP_LOITER_RAD": "plane_loiter_radius_m", "NAVL1_PERIOD": "plane_l1_period_s",
+                "NAVL1_DAMPING": "plane_l1_damping"}
+# ArduCopter's GUIDED position controller shapes the target with these (AC_WPNav): setpoints that ask
+# for more make it lag and overshoot corners. The copter profile keeps within a share of them.
+COPTER_PARAMS = ("WPNAV_SPEED", "WPNAV_ACCEL")  # cm/s, cm/s²
+COPTER_SPEED_SHARE = 0.9  # of WPNAV_SPEED
+COPTER_ACCEL_SHARE = 0.4  # of WPNAV_ACCEL, along the path
+COPTER_LAT_ACCEL_SHARE = 0.6  # of WPNAV_ACCEL, across it (both together stay within 0.72 of it)
+PARAM_RETRY_S = 2.0
+CARROT_SWITCH_FACTOR = 1.5  # the carrot stays this many times the L1 capture/circle switch distance away
+KEEP_TRAJECTORY_MIN_M = 100.0  # a failed replan keeps the current trajectory while this much of it is left
+CARROT_APPROACH_DEG = 60.0  # the plane's course crosses towards the path at most this steeply
 
 
 class State(enum.Enum):
@@ -99,14 +113,20 @@ class Companion:
         self._up_m: float | None = settings.altitude_m
         self._carrot_sent: np.ndarray | None = None
         self._carrot_t_ns = 0
+        self.autopilot_params: dict[str, float] = {}  # PARAM_VALUE answers, by name
+        self._param_asked_ns: int | None = None
         self._stream_start_ns: int | None = None
         self._mode_requested = False
+        self._had_control = False  # the autopilot has been seen in the mode the companion flies in
+        self._pending_out: list = []  # messages to send at the next tick (announcements from outside tick)
         self._replanned_in_margin = False
         self._replan_pending = False
         self._next_margin_replan_ns = 0
         self._armed_requested = False
         self.replans = 0
         self.sent_setpoints = 0
+        self.telemetry = TelemetryRequests(settings.telemetry_rate_hz, settings.stale_telemetry_s,
+                                           settings.telemetry_timeout_s)
         goal_status = planner.set_goal(target)
         if goal_status is not QueryStatus.OK:
             raise ValueError(f"target {target} cannot be planned to: {planner._goal.reason}")
@@ -117,9 +137,12 @@ class Companion:
         if env.src_system != self.s.target_system or env.src_component != self.s.target_component:
             return
         msg = env.msg
+        self.telemetry.observe(env)
         if isinstance(msg, M.Heartbeat):
             prev = self.autopilot
             self.autopilot = L.AutopilotState.from_heartbeat(msg, env.src_system, env.src_component, env.t_ns)
+            if self.autopilot.mode == self._control_mode():
+                self._had_control = True
             if prev is None or prev.mode != self.autopilot.mode or prev.armed != self.autopilot.armed:
                 self._event(env.t_ns, "mode", f"autopilot {self.autopilot.autopilot} {self.autopilot.vehicle}: "
                             f"mode {self.autopilot.mode}, {'armed' if self.autopilot.armed else 'disarmed'}")
@@ -130,6 +153,10 @@ class Companion:
                 self._event(env.t_ns, "status", f"EKF origin {new.lat_deg:.7f}, {new.lon_deg:.7f}, {new.alt_m:.1f} m")
         elif isinstance(msg, M.Attitude):
             self._attitude = msg
+        elif isinstance(msg, M.ParamValue) and (msg.param_id in PLANE_PARAMS or msg.param_id in COPTER_PARAMS):
+            if msg.param_value == msg.param_value and msg.param_id not in self.autopilot_params:  # not NaN
+                self.autopilot_params[msg.param_id] = float(msg.param_value)
+                self._event(env.t_ns, "status", f"autopilot parameter {msg.param_id} = {msg.param_value:g}")
         elif isinstance(msg, M.GlobalPositionInt):
             try:
                 pose = frames.measured_pose(msg, self.origin, attitude=self._attitude,
@@ -154,9 +181,12 @@ class Companion:
         """Run one loop step at loop time ``t_ns``; returns the messages to send."""
         period = int(1e9 / self.s.setpoint_rate_hz)
         self._next_tick_ns = max(self._next_tick_ns + period, t_ns) if self._next_tick_ns else t_ns + period
-        if self.pose is None or self.autopilot is None:
+        if self.autopilot is None:
             return []
-        out: list = []
+        out: list = self._pending_out + self._telemetry_requests(t_ns) + self._param_requests(t_ns)
+        self._pending_out = []
+        if self.pose is None:
+            return out
         out += self._mode_requests(t_ns)
         stale = (t_ns - self._t_pose_ns) * 1e-9 > self.s.stale_telemetry_s
         if stale:
@@ -164,6 +194,12 @@ class Companion:
         if self.state is State.STOPPED:
             self._set_state(t_ns, State.HOLD, "telemetry is back: replanning")
             self._hold = None
+        if self._control_lost() and self.state is not State.ARRIVED:
+            # a pilot, a failsafe (PX4's offboard loss) or a GCS took the vehicle out of GUIDED /
+            # OFFBOARD: do not fight it; hold, and replan once the mode is back
+            self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
+            return out + self._enter_hold(t_ns, f"autopilot left {self._control_mode()} "
+                                                f"(now {self.autopilot.mode}): holding")
         if self.state is State.ARRIVED:
             return out + self._emit(t_ns, self._hold)
         if self._distance_to_target() <= self.s.target_tolerance_m:
@@ -206,6 +242,15 @@ class Companion:
             return out + self._emit(t_ns, self._hold)
         return out
 
+    def on_stall(self, t_ns: int, gap_s: float) -> None:
+        """The loop itself did not run for ``gap_s`` wall seconds (the host was busy, the process was
+        stopped): no setpoint went out meanwhile, so the autopilot may have failsafed (PX4 leaves
+        OFFBOARD after COM_OF_LOSS_T, ArduCopter stops after GUID_TIMEOUT). Announced; the mode
+        it reports next decides what happens (see :meth:`_control_lost`)."""
+        text = f"loop stalled {gap_s:.1f} s: no setpoints sent meanwhile"
+        self._event(t_ns, "status", text)
+        self._pending_out.append(self._statustext(M.MAV_SEVERITY_CRITICAL, f"CPG: {text}"))
+
     def after_tick(self, t_ns: int) -> list:
         """Run the replan deferred by :meth:`tick` (call right after sending tick's messages)."""
         if not self._replan_pending:
@@ -241,9 +286,17 @@ class Companion:
                     + (f", {res.length_m:.0f} m" if res else f" ({res.reason})") + f", {ms:.1f} ms", data)
         if res:
             v0 = p.ground_speed_mps if self.state is not State.FLYING else None
+            self.streamer.limits = self.speed_limits()
             self.streamer.set_trajectory(res.trajectory, t_ns, np.array([p.east_m, p.north_m]), v0)
             if self.state is not State.FLYING:
                 self._set_state(t_ns, State.FLYING, "path found: flying")
+            return []
+        if self.state is State.FLYING and not from_escape and self.streamer.active \
+                and self.streamer.remaining_m() > KEEP_TRAJECTORY_MIN_M:
+            # the trajectory being flown is still admissible and the vehicle is outside every
+            # margin: keep flying it, and try again at the next replan (a plane a few metres from
+            # a margin, heading slightly into it, has no admissible start arc but is on its path)
+            self._event(t_ns, "status", f"replan failed ({res.status.value}): keeping the current trajectory")
             return []
         self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
         return self._enter_hold(t_ns, f"no admissible path ({res.status.value}): holding")
@@ -334,13 +387,11 @@ class Companion:
             float(frames.psi_to_mavlink_yaw(sp.psi)), 0.0)
 
     def _carrot(self, t_ns: int, sp: Setpoint) -> list:
-        if sp.hold or not self.streamer.active:
-            xy = sp.xy
-        else:
-            s_vehicle = self.streamer.nearest_s(np.array([self.pose.east_m, self.pose.north_m]))
-            xy = self.streamer.point_ahead(s_vehicle + self.s.carrot_lookahead_m)
-            if self.airspace.clearance(xy[None, :])[0] <= 0:
-                xy = sp.xy
+        """Plane profile: a DO_REPOSITION point that ArduPlane flies *towards* (see :meth:`carrot_point`).
+
+        A hold setpoint is sent as it is: the plane circles it at its loiter radius.
+        """
+        xy = sp.xy if sp.hold or not self.streamer.active else self.carrot_point()
         moved = self._carrot_sent is None or np.hypot(*(xy - self._carrot_sent)) >= self.s.carrot_min_step_m
         if not moved and t_ns - self._carrot_t_ns < 1e9:
             return []
@@ -348,12 +399,101 @@ class Companion:
         lat, lon, alt = frames.enu_to_global_int(float(xy[0]), float(xy[1]), sp.up_m, self.origin)
         return [L.reposition_command(self.autopilot, lat, lon, alt, frame=M.MAV_FRAME_GLOBAL_INT)]
 
+    def carrot_point(self) -> np.ndarray:
+        """The plane's carrot (ENU, m): a path-following law expressed as a far reposition point.
+
+        ArduPlane in GUIDED navigates to the reposition point with its L1 loiter law
+        (AP_L1_Control::update_loiter). Far from the point it is in 'capture': lateral
+        acceleration K·V²/L1·sin ν, with ν the angle between the ground velocity and the bearing
+        to the point, K = 4ζ², L1 = ζ·P·V/π (NAVL1_DAMPING ζ, NAVL1_PERIOD P, ground speed V): the
+        course turns towards that bearing with time constant P/(4πζ). It switches to circling the
+        point once within about R + V·ζ·P/π (R = WP_LOITER_RAD): a carrot that close makes it
+        circle, which is what a carrot on the path a fixed distance ahead did.
+
+        So the carrot is put :meth:`carrot_distance_m` away from the plane (beyond that switch),
+        in the bearing a path-following law wants: the path's course at the plane's projection
+        (taken one course time constant ahead, for the lag), plus the ν that gives the path's
+        turn rate in capture (sin ν = κ·L1/K), minus a cross-track correction of at most
+        ``CARROT_APPROACH_DEG`` (2/π·atan(e/L1)). Within that distance of the path's end the carrot
+        is the end (the target), where the plane then loiters. A bearing point inside a margin is
+        replaced by the point on the path that far ahead (admissible, so clear).
+        """
+        tr = self.streamer.traj
+        pos = np.array([self.pose.east_m, self.pose.north_m])
+        s_v = self.streamer.nearest_s(pos)
+        dist = self.carrot_distance_m()
+        if tr.length_m - s_v <= dist:
+            return tr.position([tr.length_m])[0]
+        speed = max(self.s.cruise_speed_mps, self.pose.ground_speed_mps)
+        period, damping = self._plane_param("NAVL1_PERIOD"), self._plane_param("NAVL1_DAMPING")
+        l1 = damping * period * speed / math.pi
+        lag_s = period / (4.0 * math.pi * damping)
+        p_v, t_v, _ = tr.evaluate([s_v])
+        _, t_a, k_a = tr.evaluate([min(s_v + speed * lag_s, tr.length_m)])
+        normal = np.array([-t_v[0][1], t_v[0][0]])  # left of the path
+        cross = float((pos - p_v[0]) @ normal)  # > 0: the plane is left of the path
+        lead = math.asin(max(-1.0, min(1.0, float(k_a[0]) * l1 / (4.0 * damping * damping))))
+        correction = math.radians(CARROT_APPROACH_DEG) * (2.0 / math.pi) * math.atan(cross / l1)
+        chi = math.atan2(t_a[0][1], t_a[0][0]) + lead - correction
+        xy = pos + dist * np.array([math.cos(chi), math.sin(chi)])
+        if self._clearance(xy) <= 0:
+            xy = tr.position([min(s_v + dist, tr.length_m)])[0]
+        return xy
+
+    def carrot_distance_m(self) -> float:
+        """How far ahead on the path the plane's carrot goes (m): see :meth:`_carrot`."""
+        radius = abs(self._plane_param("WP_LOITER_RAD"))
+        period, damping = self._plane_param("NAVL1_PERIOD"), self._plane_param("NAVL1_DAMPING")
+        speed = max(self.s.cruise_speed_mps, self.pose.ground_speed_mps if self.pose else 0.0)
+        switch = radius + speed * damping * period / math.pi
+        return max(self.s.carrot_lookahead_m, CARROT_SWITCH_FACTOR * switch)
+
+    def _plane_param(self, name: str) -> float:
+        return self.autopilot_params.get(name, getattr(self.s, PLANE_PARAMS[name]))
+
+    def _wanted_params(self) -> tuple[str, ...]:
+        if self.autopilot.autopilot != "ardupilot":
+            return ()
+        return tuple(PLANE_PARAMS) if self._profile() == "plane" else COPTER_PARAMS
+
+    def _param_requests(self, t_ns: int) -> list:
+        """Ask ArduPilot for the parameters the profiles use (see :meth:`speed_limits`,
+        :meth:`carrot_point`), until all have come."""
+        ap = self.autopilot
+        missing = [name for name in self._wanted_params() if name not in self.autopilot_params]
+        if not missing or (self._param_asked_ns is not None and t_ns - self._param_asked_ns < PARAM_RETRY_S * 1e9):
+            return []
+        self._param_asked_ns = t_ns
+        return [M.ParamRequestRead(ap.system_id, ap.component_id, name) for name in missing]
+
+    def speed_limits(self) -> SpeedLimits:
+        """The speed profile's limits: the settings, and for an ArduCopter within a share of
+        the WPNAV_SPEED / WPNAV_ACCEL its position controller shapes targets with."""
+        s = self.s
+        lim = SpeedLimits(s.cruise_speed_mps, s.accel_max_mps2, s.lat_accel_max_mps2)
+        speed, accel = self.autopilot_params.get("WPNAV_SPEED"), self.autopilot_params.get("WPNAV_ACCEL")
+        if self._profile() != "copter" or speed is None or accel is None or speed <= 0 or accel <= 0:
+            return lim
+        return SpeedLimits(min(lim.cruise_mps, COPTER_SPEED_SHARE * speed / 100.0),
+                           min(lim.accel_max_mps2, COPTER_ACCEL_SHARE * accel / 100.0),
+                           min(lim.lat_accel_max_mps2, COPTER_LAT_ACCEL_SHARE * accel / 100.0))
+
+    def _telemetry_requests(self, t_ns: int) -> list:
+        """Ask for the streams the loop reads until they come (see :mod:`companion.telemetry`)."""
+        if not self.s.request_telemetry:
+            return []
+        out, notes = self.telemetry.tick(t_ns, self.autopilot)
+        for note in notes:
+            self._event(t_ns, "status", note.text)
+            out.append(self._statustext(note.severity, note.status))
+        return out
+
     def _mode_requests(self, t_ns: int) -> list:
         ap = self.autopilot
         if not self.s.request_mode or ap is None:
             return []
         out = []
-        want = "OFFBOARD" if ap.autopilot == "px4" and self._profile() == "copter" else "GUIDED"
+        want = self._control_mode()
         if ap.autopilot == "px4" and want == "OFFBOARD":
             ready = self._stream_start_ns is not None and (t_ns - self._stream_start_ns) * 1e-9 >= OFFBOARD_PRESTREAM_S
         else:
@@ -378,6 +518,14 @@ class Companion:
         if lo[0] > 0:
             return float(lo[0])
         return float(self.airspace.clearance(xy[None, :])[0])
+
+    def _control_mode(self) -> str:
+        """The mode the companion flies the vehicle in: OFFBOARD (PX4 multicopter) or GUIDED."""
+        ap = self.autopilot
+        return "OFFBOARD" if ap is not None and ap.autopilot == "px4" and self._profile() == "copter" else "GUIDED"
+
+    def _control_lost(self) -> bool:
+        return self._had_control and self.autopilot.mode != self._control_mode()
 
     def _profile(self) -> str:
         if self.s.profile != "auto":

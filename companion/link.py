@@ -198,6 +198,9 @@ _MODELLED: dict[str, type] = {
     "COMMAND_ACK": M.CommandAck,
     "SET_MODE": M.SetMode,
     "STATUSTEXT": M.StatusText,
+    "REQUEST_DATA_STREAM": M.RequestDataStream,
+    "PARAM_REQUEST_READ": M.ParamRequestRead,
+    "PARAM_VALUE": M.ParamValue,
 }
 MODELLED_TYPES: tuple[type, ...] = tuple(_MODELLED.values())
 _NAME_OF: dict[type, str] = {cls: name for name, cls in _MODELLED.items()}

@@ -56,6 +56,14 @@ MAV_RESULT_UNSUPPORTED = 3
 MAV_RESULT_FAILED = 4
 MAVLINK_MSG_ID_SET_MODE = 11  # ArduPilot acks SET_MODE with COMMAND_ACK(command=11)
 ARM_FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: force (skip checks)
+MAV_CMD_REQUEST_MESSAGE = 512  # param1 = message id: send that message once
+MAV_CMD_GUIDED_CHANGE_ALTITUDE = 43001  # ArduPlane GUIDED: param3 = altitude, frame of the command
+# REQUEST_DATA_STREAM stream groups (MAV_DATA_STREAM; ArduPilot's SRn_* groups)
+MAV_DATA_STREAM_ALL = 0
+MAV_DATA_STREAM_EXTENDED_STATUS = 2
+MAV_DATA_STREAM_POSITION = 6  # GLOBAL_POSITION_INT, LOCAL_POSITION_NED
+MAV_DATA_STREAM_EXTRA1 = 10  # ATTITUDE
+MAV_PARAM_TYPE_REAL32 = 9
 
 # POSITION_TARGET_TYPEMASK: a set bit means "ignore this field".
 POSITION_TARGET_TYPEMASK_X_IGNORE = 1
@@ -220,6 +228,34 @@ class SetMode:
 class StatusText:
     severity: int
     text: str  # at most 50 characters on the wire
+
+
+@dataclass(frozen=True, slots=True)
+class RequestDataStream:
+    """The pre-2017 stream request (MAVLink 1 era): the fallback when MESSAGE_INTERVAL is refused."""
+
+    target_system: int
+    target_component: int
+    req_stream_id: int  # MAV_DATA_STREAM_*
+    req_message_rate: int  # Hz
+    start_stop: int = 1  # 1 start, 0 stop
+
+
+@dataclass(frozen=True, slots=True)
+class ParamRequestRead:
+    target_system: int
+    target_component: int
+    param_id: str  # at most 16 characters
+    param_index: int = -1  # -1: look up by param_id
+
+
+@dataclass(frozen=True, slots=True)
+class ParamValue:
+    param_id: str
+    param_value: float
+    param_type: int = MAV_PARAM_TYPE_REAL32
+    param_count: int = 0
+    param_index: int = 0
 
 
 @dataclass(frozen=True, slots=True)

@@ -39,24 +39,35 @@ def _tick_hook(observer, t_ns: int) -> None:
 
 
 class AutopilotClock:
-    """Loop time from the target's time_boot_ms, extrapolated on the monotonic clock (ns)."""
+    """Loop time from the target's time_boot_ms, extrapolated on the monotonic clock (ns).
+
+    Until the first time_boot_ms arrives it counts monotonic time from its creation, so
+    the loop can already tick: an ArduPilot secondary port sends nothing with a
+    time_boot_ms until the companion has asked for it. It only moves forward: a stamp
+    behind the extrapolated time (an autopilot that rebooted, or a late datagram) is
+    not taken, and the clock goes on at wall-clock rate until the autopilot catches up.
+    """
 
     def __init__(self, monotonic: Callable[[], int] = time.monotonic_ns):
         self._mono = monotonic
-        self._base_ap_ns: int | None = None
-        self._base_wall_ns = 0
+        self._base_ap_ns = 0
+        self._base_wall_ns = monotonic()
+        self.synced = False  # a time_boot_ms has been taken
 
     def observe(self, env: M.Envelope) -> None:
         tb = getattr(env.msg, "time_boot_ms", None)
         if tb is not None and env.from_target:
             ap = int(tb) * 1_000_000
-            if self._base_ap_ns is None or ap >= self.now():
+            if ap >= self.now():
                 self._base_ap_ns, self._base_wall_ns = ap, self._mono()
+                self.synced = True
 
     def now(self) -> int:
-        if self._base_ap_ns is None:
-            return 0
         return self._base_ap_ns + (self._mono() - self._base_wall_ns)
+
+
+STALL_MIN_S = 0.5  # a loop turn this late (wall time) is a stall, announced
+STALL_PERIODS = 5  # ... or this many setpoint periods late, whichever is longer
 
 
 @dataclass
@@ -114,7 +125,13 @@ def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: flo
     t_start = None
     n_events = len(companion.events)  # events before this call were observed by the last one
     period_s = 1.0 / companion.s.setpoint_rate_hz
+    stall_ns = int(max(STALL_MIN_S, STALL_PERIODS * period_s) * 1e9)
+    last_turn_ns = time.monotonic_ns()
     while stop is None or not stop.is_set():
+        turn_ns = time.monotonic_ns()
+        if turn_ns - last_turn_ns > stall_ns:
+            companion.on_stall(now(), (turn_ns - last_turn_ns) * 1e-9)
+        last_turn_ns = turn_ns
         wait_s = (companion._next_tick_ns - now()) * 1e-9 if companion._next_tick_ns else 0.0
         link.wait_readable(min(max(wait_s, 0.0), period_s))
         envs = link.drain()
@@ -124,9 +141,6 @@ def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: flo
         t = now()
         if ap_clock:  # stamp receptions on the loop clock, so staleness and recordings use one clock
             envs = [dataclasses.replace(e, t_ns=t) for e in envs]
-        if ap_clock and t == 0:
-            _deliver(companion, link, envs, t, observer, stats)
-            continue
         t_start = t if t_start is None else t_start
         n_events = loop_turn(companion, link, envs, t, observer, stats, n_events)
         if duration_s is not None and (t - t_start) * 1e-9 >= duration_s:

@@ -23,12 +23,19 @@ class CompanionSettings:
     setpoint_rate_hz: float = 10.0
     planning_latency_s: float = 0.05  # the measured pose is predicted forward by this much
     stale_telemetry_s: float = 1.0
+    request_telemetry: bool = True  # ask for GLOBAL_POSITION_INT, ATTITUDE, origin, home (companion.telemetry)
+    telemetry_rate_hz: float = 20.0  # GLOBAL_POSITION_INT and ATTITUDE rate asked for (>= setpoint_rate_hz)
+    telemetry_timeout_s: float = 5.0  # no position telemetry this long: announce what was asked and answered
     stale_action: str = "hold"  # 'hold' | 'stop' (stop streaming)
     target_tolerance_m: float = 5.0
     min_course_speed_mps: float = 2.0
     altitude_m: float | None = None  # flight altitude, m above the graph origin (ENU up); None: as measured
     profile: str = "auto"  # 'auto' (from HEARTBEAT) | 'copter' | 'plane'
-    carrot_lookahead_m: float = 150.0  # plane profile: the DO_REPOSITION point ahead on the path
+    carrot_lookahead_m: float = 150.0  # plane profile: the least distance of the DO_REPOSITION point ahead
+    # plane profile: ArduPlane's WP_LOITER_RAD, NAVL1_PERIOD, NAVL1_DAMPING until the autopilot reports them
+    plane_loiter_radius_m: float = 80.0
+    plane_l1_period_s: float = 17.0
+    plane_l1_damping: float = 0.75
     carrot_min_step_m: float = 10.0  # plane profile: resend the carrot when it moved this far
     escape_clearance_m: float = 2.0  # hold point when blown into a margin: this far outside it
     retry_s: float = 0.5  # retry period of a failed replan while holding
@@ -76,7 +83,7 @@ class CompanionSettings:
                     raise ConfigError(source, field, f"must be one of {', '.join(choices)}, got {value!r}")
             kw[key] = value
         for key in ("cruise_speed_mps", "setpoint_rate_hz", "replan_distance_m", "accel_max_mps2",
-                    "lat_accel_max_mps2", "stale_telemetry_s"):
+                    "lat_accel_max_mps2", "stale_telemetry_s", "telemetry_rate_hz", "telemetry_timeout_s"):
             if key in kw and kw[key] <= 0:
                 raise ConfigError(source, f"companion.{key}", f"must be > 0, got {kw[key]}")
         return cls(**kw)

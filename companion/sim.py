@@ -10,11 +10,23 @@ Frames and units
   graph origin when the two are the same), velocities m/s, ``psi`` rad from
   east CCW. Home is the start point at ground level (``origin.alt_m``).
 * The EKF origin (GPS_GLOBAL_ORIGIN, the frame of SET_POSITION_TARGET_LOCAL_NED)
-  is ``SimConfig.ekf_origin`` and may differ from ``origin``; local NED is
-  converted with :func:`companion.frames.ekf_ned_to_geodetic` using
-  ``SimConfig.ned_model`` ("wgs84" exact tangent plane, or "ardupilot").
-* Telemetry: GLOBAL_POSITION_INT vx/vy/vz are the ground velocity in NED axes
-  at the vehicle; hdg is the yaw (nose), not the course.
+  is ``SimConfig.ekf_origin`` and may differ from ``origin``. LOCAL_NED x, y are
+  read as ArduCopter reads them, metres north/east of the EKF origin in
+  ArduPilot's ``Location`` arithmetic (:mod:`companion.ap_location`, which the
+  companion does not use), not the WGS84 tangent plane.
+* Telemetry: GLOBAL_POSITION_INT vx/vy/vz are the ground velocity in NED axes;
+  hdg is the yaw (nose), not the course.
+
+Streams (``SimConfig.streams``)
+-------------------------------
+* ``requested`` (default), as ArduPilot on a secondary port: HEARTBEAT at 1 Hz,
+  one GPS_GLOBAL_ORIGIN and one HOME_POSITION at boot, and GLOBAL_POSITION_INT /
+  ATTITUDE only after MAV_CMD_SET_MESSAGE_INTERVAL (acked; -1 stops, 0 restores
+  the default) or REQUEST_DATA_STREAM (POSITION, EXTRA1, ALL; not acked).
+  MAV_CMD_REQUEST_MESSAGE sends one message once. ``message_interval=False``
+  refuses SET_MESSAGE_INTERVAL (UNSUPPORTED), as firmware before it did.
+* ``always``, as PX4's onboard link: everything streams unasked.
+* PARAM_REQUEST_READ by name is answered from ``SimConfig.params``.
 
 Vehicle models
 --------------
@@ -31,14 +43,14 @@ Vehicle models
   ArduCopter does. Hold modes (LOITER, POSHOLD, BRAKE, ALT_HOLD, AUTO, ...) hold
   the position where the mode was entered; RTL flies home at its altitude; LAND
   descends at 1 m/s and disarms on the ground.
-* plane: constant airspeed, coordinated turn ω = g·tan(bank)/V with bank ≤
-  ``max_bank_deg`` and roll rate ≤ ``roll_rate_dps``. One guidance law for
-  carrot and loiter: circle the centre clockwise at ``loiter_radius_m``, with a
-  radial correction that points straight at the centre when far away; the
-  heading is crabbed into the wind so that the ground course follows the law.
-  GUIDED circles the DO_REPOSITION carrot (initially the point of entry);
+* plane: constant airspeed, coordinated turn with bank ≤ ``max_bank_deg`` and
+  roll rate ≤ ``roll_rate_dps``, navigated by ArduPlane's L1 loiter law
+  (AP_L1_Control::update_loiter, from its definition): GUIDED flies to the
+  DO_REPOSITION point (initially the point of entry) heading straight at it
+  while far, then circles it clockwise at the loiter radius (WP_LOITER_RAD, or
+  param3 of the command) — as the real one does, it does not fly through it.
   LOITER/CIRCLE/AUTO circle the entry point, RTL circles home, other modes fly
-  straight.
+  straight. SET_POSITION_TARGET_* horizontal targets are ignored, as ArduPlane does.
 
 Wind
 ----
@@ -82,7 +94,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion import frames as F
+from companion import ap_location as AL
 from companion import link as L
 from companion import messages as M
 from companion.errors import CompanionError, SimError
@@ -90,6 +102,15 @@ from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import compass_deg_to_psi, wrap_angle
 
 G = 9.80665
+STREAM_POLICIES = ("requested", "always")
+# messages the simulator can stream or send on request, by MAVLink id
+_STREAMABLE = {L.message_id(n): n for n in ("HEARTBEAT", "GLOBAL_POSITION_INT", "ATTITUDE", "GPS_GLOBAL_ORIGIN",
+                                            "HOME_POSITION")}
+_SEND_ORDER = ["HEARTBEAT", "GPS_GLOBAL_ORIGIN", "HOME_POSITION", "GLOBAL_POSITION_INT", "ATTITUDE"]
+# REQUEST_DATA_STREAM groups (ArduPilot's GCS_MAVLINK stream tables, the messages we model)
+_DATA_STREAM_GROUPS = {M.MAV_DATA_STREAM_ALL: ("GLOBAL_POSITION_INT", "ATTITUDE"),
+                       M.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT",),
+                       M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",)}
 _PLANE_CIRCLE_MODES = frozenset({"LOITER", "CIRCLE", "AUTO", "TAKEOFF", "QLOITER", "QHOVER", "GUIDED"})
 _GUIDED_FLAG_MODES = frozenset({"GUIDED", "AUTO", "RTL", "LOITER", "CIRCLE", "LAND", "SMART_RTL", "TAKEOFF"})
 DEFAULT_ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -118,7 +139,13 @@ class CopterParams:
     max_speed_mps: float = 10.0
     max_climb_mps: float = 2.5
     max_descent_mps: float = 1.5
-    max_accel_mps2: float = 4.0
+    # ArduCopter shapes the GUIDED target into a kinematic path with these (AC_PosControl), then
+    # tracks that path with its position and velocity loops, which may lean further
+    max_accel_mps2: float = 2.5  # WPNAV_ACCEL, the shaped target's acceleration limit
+    max_jerk_mps3: float = 5.0  # PSC_JERK_XY, the shaped target's jerk limit
+    shape_pos_gain: float = 1.0  # 1/s, PSC_POSXY_P
+    shape_vel_gain: float = 2.0  # 1/s, PSC_VELXY_P
+    lean_accel_mps2: float = 5.0  # what the vehicle itself can do (ANGLE_MAX ~ 27°)
     pos_gain: float = 1.0  # 1/s, position error → velocity
     # 1/s, the same while the target moves (velocity feed-forward ≠ 0); None = pos_gain.
     # 0 models the paper's tracker, which does not compensate the disturbance along the
@@ -133,11 +160,14 @@ class CopterParams:
 
 @dataclass(frozen=True, slots=True)
 class PlaneParams:
-    airspeed_mps: float = 20.0
-    max_bank_deg: float = 30.0
+    """ArduPlane as SITL's plane.parm sets it up (AIRSPEED_CRUISE, WP_LOITER_RAD, NAVL1_*)."""
+
+    airspeed_mps: float = 22.0  # AIRSPEED_CRUISE
+    max_bank_deg: float = 45.0  # ROLL_LIMIT_DEG (firmware default 45; plane.parm says 65)
     roll_rate_dps: float = 60.0
-    heading_gain: float = 1.0  # 1/s, heading error → turn rate
-    loiter_radius_m: float = 80.0
+    loiter_radius_m: float = 80.0  # WP_LOITER_RAD; loiter clockwise
+    l1_period_s: float = 15.0  # NAVL1_PERIOD
+    l1_damping: float = 0.75  # NAVL1_DAMPING
     climb_rate_mps: float = 3.0
     alt_gain: float = 0.3  # 1/s
 
@@ -155,13 +185,19 @@ class SimConfig:
     start_alt_m: float = 50.0  # above home; 0 = on the ground
     armed: bool = True
     mode: str = "GUIDED"
-    position_rate_hz: float = 20.0  # GLOBAL_POSITION_INT and ATTITUDE
+    # 'requested': as ArduPilot on a secondary port (SERIALn): HEARTBEAT at 1 Hz and one
+    # GPS_GLOBAL_ORIGIN and HOME_POSITION at boot; GLOBAL_POSITION_INT and ATTITUDE only once
+    # asked (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM). 'always': as PX4's onboard link, they
+    # stream unasked at position_rate_hz, origin and home at origin_rate_hz.
+    streams: str = "requested"
+    message_interval: bool = True  # False: refuse SET_MESSAGE_INTERVAL (UNSUPPORTED), as old firmware
+    position_rate_hz: float = 20.0  # GLOBAL_POSITION_INT and ATTITUDE with streams = 'always'
     heartbeat_rate_hz: float = 1.0
-    origin_rate_hz: float = 1.0  # GPS_GLOBAL_ORIGIN and HOME_POSITION
+    origin_rate_hz: float = 1.0  # GPS_GLOBAL_ORIGIN and HOME_POSITION with streams = 'always'
     wind: WindConfig = field(default_factory=WindConfig)
     copter: CopterParams = field(default_factory=CopterParams)
     plane: PlaneParams = field(default_factory=PlaneParams)
-    ned_model: str = "ardupilot"  # how the simulated ArduPilot maps its EKF NED (as the real one does)
+    params: dict | None = None  # PARAM_VALUE answers by name; None: from copter/plane (see _default_params)
     max_substep_s: float = 0.01
     system_id: int = 1
     component_id: int = 1
@@ -187,7 +223,7 @@ class VehicleState:
 
 @dataclass(slots=True)
 class _Target:
-    kind: str  # 'hold' | 'pos' | 'posvel' | 'vel' | 'accel'
+    kind: str  # 'hold' (brake, then hold where stopped) | 'pos' | 'posvel' | 'vel' | 'accel'
     pos: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     vel: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     acc: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -231,11 +267,10 @@ class Simulator:
     def __init__(self, link: L.MavlinkLink, config: SimConfig = SimConfig()) -> None:
         if config.vehicle not in ("copter", "plane"):
             raise SimError(f"unknown vehicle {config.vehicle!r}; use 'copter' or 'plane'")
-        if config.ned_model not in F.NED_MODELS:
-            raise SimError(f"unknown ned_model {config.ned_model!r}; use one of {', '.join(F.NED_MODELS)}")
         self.link = link
         self.cfg = config
         self.ekf_origin = config.ekf_origin or config.origin
+        self._ekf_origin_e7 = _e7(self.ekf_origin.lat_deg, self.ekf_origin.lon_deg)
         self._ap = L.AutopilotState(system_id=config.system_id, component_id=config.component_id,
                                     vehicle=config.vehicle,
                                     mav_type=M.MAV_TYPE_QUADROTOR if config.vehicle == "copter" else M.MAV_TYPE_FIXED_WING)
@@ -260,6 +295,7 @@ class Simulator:
         self.yaw_rate = 0.0
         self.flown_m = 0.0
         self._wind_comp = [0.0, 0.0]
+        self._shaped = ([e, n], list(self.vel[:2]), [0.0, 0.0])  # the shaped target: pos, vel, acc (E, N)
         self._gusts = _Gusts(config.wind.gust_sigma_mps, config.wind.gust_seed)
         self._pushes: list[tuple[int, float, float]] = []
         self._pauses: list[tuple[int, int, bool]] = []
@@ -267,10 +303,19 @@ class Simulator:
         self.centre = (self.pos[0], self.pos[1])  # plane loiter centre / carrot
         self.centre_alt = self.pos[2]
         self.radius = config.plane.loiter_radius_m
-        self._period = {"position": _stream_period_us(config.position_rate_hz),
-                        "heartbeat": _stream_period_us(config.heartbeat_rate_hz),
-                        "origin": _stream_period_us(config.origin_rate_hz)}
+        if config.streams not in STREAM_POLICIES:
+            raise SimError(f"unknown streams {config.streams!r}; use one of {', '.join(STREAM_POLICIES)}")
+        self._default_period = {"HEARTBEAT": _stream_period_us(config.heartbeat_rate_hz)}
+        pos_us, origin_us = _stream_period_us(config.position_rate_hz), _stream_period_us(config.origin_rate_hz)
+        if config.streams == "always":
+            self._default_period.update({"GLOBAL_POSITION_INT": pos_us, "ATTITUDE": pos_us,
+                                         "GPS_GLOBAL_ORIGIN": origin_us, "HOME_POSITION": origin_us})
+        self._period: dict[str, int] = dict(self._default_period)  # message name → period µs (absent: off)
         self._next = dict.fromkeys(self._period, 0)
+        # sent once, at the next send: the boot announcements (ArduPilot sends them when its EKF
+        # origin is set) and what MAV_CMD_REQUEST_MESSAGE asks for
+        self._once: list[str] = [] if config.streams == "always" else ["GPS_GLOBAL_ORIGIN", "HOME_POSITION"]
+        self.params = dict(config.params or _default_params(config))
         self.acks: collections.deque = collections.deque(maxlen=100)  # last acks sent, for tests
         self.sent = 0
         self._snap()
@@ -348,7 +393,7 @@ class Simulator:
         max_us = max(1, int(round(self.cfg.max_substep_s * 1e6)))
         self._send_due()
         while self._t_us < end_us:
-            nxt = min(end_us, self._t_us + max_us, min(self._next.values()), self._next_push_us())
+            nxt = min(end_us, self._t_us + max_us, self._next_due_us(), self._next_push_us())
             nxt = max(nxt, self._t_us + 1)
             self._integrate((nxt - self._t_us) / 1e6)
             self._t_us = nxt
@@ -375,7 +420,7 @@ class Simulator:
                 self.step(min(target - self.t_s, 0.25))
             if end is not None and self.t_s >= end:
                 return
-            wait = (min(self._next.values()) / 1e6 - self.t_s) / time_scale
+            wait = (self._next_due_us() / 1e6 - self.t_s) / time_scale
             self.link.wait_readable(min(max(wait, 0.0), 0.05))
 
     # ---------------------------------------------------------------- inbound
@@ -429,6 +474,12 @@ class Simulator:
             return self._takeoff(p7)
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._message_interval(int(p1), p2)
+        if cmd == M.MAV_CMD_REQUEST_MESSAGE:
+            name = _STREAMABLE.get(int(p1))
+            if name is None:
+                return M.MAV_RESULT_UNSUPPORTED
+            self._once.append(name)
+            return M.MAV_RESULT_ACCEPTED
         return M.MAV_RESULT_UNSUPPORTED
 
     def _mode_from_numbers(self, base_mode: int, custom_mode: int) -> int:
@@ -448,6 +499,7 @@ class Simulator:
         self.mode, self._mode_number = name, number
         if entering and hasattr(self, "pos"):
             self.target = self._hold_here()
+            self._shaped = (list(self.pos[:2]), list(self.vel[:2]), [0.0, 0.0])
             self.centre, self.centre_alt = (self.pos[0], self.pos[1]), self.pos[2]
             self.radius = self.cfg.plane.loiter_radius_m
             if name == "RTL":
@@ -471,14 +523,43 @@ class Simulator:
         return M.MAV_RESULT_ACCEPTED
 
     def _message_interval(self, msg_id: int, interval_us: float) -> int:
-        stream = {L.message_id("GLOBAL_POSITION_INT"): "position", L.message_id("ATTITUDE"): "position",
-                  L.message_id("HEARTBEAT"): "heartbeat", L.message_id("GPS_GLOBAL_ORIGIN"): "origin",
-                  L.message_id("HOME_POSITION"): "origin"}.get(msg_id)
-        if stream is None or interval_us <= 0:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: µs > 0 sets the period, -1 stops, 0 restores the default."""
+        name = _STREAMABLE.get(msg_id)
+        if not self.cfg.message_interval or name is None:
             return M.MAV_RESULT_UNSUPPORTED
-        self._period[stream] = max(1, int(interval_us))
-        self._next[stream] = self._t_us
+        if interval_us > 0:
+            self._set_period(name, int(interval_us))
+        elif interval_us == 0 and name in self._default_period:
+            self._set_period(name, self._default_period[name])
+        else:
+            self._set_period(name, None)
         return M.MAV_RESULT_ACCEPTED
+
+    def _set_period(self, name: str, period_us: int | None) -> None:
+        if period_us is None:
+            self._period.pop(name, None)
+            self._next.pop(name, None)
+        else:
+            self._period[name] = max(1, period_us)
+            self._next[name] = self._t_us
+
+    def _on_request_data_stream(self, env: M.Envelope) -> None:
+        """REQUEST_DATA_STREAM (no ack, as ArduPilot): a stream group at a rate in Hz, or stop it."""
+        r: M.RequestDataStream = env.msg
+        if not self._for_me(r.target_system, r.target_component):
+            return
+        for name in _DATA_STREAM_GROUPS.get(r.req_stream_id, ()):
+            on = r.start_stop and r.req_message_rate > 0
+            self._set_period(name, int(1e6 / r.req_message_rate) if on else None)
+
+    def _on_param_request_read(self, env: M.Envelope) -> None:
+        """PARAM_REQUEST_READ by name: a PARAM_VALUE if the parameter is known, else nothing."""
+        r: M.ParamRequestRead = env.msg
+        if not self._for_me(r.target_system, r.target_component) or r.param_id not in self.params:
+            return
+        names = sorted(self.params)
+        self._send(M.ParamValue(r.param_id, float(self.params[r.param_id]), M.MAV_PARAM_TYPE_REAL32, len(names),
+                                names.index(r.param_id)))
 
     def _reposition(self, c: M.CommandInt) -> int:
         if self.mode != "GUIDED":
@@ -503,7 +584,7 @@ class Simulator:
             alt_msl = alt_m + self.cfg.origin.alt_m
         else:
             return None  # terrain frames: no terrain model
-        e, n, u = self.cfg.origin.to_enu(lat_e7 / F.DEG_E7, lon_e7 / F.DEG_E7, alt_msl)
+        e, n, u = self.cfg.origin.to_enu(lat_e7 * 1e-7, lon_e7 * 1e-7, alt_msl)
         return float(e), float(n), float(u)
 
     def _on_local_ned(self, env: M.Envelope) -> None:
@@ -515,8 +596,9 @@ class Simulator:
         if m.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
             self.target = self._hold_here()
             return
-        lat, lon, alt = F.ekf_ned_to_geodetic(m.x, m.y, m.z, self.ekf_origin, self.cfg.ned_model)
-        e, n, u = self.cfg.origin.to_enu(lat, lon, alt)
+        # ArduCopter: x, y are metres north and east of the EKF origin in its Location arithmetic
+        lat_e7, lon_e7 = AL.offset(self._ekf_origin_e7, float(m.x), float(m.y))
+        e, n, u = self.cfg.origin.to_enu(lat_e7 * 1e-7, lon_e7 * 1e-7, self.ekf_origin.alt_m - float(m.z))
         self._set_guided(m.type_mask, (float(e), float(n), float(u)), (m.vx, m.vy, m.vz), (m.afx, m.afy, m.afz),
                          m.yaw, m.yaw_rate, keep_acc_with_pos=True)
 
@@ -530,9 +612,9 @@ class Simulator:
             if pos is None:
                 self.target = self._hold_here()
                 return
-        if self.cfg.vehicle == "plane":
+        if self.cfg.vehicle == "plane":  # ArduPlane GUIDED: only the altitude of a position target is used
             if pos is not None:
-                self.centre, self.centre_alt = (pos[0], pos[1]), pos[2]
+                self.centre_alt = pos[2]
             return
         self._set_guided(m.type_mask, pos, (m.vx, m.vy, m.vz), (m.afx, m.afy, m.afz), m.yaw, m.yaw_rate,
                          keep_acc_with_pos=False)
@@ -545,9 +627,9 @@ class Simulator:
         if mask & M.POSITION_TARGET_TYPEMASK_FORCE_SET and acc_ok:
             self.target = self._hold_here()  # ArduCopter: force inputs not supported → stop
             return
-        lat, lon, _ = self._geodetic()
-        vel = [float(c) for c in F.ned_vector_at_to_enu(*vel_ned, lat, lon, self.cfg.origin)] if vel_ok else [0.0] * 3
-        acc = [float(c) for c in F.ned_vector_at_to_enu(*acc_ned, lat, lon, self.cfg.origin)] if acc_ok else [0.0] * 3
+        # NED components → the sim's ENU axes (the < 1 mrad turn between tangent planes within 10 km is ignored)
+        vel = [float(vel_ned[1]), float(vel_ned[0]), -float(vel_ned[2])] if vel_ok else [0.0] * 3
+        acc = [float(acc_ned[1]), float(acc_ned[0]), -float(acc_ned[2])] if acc_ok else [0.0] * 3
         if pos_ok and vel_ok:
             kind = "posvel"
             if not keep_acc_with_pos:
@@ -563,7 +645,7 @@ class Simulator:
             return
         t = _Target(kind, list(pos) if pos_ok else list(self.pos), vel, acc, t_us=self._t_us)
         if not mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE:
-            t.yaw = float(F.mavlink_yaw_to_psi(yaw))
+            t.yaw = _wrap_pi(math.pi / 2.0 - float(yaw))  # MAVLink yaw: from north, clockwise
         if not mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE:
             t.yaw_rate = -float(yaw_rate)  # MAVLink yaw rate is clockwise-positive
         self.target = t
@@ -624,14 +706,48 @@ class Simulator:
                 t.vel[i] += t.acc[i] * dt
         if t.kind == "accel":
             return None, tuple(t.acc)
+        if t.kind == "hold" and math.hypot(*self._shaped[1]) > 0.05:
+            # ArduCopter's hold modes and a new GUIDED hold: brake, then hold where it stopped
+            sp, sv, sa = self._shape(dt, None, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            t.pos[0], t.pos[1] = sp
+            ce, cn = _sqrt_controller(sp[0] - self.pos[0], sp[1] - self.pos[1], p.pos_gain, p.lean_accel_mps2)
+            return [sv[0] + ce, sv[1] + cn, p.pos_gain * (t.pos[2] - self.pos[2])], (sa[0], sa[1], 0.0)
         if t.kind == "vel":
-            return list(t.vel), tuple(t.acc)
+            _, sv, sa = self._shape(dt, None, t.vel, t.acc)
+            return [sv[0], sv[1], t.vel[2]], (sa[0], sa[1], t.acc[2])
         ff = t.vel if t.kind == "posvel" else (0.0, 0.0, 0.0)
         acc = tuple(t.acc) if t.kind == "posvel" else (0.0, 0.0, 0.0)
         moving = t.kind == "posvel" and math.hypot(t.vel[0], t.vel[1]) > 0.05
         gain = p.moving_pos_gain if moving and p.moving_pos_gain is not None else p.pos_gain
-        ce, cn = _sqrt_controller(t.pos[0] - self.pos[0], t.pos[1] - self.pos[1], gain, p.max_accel_mps2)
-        return [ff[0] + ce, ff[1] + cn, ff[2] + p.pos_gain * (t.pos[2] - self.pos[2])], acc
+        # the paper's tracker (moving_pos_gain = 0) follows the velocity alone while moving
+        sp, sv, sa = self._shape(dt, None if gain == 0.0 else t.pos, ff, acc)
+        ce, cn = _sqrt_controller(sp[0] - self.pos[0], sp[1] - self.pos[1], gain, p.lean_accel_mps2)
+        return [sv[0] + ce, sv[1] + cn, ff[2] + p.pos_gain * (t.pos[2] - self.pos[2])], (sa[0], sa[1], acc[2])
+
+    def _shape(self, dt: float, pos, vel, acc):
+        """Move the shaped target towards the commanded one (position ``pos`` or None, velocity,
+        acceleration; E, N used) within WPNAV_ACCEL and PSC_JERK_XY, as AC_PosControl shapes a
+        GUIDED target: a sqrt controller on position, P on velocity, the acceleration fed forward."""
+        p = self.cfg.copter
+        sp, sv, sa = self._shaped
+        corr = (0.0, 0.0) if pos is None else _sqrt_controller(pos[0] - sp[0], pos[1] - sp[1], p.shape_pos_gain,
+                                                              p.max_accel_mps2)
+        want = [acc[i] + p.shape_vel_gain * (vel[i] + corr[i] - sv[i]) for i in range(2)]
+        h = math.hypot(*want)
+        if h > p.max_accel_mps2:
+            want = [w * p.max_accel_mps2 / h for w in want]
+        da = (want[0] - sa[0], want[1] - sa[1])
+        dh = math.hypot(*da)
+        if dh > p.max_jerk_mps3 * dt:
+            k = p.max_jerk_mps3 * dt / dh
+            want = [sa[0] + da[0] * k, sa[1] + da[1] * k]
+        sv = [sv[i] + want[i] * dt for i in range(2)]
+        vh = math.hypot(*sv)
+        if vh > p.max_speed_mps:
+            sv = [v * p.max_speed_mps / vh for v in sv]
+        sp = [sp[i] + sv[i] * dt for i in range(2)]
+        self._shaped = (sp, sv, want)
+        return self._shaped
 
     def _copter(self, dt: float, wind: tuple[float, float]) -> list[float]:
         p = self.cfg.copter
@@ -645,8 +761,8 @@ class Simulator:
             cmd[2] = min(max(cmd[2], -p.max_descent_mps), p.max_climb_mps)
             a = [(cmd[i] - self.vel[i]) / p.vel_time_const_s + ff_acc[i] for i in range(3)]
         ah = math.hypot(a[0], a[1])
-        if ah > p.max_accel_mps2:
-            a[0], a[1] = a[0] * p.max_accel_mps2 / ah, a[1] * p.max_accel_mps2 / ah
+        if ah > p.lean_accel_mps2:
+            a[0], a[1] = a[0] * p.lean_accel_mps2 / ah, a[1] * p.lean_accel_mps2 / ah
         a[2] = min(max(a[2], -p.max_accel_mps2), p.max_accel_mps2)
         for i in range(3):
             self.vel[i] += a[i] * dt
@@ -676,35 +792,56 @@ class Simulator:
 
     # -- plane
 
-    def _plane_course_goal(self) -> float | None:
-        if self.mode in _PLANE_CIRCLE_MODES or self.mode == "RTL":
-            cx, cy = self.centre
-            dx, dy = self.pos[0] - cx, self.pos[1] - cy
-            r = math.hypot(dx, dy)
-            bearing_out = math.atan2(dy, dx)  # psi of the centre → vehicle ray
-            # clockwise circle: tangent = outward ray turned 90° clockwise
-            correction = math.atan2(r - self.radius, 0.5 * self.radius)
-            return wrap_angle(bearing_out - math.pi / 2.0 - correction)
-        return None  # other modes: fly straight
+    def _plane_lateral_accel(self, wind: tuple[float, float]) -> float | None:
+        """ArduPlane's L1 loiter (AP_L1_Control::update_loiter) about ``self.centre``: the lateral
+        acceleration demand, m/s², positive to the right (clockwise); None when flying straight.
+
+        Far from the circle it is L1 'capture' (turn to head at the centre); it switches to
+        'circle' where the two demands cross, about ``R + V·ζ·P/π`` from the centre with the nose
+        on the centre (R loiter radius, V ground speed, ζ damping, P period). GUIDED, LOITER,
+        CIRCLE, AUTO and TAKEOFF loiter about their centre, RTL about home; other modes fly straight.
+        """
+        if self.mode not in _PLANE_CIRCLE_MODES and self.mode != "RTL":
+            return None
+        p = self.cfg.plane
+        omega = 2.0 * math.pi / p.l1_period_s
+        kx, kv = omega * omega, 2.0 * p.l1_damping * omega
+        k_l1 = 4.0 * p.l1_damping * p.l1_damping
+        va = p.airspeed_mps
+        # north-east components, as the definition is written (x north, y east)
+        vg = (va * math.sin(self.psi) + wind[1], va * math.cos(self.psi) + wind[0])
+        speed = max(math.hypot(*vg), 1.0)
+        l1_dist = p.l1_damping * p.l1_period_s * speed / math.pi
+        a = (self.pos[1] - self.centre[1], self.pos[0] - self.centre[0])  # centre → aircraft, NE
+        dist = math.hypot(*a)
+        unit = (a[0] / dist, a[1] / dist) if dist > 0.1 else (vg[0] / speed, vg[1] / speed)
+        xtrack_vel_cap = unit[0] * vg[1] - unit[1] * vg[0]  # Vector2f cross product
+        ltrack_vel_cap = -(vg[0] * unit[0] + vg[1] * unit[1])
+        nu = max(-math.pi / 2.0, min(math.pi / 2.0, math.atan2(xtrack_vel_cap, ltrack_vel_cap)))
+        acc_cap = k_l1 * speed * speed / l1_dist * math.sin(nu)
+        xtrack_err = dist - self.radius
+        pd = xtrack_err * kx - ltrack_vel_cap * kv
+        direction = 1.0  # clockwise
+        vel_tangent = xtrack_vel_cap * direction
+        if ltrack_vel_cap < 0.0 and vel_tangent < 0.0:
+            pd = max(pd, 0.0)
+        ctr = vel_tangent * vel_tangent / max(0.5 * self.radius, self.radius + xtrack_err)
+        acc_circ = direction * (pd + ctr)
+        if xtrack_err > 0.0 and direction * acc_cap < direction * acc_circ:
+            return acc_cap
+        return acc_circ
 
     def _plane(self, dt: float, wind: tuple[float, float]) -> list[float]:
         p = self.cfg.plane
         va = p.airspeed_mps
-        course = self._plane_course_goal()
-        if course is None:
-            heading_goal = self.psi
-        else:
-            w_perp = -wind[0] * math.sin(course) + wind[1] * math.cos(course)
-            heading_goal = course - math.asin(max(-1.0, min(1.0, w_perp / va)))
+        lat_acc = self._plane_lateral_accel(wind)
         bank_max = math.radians(p.max_bank_deg)
-        omega_max = G * math.tan(bank_max) / va
-        omega_goal = max(-omega_max, min(omega_max, p.heading_gain * wrap_angle(heading_goal - self.psi)))
-        bank_goal = math.atan(omega_goal * va / G)
+        bank_goal = 0.0 if lat_acc is None else max(-bank_max, min(bank_max, math.atan(lat_acc / G)))
         dbank = math.radians(p.roll_rate_dps) * dt
-        self.bank += max(-dbank, min(dbank, bank_goal - self.bank))
-        self.yaw_rate = G * math.tan(self.bank) / va
+        self.bank += max(-dbank, min(dbank, bank_goal - self.bank))  # MAVLink roll: + right wing down
+        self.yaw_rate = -G * math.tan(self.bank) / va  # coordinated turn; psi is counter-clockwise
         self.psi = wrap_angle(self.psi + self.yaw_rate * dt)
-        alt_goal = self.centre_alt if course is not None else self.pos[2]
+        alt_goal = self.centre_alt if lat_acc is not None else self.pos[2]
         climb = max(-p.climb_rate_mps, min(p.climb_rate_mps, p.alt_gain * (alt_goal - self.pos[2])))
         self.vel = [va * math.cos(self.psi), va * math.sin(self.psi), climb]
         return [self.vel[0] + wind[0], self.vel[1] + wind[1], climb]
@@ -732,54 +869,62 @@ class Simulator:
                 return True
         return False
 
+    def _next_due_us(self) -> int:
+        return min(self._next.values()) if self._next else self._t_us + 1_000_000
+
     def _send_due(self) -> None:
         t = self._t_us
-        for stream in ("heartbeat", "origin", "position"):
-            if self._next[stream] > t:
+        for name in sorted(self._next, key=_SEND_ORDER.index):
+            if name != "HEARTBEAT" and self._once and not self._paused():
+                while self._once:  # one-off messages go out after the heartbeat, before the streams
+                    self._send(self._message(self._once.pop(0)))
+            if self._next[name] > t:
                 continue
-            self._next[stream] = t + self._period[stream]
-            if self._paused(heartbeat=stream == "heartbeat"):
+            self._next[name] = t + self._period[name]
+            if self._paused(heartbeat=name == "HEARTBEAT"):
                 continue
-            for msg in getattr(self, "_msgs_" + stream)():
-                self._send(msg)
+            self._send(self._message(name))
+        while self._once and not self._paused():
+            self._send(self._message(self._once.pop(0)))
+
+    def _message(self, name: str):
+        return getattr(self, "_msg_" + name.lower())()
 
     def _geodetic(self) -> tuple[float, float, float]:
         lat, lon, alt = self.cfg.origin.to_geodetic(*self.pos)
         return float(lat), float(lon), float(alt)
 
-    def _msgs_heartbeat(self):
+    def _msg_heartbeat(self):
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
         if self.mode in _GUIDED_FLAG_MODES:
             base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
         status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
-        return (M.Heartbeat(self._ap.mav_type, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self._mode_number, status),)
+        return M.Heartbeat(self._ap.mav_type, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self._mode_number, status)
 
-    def _msgs_origin(self):
+    def _msg_gps_global_origin(self):
         o = self.ekf_origin
-        home_lat, home_lon, home_alt = self._home_geo
-        hx, hy, hz = F.geodetic_to_ekf_ned(home_lat, home_lon, home_alt, o, self.cfg.ned_model)
-        return (
-            M.GpsGlobalOrigin(round(o.lat_deg * F.DEG_E7), round(o.lon_deg * F.DEG_E7), round(o.alt_m * 1000),
-                              self._t_us),
-            M.HomePosition(round(float(home_lat) * F.DEG_E7), round(float(home_lon) * F.DEG_E7),
-                           round(float(home_alt) * 1000), float(hx), float(hy), float(hz)),
-        )
+        return M.GpsGlobalOrigin(round(o.lat_deg * 1e7), round(o.lon_deg * 1e7), round(o.alt_m * 1000), self._t_us)
 
-    def _msgs_position(self):
+    def _msg_home_position(self):
+        home_lat, home_lon, home_alt = self._home_geo
+        north, east = AL.distance_ne(self._ekf_origin_e7, _e7(home_lat, home_lon))
+        return M.HomePosition(round(home_lat * 1e7), round(home_lon * 1e7), round(home_alt * 1000),
+                              float(north), float(east), float(self.ekf_origin.alt_m - home_alt))
+
+    def _msg_global_position_int(self):
         lat, lon, alt = self._geodetic()
-        vn, ve, vd = F.enu_vector_to_ned_at(*self.v_ground, self.cfg.origin, lat, lon)
-        hdg = F.psi_to_hdg_cdeg(self.psi)
-        yaw = float(F.psi_to_mavlink_yaw(self.psi))
+        ve, vn, vu = self.v_ground  # ENU axes at the sim origin; NED at the vehicle differs by < 1 mrad within 10 km
+        return M.GlobalPositionInt(self.time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                                   round((alt - self._home_geo[2]) * 1000), _cms(vn), _cms(ve), _cms(-vu),
+                                   _hdg_cdeg(self.psi))
+
+    def _msg_attitude(self):
         pitch = 0.0 if self.cfg.vehicle == "plane" else self._copter_pitch()
         roll = self.bank if self.cfg.vehicle == "plane" else self._copter_roll()
-        ms = self.time_boot_ms
-        return (
-            M.GlobalPositionInt(ms, round(lat * F.DEG_E7), round(lon * F.DEG_E7), round(alt * 1000),
-                                round((alt - self._home_geo[2]) * 1000), _cms(vn), _cms(ve), _cms(vd), hdg),
-            M.Attitude(ms, roll, pitch, yaw, 0.0, 0.0, -self.yaw_rate),
-        )
+        # MAVLink yaw: rad from north, clockwise; yawspeed clockwise-positive
+        return M.Attitude(self.time_boot_ms, roll, pitch, _wrap_pi(math.pi / 2.0 - self.psi), 0.0, 0.0, -self.yaw_rate)
 
     def _copter_pitch(self) -> float:
         fwd = self.acc[0] * math.cos(self.psi) + self.acc[1] * math.sin(self.psi)
@@ -800,6 +945,30 @@ def _sqrt_controller(ex: float, ey: float, gain: float, accel: float) -> tuple[f
     return ex / d * speed, ey / d * speed
 
 
+def _default_params(cfg: SimConfig) -> dict:
+    """The parameters the simulator answers PARAM_REQUEST_READ with (ArduPilot names and units)."""
+    if cfg.vehicle == "plane":
+        p = cfg.plane
+        return {"WP_LOITER_RAD": p.loiter_radius_m, "NAVL1_PERIOD": p.l1_period_s, "NAVL1_DAMPING": p.l1_damping,
+                "AIRSPEED_CRUISE": p.airspeed_mps, "ROLL_LIMIT_DEG": p.max_bank_deg}
+    c = cfg.copter
+    return {"WPNAV_SPEED": c.max_speed_mps * 100.0, "WPNAV_ACCEL": c.max_accel_mps2 * 100.0,
+            "GUID_TIMEOUT": c.guided_timeout_s}
+
+
+def _e7(lat_deg: float, lon_deg: float) -> tuple[int, int]:
+    return round(lat_deg * 1e7), round(lon_deg * 1e7)
+
+
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _hdg_cdeg(psi: float) -> int:
+    """GLOBAL_POSITION_INT.hdg: yaw in centidegrees from north, clockwise, 0..35999."""
+    return int(round(math.degrees(math.pi / 2.0 - psi) * 100.0)) % 36000
+
+
 def _cms(v_mps) -> int:
     return max(-32768, min(32767, int(round(float(v_mps) * 100.0))))
 
@@ -810,6 +979,8 @@ _HANDLERS = {
     M.CommandInt: Simulator._on_command_int,
     M.SetPositionTargetLocalNed: Simulator._on_local_ned,
     M.SetPositionTargetGlobalInt: Simulator._on_global_int,
+    M.RequestDataStream: Simulator._on_request_data_stream,
+    M.ParamRequestRead: Simulator._on_param_request_read,
 }
 
 
@@ -893,8 +1064,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     p.add_argument("--airspeed", type=float, default=PlaneParams().airspeed_mps, help="plane airspeed, m/s")
     p.add_argument("--max-bank", type=float, default=PlaneParams().max_bank_deg, help="plane bank limit, degrees")
-    p.add_argument("--ned-model", choices=F.NED_MODELS, default="ardupilot",
-                   help="how LOCAL_NED maps to lat/lon: wgs84 tangent plane or ardupilot's spherical model")
+    p.add_argument("--streams", choices=STREAM_POLICIES, default="requested",
+                   help="requested: GLOBAL_POSITION_INT/ATTITUDE only once asked, as on an ArduPilot secondary "
+                        "port (default); always: streamed unasked, as on PX4's onboard link")
     return p
 
 
@@ -907,14 +1079,17 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         wind = replace(wind, gust_sigma_mps=args.gust_sigma, gust_seed=args.gust_seed)
     return SimConfig(vehicle=args.vehicle, origin=origin, ekf_origin=ekf, start_east_m=e, start_north_m=n,
                      start_heading_deg=hdg, start_alt_m=args.alt, armed=not args.disarmed, mode=args.mode.upper(),
-                     position_rate_hz=args.rate, wind=wind, ned_model=args.ned_model,
+                     position_rate_hz=args.rate, wind=wind, streams=args.streams,
                      plane=PlaneParams(airspeed_mps=args.airspeed, max_bank_deg=args.max_bank))
 
 
 def sim_main(argv: list[str] | None = None) -> int:
     """Entry point for ``companion sim``; returns the process exit code."""
+    from cpgplan.cli import _fix_negative_values
+
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(_fix_negative_values(argv, ("--start", "--origin", "--ekf-origin", "--wind")))
     if args.rate < 10.0:
         parser.error(f"--rate {args.rate} Hz is too slow: the replanner needs GLOBAL_POSITION_INT at >= 10 Hz")
     try:

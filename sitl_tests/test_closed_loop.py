@@ -152,3 +152,22 @@ def test_setpoints_about_a_distant_ekf_origin_land_where_planned(urban, ned_mode
         la2, lo2, _ = F.ekf_ned_to_geodetic(last.x, last.y, last.z, ekf, "wgs84")
         e2, n2, _ = o.to_enu(la2, lo2, o.alt_m)
         assert float(np.hypot(float(e - e2), float(n - n2))) > 1.0
+
+
+def test_a_pilot_taking_the_vehicle_out_of_guided_is_not_fought_and_the_flight_resumes(urban):
+    cfg, graph = urban
+
+    def pilot(sim, t):
+        if 15.0 <= t < 15.02:
+            sim.set_mode("LOITER")
+        if 25.0 <= t < 25.02:
+            sim.set_mode("GUIDED")
+
+    f = fly(cfg, graph, during=pilot, duration_s=250)
+    assert "CPG: autopilot left GUIDED (now LOITER): holding" in statustexts(f)
+    held = f.track[(f.track[:, 0] > 20.0) & (f.track[:, 0] < 25.0), 1:]
+    assert np.hypot(*(held[-1] - held[0])) < 1.0  # LOITER braked and held it; no replan moved it
+    replans = [e.t_ns * 1e-9 for e in f.events("replan")]
+    assert not any(15.1 < t < 25.0 for t in replans)
+    assert f.companion.state is State.ARRIVED
+    assert in_zone(graph.airspace, f.track[:, 1:]) == 0

@@ -42,6 +42,9 @@ SAMPLES = [
     M.CommandAck(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_ACCEPTED, 0, 0, 1, 191),
     M.SetMode(1, 1, 4),
     M.StatusText(M.MAV_SEVERITY_WARNING, "Replan: start pose blocked"),
+    M.RequestDataStream(1, 1, M.MAV_DATA_STREAM_POSITION, 20, 1),
+    M.ParamRequestRead(1, 1, "WP_LOITER_RAD", -1),
+    M.ParamValue("NAVL1_PERIOD", 15.0, M.MAV_PARAM_TYPE_REAL32, 1200, 731),
 ]
 
 

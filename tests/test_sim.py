@@ -65,6 +65,7 @@ def world():
     made: list[World] = []
 
     def make(**kw) -> World:
+        kw.setdefault("streams", "always")  # these tests read telemetry without asking for it
         w = World(S.SimConfig(**kw))
         made.append(w)
         return w
@@ -131,8 +132,8 @@ def test_copter_velocity_target_times_out_like_guid_timeout(world):
     mask = M.TYPEMASK_POS_IGNORE | M.TYPEMASK_ACC_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE \
         | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
     w.send(M.SetPositionTargetLocalNed(0, 1, 1, M.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 0.0, 5.0, 0.0))
-    w.run(2.5)
-    assert w.pose().v_east_mps == pytest.approx(5.0, abs=0.05)
+    w.run(2.5)  # at WPNAV_ACCEL (2.5 m/s²) and PSC_JERK_XY (5 m/s³) it is nearly at 5 m/s
+    assert 4.5 < w.pose().v_east_mps < 5.05
     w.run(4.0)
     assert w.pose().ground_speed_mps < 0.2
 
@@ -145,7 +146,7 @@ def test_invalid_type_mask_makes_the_copter_hold(world):
 
 
 def test_plane_turns_with_bounded_rate_and_captures_the_carrot(world):
-    airspeed, bank = 20.0, 30.0
+    airspeed, bank = S.PlaneParams().airspeed_mps, S.PlaneParams().max_bank_deg
     w = world(vehicle="plane", start_heading_deg=0.0, start_alt_m=80.0)
     lat, lon, _ = F.enu_to_global_int(0.0, -1500.0, 0.0, ORIGIN)  # behind it
     w.send(L.reposition_command(w.comp.autopilot, lat, lon, 80.0))
@@ -198,9 +199,9 @@ def test_crosswind_makes_the_plane_crab_hdg_is_not_course(world):
     gpi = w.last(M.GlobalPositionInt)
     assert pose.direction_source == "course"
     assert pose.psi == pytest.approx(math.pi / 2, abs=0.02)  # tracking north
-    crab = math.degrees(math.asin(5.0 / 20.0))
+    crab = math.degrees(math.asin(5.0 / S.PlaneParams().airspeed_mps))
     assert gpi.hdg / 100.0 == pytest.approx(crab, abs=1.0)  # nose into the east wind
-    assert pose.ground_speed_mps == pytest.approx(math.sqrt(20.0**2 - 5.0**2), abs=0.1)
+    assert pose.ground_speed_mps == pytest.approx(math.sqrt(S.PlaneParams().airspeed_mps**2 - 5.0**2), abs=0.1)
 
 
 def test_one_off_push_and_recovery(world):
@@ -291,7 +292,7 @@ def test_bad_configuration_is_refused_with_advice():
 
 def test_run_realtime_in_a_thread_faster_than_real_time():
     with L.open_link("udpin:127.0.0.1:0") as comp:
-        sim = S.Simulator.open(f"udpout:127.0.0.1:{comp.local_address[1]}", S.SimConfig())
+        sim = S.Simulator.open(f"udpout:127.0.0.1:{comp.local_address[1]}", S.SimConfig(streams="always"))
         with S.SimThread(sim, time_scale=20.0):
             got = []
             deadline = time.monotonic() + 0.4
@@ -309,7 +310,7 @@ def test_sim_main_cli_runs_for_its_duration():
     with L.open_link("udpin:127.0.0.1:0") as comp:
         port = comp.local_address[1]
         code = S.sim_main(["--connect", f"udpout:127.0.0.1:{port}", "--vehicle", "plane", "--duration", "2",
-                           "--time-scale", "50", "--wind", "paper", "--start", "10,20,90", "--rate", "10",
+                           "--time-scale", "50", "--wind", "paper", "--start", "10,20,90", "--rate", "10", "--streams", "always",
                            "--ekf-origin", f"{ORIGIN.lat_deg + 0.01},{ORIGIN.lon_deg},{ORIGIN.alt_m}"])
         got = comp.drain()
     assert code == 0
@@ -327,3 +328,22 @@ def test_sim_main_rejects_bad_arguments(argv, capsys):
         S.sim_main(argv + ["--duration", "0"])
     assert ex.value.code == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_copter_lags_a_velocity_step_as_arducopter_does(world):
+    """A position target that starts moving at 10 m/s: ArduCopter SITL's position controller
+    (WPNAV_ACCEL 2.5 m/s², jerk 5 m/s³) ends about 25 m behind it (shared/sitl/README.md)."""
+    w = world(start_heading_deg=90.0, start_alt_m=30.0)
+    o = w.ekf_origin()
+    t0 = w.sim.t_s
+    lags = []
+
+    def every(i):
+        t = w.sim.t_s - t0
+        w.send(F.setpoint_local_ned((10.0 * t, 0.0, 30.0), ORIGIN, o, velocity_enu=(10.0, 0.0, 0.0),
+                                    ned_model="ardupilot"))
+        lags.append(10.0 * t - w.sim.state.east_m)
+
+    w.run(12.0, dt=0.1, every=every)
+    assert max(lags) == pytest.approx(25.0, abs=5.0)
+    assert lags[-1] > 15.0  # at its 10 m/s speed limit it does not catch up
