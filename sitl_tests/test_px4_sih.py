@@ -1,0 +1,137 @@
+"""The companion beside PX4 SITL with its built-in SIH quadrotor, started as a user would start it.
+
+Skipped unless ``PX4_SITL_BUILD`` names PX4's ``build/px4_sitl_default`` folder. PX4
+runs in real time here. The urban scenario is re-anchored at SIH's home (the
+scenario is in local metres: only the [origin] changes); the companion uses the
+onboard link (UDP 14540), streams setpoints and then asks for OFFBOARD
+(``--request-mode``), and the track PX4 itself reports on its GCS link is checked
+against the zones parsed from the config by ``oracle.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import time
+
+import numpy as np
+
+import autopilots as A
+from flights import ROOT, figures, graph_for, run_companion, wait_exit
+from oracle import read_zones
+
+MAV = A.MAV
+SIH_HOME = (47.397743, 8.545592, 488.0)  # SIH_LOC_LAT0, SIH_LOC_LON0, SIH_LOC_H0
+PX4_OFFBOARD = 6  # PX4 main mode (custom_mode bits 16-23)
+
+
+def urban_at_sih_home(tmp_path):
+    text = (ROOT / "configs" / "urban.toml").read_text()
+    lat, lon, alt = SIH_HOME
+    text = re.sub(r"(?m)^lat_deg = .*$", f"lat_deg = {lat}", text, count=1)
+    text = re.sub(r"(?m)^lon_deg = .*$", f"lon_deg = {lon}", text, count=1)
+    text = re.sub(r"(?m)^alt_m = .*$", f"alt_m = {alt}", text, count=1)
+    path = tmp_path / "urban_sih.toml"
+    path.write_text(text)
+    return path
+
+
+def take_off(link: A.ControlLink, alt_m: float = 30.0) -> None:
+    link.set_param("COM_RCL_EXCEPT", 4, integer=True)  # OFFBOARD without RC
+    link.set_param("MIS_TAKEOFF_ALT", alt_m)
+    link.set_param("COM_OF_LOSS_T", 1.0)  # offboard loss: failsafe after 1 s
+    deadline = time.monotonic() + 120
+    nan = math.nan
+    while True:  # ready a few seconds after boot: retry until take-off and arming are accepted
+        took = link.command(MAV.MAV_CMD_NAV_TAKEOFF, nan, 0, 0, nan, nan, nan, nan)
+        if took == MAV.MAV_RESULT_ACCEPTED and link.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == MAV.MAV_RESULT_ACCEPTED:
+            break
+        if time.monotonic() > deadline:
+            raise TimeoutError("PX4 did not accept take-off and arming")
+        time.sleep(1.0)
+    link.wait("GLOBAL_POSITION_INT", 90, lambda m: m.relative_alt > (alt_m - 3.0) * 1000)
+
+
+def main_modes(link: A.ControlLink) -> list[int]:
+    return [(cm >> 16) & 0xFF for _, cm in link.rec.modes]
+
+
+def companion_args(config, graph, duration_s: float, record) -> list[str]:
+    return ["--config", str(config), "--graph", str(graph), "--connect", "udpin:127.0.0.1:14540", "--target",
+            "600,400,45", "--clock", "autopilot", "--request-mode", "--exit-on-arrival", "--duration",
+            str(duration_s), "--record", str(record)]
+
+
+def test_px4_flies_urban_in_offboard(tmp_path):
+    A.px4_build()
+    config = urban_at_sih_home(tmp_path)
+    zones = read_zones(config)
+    graph = graph_for(config, "urban_sih")
+    goal = np.array([600.0, 400.0])
+    with A.px4_sih(tmp_path) as (link, _):
+        take_off(link)
+        n0 = len(link.rec.track)
+        comp = run_companion(companion_args(config, graph, 300, tmp_path / "flight.mcap"), tmp_path, "companion.log")
+        try:
+            wait_exit(comp, 360)
+        finally:
+            comp.stop()
+        A.sleep_sim(link, 5.0)
+        track = link.rec.track[n0:]
+        modes = main_modes(link)
+    log = comp.output()
+    f = figures("px4_sih_urban", zones, track, goal, log, offboard=PX4_OFFBOARD in modes)
+    assert PX4_OFFBOARD in modes, "PX4 never entered OFFBOARD"
+    assert "state arrived" in log, log[-2000:]
+    assert f["final_to_target_m"] <= 5.0 + 1.0
+    assert f["samples_in_zone_or_outside_domain"] == 0
+
+
+def test_px4_offboard_loss_failsafe_when_the_companion_stalls(tmp_path):
+    """The companion stalls (SIGSTOP) for 3 s, so no setpoint goes out: PX4 leaves OFFBOARD after
+    COM_OF_LOSS_T (1 s). Once running again the companion announces the stall, and follows what
+    PX4 reports next: if PX4 restores OFFBOARD by itself when setpoints come back (PX4's failsafe
+    clears with its cause), the flight goes on to the target; if it stays in its failsafe mode the
+    companion holds and says so, and does not take the vehicle back."""
+    A.px4_build()
+    config = urban_at_sih_home(tmp_path)
+    zones = read_zones(config)
+    graph = graph_for(config, "urban_sih")
+    offboard = lambda m: (m.custom_mode >> 16) & 0xFF == PX4_OFFBOARD  # noqa: E731
+    with A.px4_sih(tmp_path) as (link, _):
+        take_off(link)
+        n0 = len(link.rec.track)
+        comp = run_companion(companion_args(config, graph, 200, tmp_path / "flight.mcap"), tmp_path, "companion.log")
+        try:
+            link.wait("HEARTBEAT", 60, offboard)
+            A.sleep_sim(link, 10.0)
+            os.kill(comp.p.pid, signal.SIGSTOP)
+            t_stop = time.monotonic()
+            failsafe = link.wait("HEARTBEAT", 10, lambda m: not offboard(m))
+            left_after = time.monotonic() - t_stop
+            time.sleep(max(0.0, 3.0 - left_after))
+            os.kill(comp.p.pid, signal.SIGCONT)
+            t_cont = time.monotonic()
+            try:
+                link.wait("HEARTBEAT", 8, offboard)
+                back_after = time.monotonic() - t_cont
+            except TimeoutError:
+                back_after = None
+            wait_exit(comp, 240 if back_after is not None else 10)
+        finally:
+            comp.stop()
+        track = link.rec.track[n0:]
+    log = comp.output()
+    f = figures("px4_offboard_loss", zones, track, np.array([600.0, 400.0]), log,
+                offboard_left_after_s=round(left_after, 2),
+                failsafe_mode=[(failsafe.custom_mode >> 16) & 0xFF, (failsafe.custom_mode >> 24) & 0xFF],
+                offboard_back_after_resume_s=None if back_after is None else round(back_after, 2))
+    assert left_after < 1.0 + 1.5  # COM_OF_LOSS_T and a heartbeat period
+    assert re.search(r"loop stalled \d+\.\d s", log), log[-2000:]
+    assert f["samples_in_zone_or_outside_domain"] == 0
+    if back_after is not None:
+        assert "state arrived" in log, log[-2000:]
+    else:
+        assert re.search(r"autopilot left OFFBOARD \(now [^)]+\): holding", log), log[-2000:]
