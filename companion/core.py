@@ -533,10 +533,11 @@ class Companion:
         return "plane" if self.autopilot is not None and self.autopilot.vehicle == "plane" else "copter"
 
     def _ned_model(self) -> str:
-        """How this autopilot maps its EKF NED to lat/lon (ArduPilot: its own spherical model)."""
+        """How this autopilot maps its EKF NED to lat/lon: its own model (see companion.frames)."""
         if self.s.ned_model != "auto":
             return self.s.ned_model
-        return "ardupilot" if self.autopilot is not None and self.autopilot.autopilot == "ardupilot" else "wgs84"
+        kind = self.autopilot.autopilot if self.autopilot is not None else "other"
+        return {"ardupilot": "ardupilot", "px4": "px4"}.get(kind, "wgs84")
 
     def _up(self) -> float:
         return self._up_m if self._up_m is not None else 0.0

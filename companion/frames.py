@@ -52,6 +52,12 @@ ArduPilot's own local frame
   ArduPilot's conversion for setpoints; the default ``"wgs84"`` is the exact
   geodetic route. Far from the EKF origin prefer SET_POSITION_TARGET_GLOBAL_INT
   (lat/lon are unambiguous).
+
+PX4's own local frame
+  PX4 (``lib/geo``, MapProjection) uses an azimuthal equidistant projection on a
+  sphere of radius 6 371 000 m about the EKF origin. Measured in PX4 SIH hovering
+  3.2 km from its origin (latitude 47.4°), the WGS84 tangent plane is 6.0 m off its
+  LOCAL_POSITION_NED and ArduPilot's model 3.6 m; ``ned_model="px4"`` is PX4's.
 """
 
 from __future__ import annotations
@@ -71,7 +77,8 @@ DEG_E7 = 1e7
 MIN_COURSE_SPEED_MPS = 2.0
 MAX_ATTITUDE_AGE_MS = 500
 AP_LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg at the equator (ArduPilot)
-NED_MODELS = ("wgs84", "ardupilot")
+PX4_RADIUS_OF_EARTH_M = 6371000.0  # CONSTANTS_RADIUS_OF_EARTH (PX4 lib/geo)
+NED_MODELS = ("wgs84", "ardupilot", "px4")
 
 
 @dataclass(frozen=True, slots=True)
@@ -228,6 +235,15 @@ def geodetic_to_ekf_ned(lat_deg, lon_deg, alt_m, ekf_origin: GeoOrigin, ned_mode
     if ned_model == "wgs84":
         return pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, ekf_origin.lat_deg, ekf_origin.lon_deg,
                                     ekf_origin.alt_m)
+    if ned_model == "px4":  # MapProjection::project
+        lat, lon = np.radians(np.asarray(lat_deg, float)), np.radians(np.asarray(lon_deg, float))
+        lat0, lon0 = math.radians(ekf_origin.lat_deg), math.radians(ekf_origin.lon_deg)
+        cos_dlon = np.cos(lon - lon0)
+        c = np.arccos(np.clip(math.sin(lat0) * np.sin(lat) + math.cos(lat0) * np.cos(lat) * cos_dlon, -1.0, 1.0))
+        k = np.where(np.abs(c) > 0, c / np.where(c == 0, 1.0, np.sin(c)), 1.0)
+        north = k * (math.cos(lat0) * np.sin(lat) - math.sin(lat0) * np.cos(lat) * cos_dlon) * PX4_RADIUS_OF_EARTH_M
+        east = k * np.cos(lat) * np.sin(lon - lon0) * PX4_RADIUS_OF_EARTH_M
+        return north, east, ekf_origin.alt_m - np.asarray(alt_m, float)
     lat, lon = np.asarray(lat_deg, float), np.asarray(lon_deg, float)
     dlon = (lon - ekf_origin.lon_deg + 180.0) % 360.0 - 180.0
     scale = np.maximum(np.cos(np.radians(0.5 * (lat + ekf_origin.lat_deg))), 0.01)
@@ -242,6 +258,16 @@ def ekf_ned_to_geodetic(north_m, east_m, down_m, ekf_origin: GeoOrigin, ned_mode
     if ned_model == "wgs84":
         return pymap3d.ned2geodetic(north_m, east_m, down_m, ekf_origin.lat_deg, ekf_origin.lon_deg,
                                     ekf_origin.alt_m)
+    if ned_model == "px4":  # MapProjection::reproject
+        x = np.asarray(north_m, float) / PX4_RADIUS_OF_EARTH_M
+        y = np.asarray(east_m, float) / PX4_RADIUS_OF_EARTH_M
+        lat0, lon0 = math.radians(ekf_origin.lat_deg), math.radians(ekf_origin.lon_deg)
+        c = np.hypot(x, y)
+        sc, cc = np.sin(c), np.cos(c)
+        safe = np.where(c > 0, c, 1.0)
+        lat = np.where(c > 0, np.arcsin(cc * math.sin(lat0) + x * sc * math.cos(lat0) / safe), lat0)
+        lon = np.where(c > 0, lon0 + np.arctan2(y * sc, c * math.cos(lat0) * cc - x * math.sin(lat0) * sc), lon0)
+        return np.degrees(lat), np.degrees(lon), ekf_origin.alt_m - np.asarray(down_m, float)
     dlat = np.asarray(north_m, float) / AP_LOCATION_SCALING_FACTOR / DEG_E7
     lat = ekf_origin.lat_deg + dlat
     scale = np.maximum(np.cos(np.radians(ekf_origin.lat_deg + 0.5 * dlat)), 0.01)

@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields
 from cpgplan.errors import ConfigError
 
 PROFILES = ("auto", "copter", "plane")
-NED_MODELS = ("auto", "wgs84", "ardupilot")
+NED_MODELS = ("auto", "wgs84", "ardupilot", "px4")
 CLOCKS = ("wall", "autopilot")
 STALE_ACTIONS = ("hold", "stop")
 
@@ -46,8 +46,9 @@ class CompanionSettings:
     target_component: int = 1
     system_id: int = 1  # our MAVLink system id (component is always 191)
     clock: str = "wall"  # 'wall' (monotonic) | 'autopilot' (time_boot_ms)
-    # local NED setpoints: 'auto' = ArduPilot's own spherical model for ArduPilot, the exact WGS84
-    # tangent plane otherwise; or force 'ardupilot' | 'wgs84' (see companion.frames)
+    # local NED setpoints: 'auto' = the autopilot's own model (ArduPilot's spherical one, PX4's
+    # azimuthal equidistant projection), the exact WGS84 tangent plane for others; or force
+    # 'ardupilot' | 'px4' | 'wgs84' (see companion.frames)
     ned_model: str = "auto"
 
     def __post_init__(self):

@@ -96,6 +96,7 @@ class Recording:
     track: list[Sample] = field(default_factory=list)
     statustexts: list[tuple[float, str]] = field(default_factory=list)
     modes: list[tuple[float, int]] = field(default_factory=list)  # (wall s, custom_mode) on change
+    local: list[tuple] = field(default_factory=list)  # LOCAL_POSITION_NED: s, N, E, D m, vN, vE m/s
 
 
 class ControlLink:
@@ -147,6 +148,8 @@ class ControlLink:
                     self.rec.track.append(Sample(msg.time_boot_ms / 1000.0, msg.lat * 1e-7, msg.lon * 1e-7,
                                                  msg.alt / 1000.0, msg.relative_alt / 1000.0, msg.vx / 100.0,
                                                  msg.vy / 100.0))
+                elif kind == "LOCAL_POSITION_NED":
+                    self.rec.local.append((msg.time_boot_ms / 1000.0, msg.x, msg.y, msg.z, msg.vx, msg.vy))
                 elif kind == "STATUSTEXT":
                     self.rec.statustexts.append((time.monotonic(), msg.text))
                 elif kind == "COMMAND_ACK":
@@ -175,9 +178,19 @@ class ControlLink:
     def command(self, cmd: int, *params: float, timeout_s: float = 3.0) -> int | None:
         """COMMAND_LONG; the COMMAND_ACK result, or None if none came."""
         p = list(params) + [0.0] * (7 - len(params))
+        return self._acked(cmd, lambda: self.m.mav.command_long_send(*self.target, cmd, 0, *p), timeout_s)
+
+    def command_int(self, cmd: int, frame: int, *params: float, x: int = 0, y: int = 0, z: float = 0.0,
+                    timeout_s: float = 3.0) -> int | None:
+        """COMMAND_INT (params 1-4, x, y, z); the COMMAND_ACK result, or None if none came."""
+        p = list(params) + [0.0] * (4 - len(params))
+        return self._acked(cmd, lambda: self.m.mav.command_int_send(*self.target, frame, cmd, 0, 0, *p, x, y, z),
+                           timeout_s)
+
+    def _acked(self, cmd: int, send, timeout_s: float) -> int | None:
         with self._lock:
             self._acks.clear()
-        self.m.mav.command_long_send(self.target[0], self.target[1], cmd, 0, *p)
+        send()
         deadline = time.monotonic() + timeout_s
         with self._lock:
             while time.monotonic() < deadline:
@@ -302,7 +315,7 @@ def _controlled(proc: Process, conn: str, status_messages: tuple[str, ...]):
 
 
 @contextlib.contextmanager
-def px4_sih(workdir: Path):
+def px4_sih(workdir: Path, speed_factor: float = 1.0):
     """PX4 SITL with SIH (quadrotor) in a copy of its rootfs; GCS link on UDP 14550 (the
     test's control link), onboard link sending to UDP 14540 (the companion's)."""
     build = px4_build()
@@ -310,6 +323,8 @@ def px4_sih(workdir: Path):
     shutil.copytree(build / "rootfs", root, symlinks=True, ignore=shutil.ignore_patterns(
         "parameters*", "dataman", "log", "*.ulg"))  # a clean start: no stored parameters or missions
     env = dict(os.environ, PX4_SIM_MODEL="sihsim_quadx", PX4_SIMULATOR="sihsim")
+    if speed_factor != 1.0:
+        env["PX4_SIM_SPEED_FACTOR"] = f"{speed_factor:g}"
     if not all(_udp_free(p) for p in (14550, 14540, 18570, 14580)):
         pytest.skip("PX4's fixed UDP ports (14540, 14550, 18570, 14580) are in use")
     proc = Process([str(build / "bin" / "px4"), "-d", str(root)], root, workdir / "px4.log", env=env)

@@ -10,6 +10,7 @@ against the zones parsed from the config by ``oracle.py``.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -19,7 +20,7 @@ import time
 import numpy as np
 
 import autopilots as A
-from flights import ROOT, figures, graph_for, run_companion, wait_exit
+from flights import OUT, ROOT, figures, graph_for, run_companion, wait_exit
 from oracle import read_zones
 
 MAV = A.MAV
@@ -135,3 +136,48 @@ def test_px4_offboard_loss_failsafe_when_the_companion_stalls(tmp_path):
         assert "state arrived" in log, log[-2000:]
     else:
         assert re.search(r"autopilot left OFFBOARD \(now [^)]+\): holding", log), log[-2000:]
+
+
+def test_px4_local_frame_is_the_companions_px4_model_at_km_range(tmp_path):
+    """PX4 flies 3.2 km from its EKF origin (DO_REPOSITION, x4 speed) and hovers: its LOCAL_POSITION_NED against
+    the companion's conversion of its GLOBAL_POSITION_INT (frames.geodetic_to_ekf_ned, 'px4', the
+    model the companion uses for PX4), and the WGS84 tangent plane and ArduPilot's model for contrast."""
+    import pymap3d
+
+    from companion import frames as F
+    from cpgplan.geodesy import GeoOrigin
+
+    A.px4_build()
+    with A.px4_sih(tmp_path, speed_factor=4.0) as (link, _):
+        link.interval("LOCAL_POSITION_NED", 10)
+        take_off(link)
+        link.set_param("MPC_XY_CRUISE", 12.0)
+        assert link.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN) == MAV.MAV_RESULT_ACCEPTED
+        o = link.wait("GPS_GLOBAL_ORIGIN", 10)
+        origin = GeoOrigin(o.latitude * 1e-7, o.longitude * 1e-7, o.altitude / 1000.0)
+        lat, lon, _ = pymap3d.ned2geodetic(2500.0, 2000.0, 0.0, origin.lat_deg, origin.lon_deg, origin.alt_m)
+        here = link.last("GLOBAL_POSITION_INT")
+        assert link.command_int(MAV.MAV_CMD_DO_REPOSITION, MAV.MAV_FRAME_GLOBAL_INT, -1, 1, 0, math.nan,
+                                x=int(round(lat * 1e7)), y=int(round(lon * 1e7)),
+                                z=here.alt / 1000.0) == MAV.MAV_RESULT_ACCEPTED
+        link.wait("LOCAL_POSITION_NED", 400, lambda m: math.hypot(m.x - 2500.0, m.y - 2000.0) < 10.0
+                  and math.hypot(m.vx, m.vy) < 0.5)
+        A.sleep_sim(link, 10.0)  # hovering 3.2 km out: no timing error between the two messages
+        local = np.array(link.rec.local)
+        gpi = np.array([(s.t_s, s.lat_deg, s.lon_deg, s.alt_m) for s in link.rec.track])
+    far = local[(np.hypot(local[:, 1], local[:, 2]) > 3000.0) & (np.hypot(local[:, 4], local[:, 5]) < 0.5)]
+    lat_i = np.interp(far[:, 0], gpi[:, 0], gpi[:, 1])
+    lon_i = np.interp(far[:, 0], gpi[:, 0], gpi[:, 2])
+    alt_i = np.interp(far[:, 0], gpi[:, 0], gpi[:, 3])
+    errors = {}
+    for model in ("px4", "wgs84", "ardupilot"):
+        n, e, _ = F.geodetic_to_ekf_ned(lat_i, lon_i, alt_i, origin, model)
+        errors[model] = float(np.percentile(np.hypot(n - far[:, 1], e - far[:, 2]), 95))
+    out = {"hover_samples_beyond_3km": len(far), "max_range_m": round(float(np.hypot(far[:, 1], far[:, 2]).max()), 1),
+           **{f"p95_error_{model}_model_m": round(err, 3) for model, err in errors.items()}}
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "px4_local_frame.json").write_text(json.dumps(out, indent=2))
+    print(out)
+    assert len(far) > 50
+    assert errors["px4"] < 0.3  # what the companion uses for PX4 (ned_model auto)
+    assert errors["wgs84"] > 2.0  # the tangent plane would put setpoints metres off here

@@ -200,3 +200,23 @@ def test_psi_and_mavlink_yaw_are_inverse(psi):
     back = F.mavlink_yaw_to_psi(F.psi_to_mavlink_yaw(psi))
     assert math.isclose(math.cos(back), math.cos(psi), abs_tol=1e-9)
     assert math.isclose(math.sin(back), math.sin(psi), abs_tol=1e-9)
+
+
+def test_px4_model_is_an_azimuthal_equidistant_projection_on_a_6371_km_sphere():
+    """PX4 MapProjection by hand: along a meridian and along the equator the distance is R·Δangle
+    with R = 6 371 000 m (0.01° → 1111.9492 m); the round trip is exact."""
+    import math
+
+    from companion import frames as F
+    from cpgplan.geodesy import GeoOrigin
+
+    arc = 6371000.0 * math.radians(0.01)  # 1111.949266 m
+    n, e, d = F.geodetic_to_ekf_ned(47.41, 8.5, 500.0, GeoOrigin(47.40, 8.5, 488.0), "px4")
+    assert float(n) == pytest.approx(arc, abs=1e-6) and float(e) == pytest.approx(0.0, abs=1e-9)
+    assert float(d) == pytest.approx(-12.0)
+    n, e, _ = F.geodetic_to_ekf_ned(0.0, 0.01, 0.0, GeoOrigin(0.0, 0.0, 0.0), "px4")
+    assert float(e) == pytest.approx(arc, abs=1e-6) and float(n) == pytest.approx(0.0, abs=1e-9)
+    o = GeoOrigin(-35.36, 149.16, 584.0)
+    lat, lon, alt = F.ekf_ned_to_geodetic(-2500.0, 3100.0, -20.0, o, "px4")
+    back = F.geodetic_to_ekf_ned(lat, lon, alt, o, "px4")
+    assert np.allclose([float(v) for v in back], [-2500.0, 3100.0, -20.0], atol=1e-6)
