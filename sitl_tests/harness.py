@@ -99,17 +99,12 @@ def fly(cfg, graph, *, vehicle="copter", wind=WindConfig(), copter=CopterParams(
     return Flight(comp, sim, np.array(track), cap.sent)
 
 
-def in_zone(airspace, pts: np.ndarray) -> int:
-    """Samples inside a (non-inflated) zone or outside the domain: plain shapely, exact circles."""
-    import shapely
+def in_zone(config_path, pts: np.ndarray) -> int:
+    """Samples (ENU m about the config's origin, the simulator's truth frame) inside a zone or
+    outside the domain, with the zones parsed from the config file by ``oracle.py``, not cpgplan."""
+    from oracle import read_zones
 
-    x, y = pts[:, 0], pts[:, 1]
-    bad = ~shapely.contains_xy(airspace.domain, x, y)
-    for z in airspace.polygons:
-        bad |= shapely.contains_xy(z.polygon, x, y)
-    for c in airspace.circles:
-        bad |= np.hypot(x - c.east_m, y - c.north_m) < c.radius_m
-    return int(bad.sum())
+    return int(read_zones(config_path).inside(pts).sum())
 
 
 def statustexts(flight: Flight) -> list[str]:

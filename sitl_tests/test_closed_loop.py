@@ -23,7 +23,7 @@ def test_fig9_feedback_flight_reaches_the_target_and_never_enters_a_zone(urban):
     goal = cfg.queries[0].goal
     assert f.companion.state is State.ARRIVED
     assert np.hypot(*(f.track[-1, 1:] - goal.xy)) <= CompanionSettings().target_tolerance_m + 1.0
-    assert in_zone(graph.airspace, f.track[:, 1:]) == 0
+    assert in_zone(cfg.path, f.track[:, 1:]) == 0
     # replans triggered by distance come every 50 m (one 10 Hz tick of flight late at most)
     flown = [e.data["flown_m"] for e in f.events("replan") if e.data["trigger"] == "distance"]
     assert len(flown) >= 6  # the others were margin rejoins, which restart the 50 m count
@@ -39,7 +39,7 @@ def test_without_replanning_the_disturbance_drives_the_vehicle_off(urban):
     margin_entries = int((graph.airspace.clearance(f.track[:, 1:]) <= 0).sum())
     assert f.companion.replans == 1
     assert f.companion.state is not State.ARRIVED
-    assert miss > 50.0 or in_zone(graph.airspace, f.track[:, 1:]) > 0 or margin_entries > 0
+    assert miss > 50.0 or in_zone(cfg.path, f.track[:, 1:]) > 0 or margin_entries > 0
 
 
 def test_stale_telemetry_leads_to_a_hold_then_the_flight_resumes(urban):
@@ -88,11 +88,11 @@ def test_a_gust_into_a_margin_leads_to_hold_or_rejoin_and_recovery(urban):
     assert (graph.airspace.clearance(after[:20, 1:]) <= 0).any(), "the push must land in a margin"
     texts = [e.text for e in f.companion.events]
     assert any("margin" in t for t in texts)
-    assert in_zone(graph.airspace, f.track[:, 1:]) == 0
+    assert in_zone(cfg.path, f.track[:, 1:]) == 0
     assert f.companion.state is State.ARRIVED
 
 
-def test_a_graph_for_another_airspace_is_refused(urban, tmp_path):
+def test_a_graph_for_another_airspace_is_refused(urban, tmp_path, capsys):
     from companion.cli import main
 
     cfg, graph = urban
@@ -104,8 +104,15 @@ def test_a_graph_for_another_airspace_is_refused(urban, tmp_path):
     from dataclasses import replace
 
     replace(graph, airspace=other).save(g)
-    rc = main(["run", "--config", str(cfg.path), "--graph", str(g), "--target", "600,400,45", "--duration", "0.1"])
-    assert rc == 2
+    argv = ["run", "--config", str(cfg.path), "--target", "600,400,45", "--duration", "0.1", "--no-record",
+            "--connect", "udpin:127.0.0.1:0"]
+    assert main(argv[:1] + ["--graph", str(g)] + argv[1:]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("companion: error: refusing to fly:") and "airspace" in err, err
+    # the graph of this very airspace is taken: the refusal above was about the airspace
+    good = tmp_path / "good.npz"
+    graph.save(good)
+    assert main(argv[:1] + ["--graph", str(good)] + argv[1:]) == 0
 
 
 def test_plane_profile_flies_the_paper_2d_mission_with_a_carrot(paper2d_r300):
@@ -116,7 +123,7 @@ def test_plane_profile_flies_the_paper_2d_mission_with_a_carrot(paper2d_r300):
     goal = cfg.queries[0].goal
     d = np.hypot(*(f.track[:, 1:] - goal.xy).T)
     assert d.min() <= 150.0
-    assert in_zone(graph.airspace, f.track[:, 1:]) == 0
+    assert in_zone(cfg.path, f.track[:, 1:]) == 0
     from companion import messages as M
 
     reps = [m for m in f.sent if isinstance(m, M.CommandInt) and m.command == M.MAV_CMD_DO_REPOSITION]
@@ -129,7 +136,9 @@ def test_setpoints_about_a_distant_ekf_origin_land_where_planned(urban, ned_mode
     """EKF origin 3 km from the graph origin: ArduPilot reads LOCAL_NED with its own spherical
     model, so 'auto' (which picks that model for ArduPilot) lands on the planned point, while the
     exact tangent plane would be metres off."""
-    from companion import frames as F
+    import pymap3d
+
+    from companion import ap_location as AL
     from companion import messages as M
     from cpgplan.geodesy import GeoOrigin
 
@@ -141,15 +150,17 @@ def test_setpoints_about_a_distant_ekf_origin_land_where_planned(urban, ned_mode
     sent = [m for m in f.sent if isinstance(m, M.SetPositionTargetLocalNed)]
     assert len(sent) > 50, "with GPS_GLOBAL_ORIGIN known, setpoints are LOCAL_NED"
     last = sent[-1]
-    la, lo, _ = F.ekf_ned_to_geodetic(last.x, last.y, last.z, ekf, "ardupilot")  # as ArduPilot reads it
+    # as ArduPilot reads it: its Location arithmetic (the simulator's, not the companion's frames.py)
+    lat_e7, lon_e7 = AL.offset((round(ekf.lat_deg * 1e7), round(ekf.lon_deg * 1e7)), last.x, last.y)
+    la, lo = lat_e7 * 1e-7, lon_e7 * 1e-7
     e, n, _ = o.to_enu(la, lo, o.alt_m)
     if ned_model == "auto":  # it lands on the companion's own setpoint, and the flight is safe
         planned = f.companion.streamer.last
         assert planned is not None, f.companion.state
         assert float(np.hypot(float(e) - planned.east_m, float(n) - planned.north_m)) < 0.05
-        assert in_zone(graph.airspace, f.track[:, 1:]) == 0
+        assert in_zone(cfg.path, f.track[:, 1:]) == 0
     else:  # meant in the exact tangent plane, read by ArduPilot's model: metres off at 3 km
-        la2, lo2, _ = F.ekf_ned_to_geodetic(last.x, last.y, last.z, ekf, "wgs84")
+        la2, lo2, _ = pymap3d.ned2geodetic(last.x, last.y, last.z, ekf.lat_deg, ekf.lon_deg, ekf.alt_m)
         e2, n2, _ = o.to_enu(la2, lo2, o.alt_m)
         assert float(np.hypot(float(e - e2), float(n - n2))) > 1.0
 
@@ -170,4 +181,4 @@ def test_a_pilot_taking_the_vehicle_out_of_guided_is_not_fought_and_the_flight_r
     replans = [e.t_ns * 1e-9 for e in f.events("replan")]
     assert not any(15.1 < t < 25.0 for t in replans)
     assert f.companion.state is State.ARRIVED
-    assert in_zone(graph.airspace, f.track[:, 1:]) == 0
+    assert in_zone(cfg.path, f.track[:, 1:]) == 0
