@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import osqp
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon, box
 
@@ -76,6 +76,9 @@ def test_random_arcs_meet_boundary_conditions_and_curvature_everywhere(order, R,
     s = ArcSettings(order=order, min_radius_m=R)
     b = solve_arcs(s, L, m0, m1)
     ok = b.ok
+    if R == 0:
+        assert ok.all()  # without a curvature bound every minimum-length arc exists
+    assume(ok.any())  # otherwise the checks below would pass on nothing
     c, Lk = b.coef[ok], L[ok]
     # (14), exact by construction (to rounding)
     y = polyval(c, np.array([0.0, 1.0]))

@@ -3,7 +3,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import assume, HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon, box
 
@@ -135,7 +135,7 @@ def test_every_returned_path_stays_in_the_domain_and_out_of_every_zone(scn):
     r = Planner(g).plan(start, goal)
     if not r:
         assert r.status in QueryStatus and r.trajectory is None
-        return
+    assume(bool(r))  # a scenario without a path proves nothing here; hypothesis fails if most have none
     v = violations(air, dense_path(r.trajectory))
     assert v == {"outside_domain": 0, "in_zone": 0}, v
     gap, jump = joint_errors(r.trajectory)

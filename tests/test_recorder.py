@@ -202,6 +202,16 @@ def test_corrupt_mcap_is_refused_with_a_clear_message(shared_data):
         read_recording(shared_data / "mcap" / "corrupt_bad_magic.mcap")
 
 
-def test_topic_table_lists_every_topic():
-    table = T.markdown_table()
-    assert all(f"`{t.name}`" in table for t in T.ALL_TOPICS)
+def test_readme_topic_table_is_the_one_topics_py_defines(recorded_flight):
+    """The README's table cannot drift from companion/topics.py, and a recording writes no topic
+    that the table does not list."""
+    from pathlib import Path
+
+    from mcap.reader import make_reader
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert T.markdown_table() in readme
+    path, _, _ = recorded_flight
+    with open(path, "rb") as f:
+        written = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    assert written and written <= {t.name for t in T.ALL_TOPICS}
