@@ -117,8 +117,9 @@ def test_a_graph_for_another_airspace_is_refused(urban, tmp_path, capsys):
 
 def test_plane_profile_flies_the_paper_2d_mission_with_a_carrot(paper2d_r300):
     cfg, graph = paper2d_r300  # order-6 arcs with R >= 300 m: within a 20 m/s, 30° bank plane's turns
-    s = CompanionSettings(profile="plane", cruise_speed_mps=20.0, target_tolerance_m=150.0,
-                          carrot_lookahead_m=250.0, lat_accel_max_mps2=4.0)
+    # the default carrot_lookahead_m (150 m) is inside ArduPlane's L1 capture/circle switch (159 m
+    # for the simulated plane): the carrot distance must come from the L1 parameters, not the setting
+    s = CompanionSettings(profile="plane", cruise_speed_mps=20.0, target_tolerance_m=150.0, lat_accel_max_mps2=4.0)
     f = fly(cfg, graph, vehicle="plane", settings=s, duration_s=600, dt_s=0.05)
     goal = cfg.queries[0].goal
     d = np.hypot(*(f.track[:, 1:] - goal.xy).T)
