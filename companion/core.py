@@ -424,8 +424,7 @@ class Companion:
         dist = self.carrot_distance_m()
         if tr.length_m - s_v <= dist:
             return tr.position([tr.length_m])[0]
-        speed = max(self.s.cruise_speed_mps, self.pose.ground_speed_mps)
-        period, damping = self._plane_param("NAVL1_PERIOD"), self._plane_param("NAVL1_DAMPING")
+        speed, period, damping = self._l1_terms()
         l1 = damping * period * speed / math.pi
         lag_s = period / (4.0 * math.pi * damping)
         p_v, t_v, _ = tr.evaluate([s_v])
@@ -441,12 +440,16 @@ class Companion:
         return xy
 
     def carrot_distance_m(self) -> float:
-        """How far ahead on the path the plane's carrot goes (m): see :meth:`_carrot`."""
-        radius = abs(self._plane_param("WP_LOITER_RAD"))
-        period, damping = self._plane_param("NAVL1_PERIOD"), self._plane_param("NAVL1_DAMPING")
-        speed = max(self.s.cruise_speed_mps, self.pose.ground_speed_mps if self.pose else 0.0)
-        switch = radius + speed * damping * period / math.pi
+        """How far from the plane its carrot goes (m): beyond ArduPlane's L1 capture/circle
+        switch, R + V·ζ·P/π (see :meth:`carrot_point`)."""
+        speed, period, damping = self._l1_terms()
+        switch = abs(self._plane_param("WP_LOITER_RAD")) + speed * damping * period / math.pi
         return max(self.s.carrot_lookahead_m, CARROT_SWITCH_FACTOR * switch)
+
+    def _l1_terms(self) -> tuple[float, float, float]:
+        """(ground speed m/s, at least the cruise speed; NAVL1_PERIOD s; NAVL1_DAMPING)."""
+        speed = max(self.s.cruise_speed_mps, self.pose.ground_speed_mps if self.pose else 0.0)
+        return speed, self._plane_param("NAVL1_PERIOD"), self._plane_param("NAVL1_DAMPING")
 
     def _plane_param(self, name: str) -> float:
         return self.autopilot_params.get(name, getattr(self.s, PLANE_PARAMS[name]))

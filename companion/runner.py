@@ -52,7 +52,6 @@ class AutopilotClock:
         self._mono = monotonic
         self._base_ap_ns = 0
         self._base_wall_ns = monotonic()
-        self.synced = False  # a time_boot_ms has been taken
 
     def observe(self, env: M.Envelope) -> None:
         tb = getattr(env.msg, "time_boot_ms", None)
@@ -60,7 +59,6 @@ class AutopilotClock:
             ap = int(tb) * 1_000_000
             if ap >= self.now():
                 self._base_ap_ns, self._base_wall_ns = ap, self._mono()
-                self.synced = True
 
     def now(self) -> int:
         return self._base_ap_ns + (self._mono() - self._base_wall_ns)

@@ -875,15 +875,17 @@ class Simulator:
     def _send_due(self) -> None:
         t = self._t_us
         for name in sorted(self._next, key=_SEND_ORDER.index):
-            if name != "HEARTBEAT" and self._once and not self._paused():
-                while self._once:  # one-off messages go out after the heartbeat, before the streams
-                    self._send(self._message(self._once.pop(0)))
+            if name != "HEARTBEAT":
+                self._send_once()  # one-off messages go out after the heartbeat, before the streams
             if self._next[name] > t:
                 continue
             self._next[name] = t + self._period[name]
             if self._paused(heartbeat=name == "HEARTBEAT"):
                 continue
             self._send(self._message(name))
+        self._send_once()
+
+    def _send_once(self) -> None:
         while self._once and not self._paused():
             self._send(self._message(self._once.pop(0)))
 

@@ -27,6 +27,33 @@ def small_airspace(margin_m: float = 10.0) -> Airspace:
     )
 
 
+# a config for command-line tests: a 40 km square around one 500 m circle, {lat} {lon} to fill in
+CLI_CONFIG = """
+[origin]
+lat_deg = {lat}
+lon_deg = {lon}
+
+[airspace]
+margin_m = 100.0
+domain = [[-20000, -20000], [20000, -20000], [20000, 20000], [-20000, 20000]]
+
+[[airspace.circle]]
+center = [0, 0]
+radius_m = 500
+
+[nodes]
+directions = 12
+grid_spacing_m = 4000
+contour_offset_m = 500
+contour_spacing_m = 3000
+min_separation_m = 1000
+compat_distance_m = 100
+
+[sigma]
+max_chord_m = 9000
+"""
+
+
 SMALL_RULES = NodeRules(directions=16, grid_spacing_m=120.0, contour_offset_m=30.0, contour_spacing_m=120.0,
                         min_separation_m=50.0, compat_distance_m=10.0)
 SMALL_SIGMA = Sigma(max_chord_m=400.0, max_turn_deg=70.0, tangent_margin_deg=10.0)

@@ -7,31 +7,7 @@ import pymap3d
 import pytest
 
 from cpgplan.cli import main
-
-CONFIG = """
-[origin]
-lat_deg = {lat}
-lon_deg = {lon}
-
-[airspace]
-margin_m = 100.0
-domain = [[-20000, -20000], [20000, -20000], [20000, 20000], [-20000, 20000]]
-
-[[airspace.circle]]
-center = [0, 0]
-radius_m = 500
-
-[nodes]
-directions = 12
-grid_spacing_m = 4000
-contour_offset_m = 500
-contour_spacing_m = 3000
-min_separation_m = 1000
-compat_distance_m = 100
-
-[sigma]
-max_chord_m = 9000
-"""
+from scenarios import CLI_CONFIG as CONFIG
 
 
 @pytest.fixture(scope="module")

@@ -9,41 +9,16 @@ import pytest
 
 from companion.cli import main
 from cpgplan.cli import main as cpgplan_main
+from scenarios import CLI_CONFIG
 
 CMAC = (-35.363261, 149.165230)  # ArduPilot's default SITL home: south of the equator
-
-CONFIG = f"""
-[origin]
-lat_deg = {CMAC[0]}
-lon_deg = {CMAC[1]}
-alt_m = 584.0
-
-[airspace]
-margin_m = 20.0
-domain = [[-3000, -3000], [3000, -3000], [3000, 3000], [-3000, 3000]]
-
-[[airspace.circle]]
-center = [0, 0]
-radius_m = 300
-
-[nodes]
-directions = 12
-grid_spacing_m = 1000
-contour_offset_m = 200
-contour_spacing_m = 800
-min_separation_m = 400
-compat_distance_m = 50
-
-[sigma]
-max_chord_m = 3000
-"""
 
 
 @pytest.fixture(scope="module")
 def southern(tmp_path_factory):
     d = tmp_path_factory.mktemp("south")
     cfg = d / "cmac.toml"
-    cfg.write_text(CONFIG)
+    cfg.write_text(CLI_CONFIG.format(lat=CMAC[0], lon=CMAC[1]))
     graph = d / "cmac.npz"
     assert cpgplan_main(["build", str(cfg), "-o", str(graph), "--no-progress"]) == 0
     return cfg, graph
@@ -56,12 +31,12 @@ def _run(cfg, graph, *extra):
 
 def test_a_southern_hemisphere_target_geo_is_taken_and_converted(southern, capsys):
     cfg, graph = southern
-    lat, lon = -35.355, 149.155  # 917 m north, 929 m west of the origin
+    lat, lon = -35.355, 149.155  # 917 m north, 929 m west of the origin, clear of the circle's margin
     assert _run(cfg, graph, "--target-geo", f"{lat},{lon},45") == 0
     out = capsys.readouterr().out
     m = re.search(r"target \(E (-?[\d.]+) m, N (-?[\d.]+) m, hdg 45\.0°\)", out)
     assert m, out
-    e, n, _ = pymap3d.geodetic2enu(lat, lon, 584.0, *CMAC, 584.0)
+    e, n, _ = pymap3d.geodetic2enu(lat, lon, 0.0, *CMAC, 0.0)
     assert float(m.group(1)) == pytest.approx(e, abs=0.1) and float(m.group(2)) == pytest.approx(n, abs=0.1)
     assert e < -900 and n > 900
 
