@@ -89,13 +89,18 @@ def cmd_run(args) -> int:
         settings = _replace(settings, request_mode=True)
     if args.arm:
         settings = _replace(settings, arm=True, request_mode=True)
+    if args.signing_key:
+        settings = _replace(settings, signing_key_file=str(Path(args.signing_key).resolve()))
+    key = _signing_key(settings, Path(args.config).parent)
     target = _target(args, graph.airspace.origin)
     comp = Companion(Planner(graph), target, settings)
     link = open_link(args.connect, source_system=settings.system_id, target_system=settings.target_system,
-                     target_component=settings.target_component)
+                     target_component=settings.target_component, signing_key=key,
+                     signing_link_id=settings.signing_link_id)
     rec = None if args.no_record else _recorder(
         args.record or Path("flights") / time.strftime("flight-%Y%m%d-%H%M%S.mcap"), graph, target, settings, "live")
-    print(f"companion: {args.connect}, target {target}, clock {settings.clock}; Ctrl-C to stop")
+    signing = f"signed (link id {settings.signing_link_id}), unsigned refused" if key else "unsigned"
+    print(f"companion: {args.connect}, target {target}, clock {settings.clock}, {signing}; Ctrl-C to stop")
     try:
         run_live(comp, link, clock=settings.clock, duration_s=args.duration, until_arrived=args.exit_on_arrival,
                  observer=rec)
@@ -106,6 +111,16 @@ def cmd_run(args) -> int:
         _close_recorder(rec)
     print(f"state {comp.state.value}, {comp.replans} replans, {comp.sent_setpoints} setpoints")
     return 0
+
+
+def _signing_key(settings, config_dir: Path) -> bytes | None:
+    """The key of ``settings.signing_key_file`` (a relative name is in ``config_dir``); None: no signing."""
+    if not settings.signing_key_file:
+        return None
+    from companion.link import read_signing_key
+
+    path = Path(settings.signing_key_file).expanduser()
+    return read_signing_key(path if path.is_absolute() else config_dir / path)
 
 
 def _recorder(path, graph, target, settings, source):
@@ -238,7 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--zones", action="append", default=[], metavar="FILE", help="as for `cpgplan build`")
     r.add_argument("--graph", required=True, help="graph file built for the same airspace")
     r.add_argument("--connect", default="udpin:127.0.0.1:14550",
-                   help="udpin:HOST:PORT | udpout:HOST:PORT | tcp:HOST:PORT | /dev/ttyX[,BAUD]")
+                   help="udpin:HOST:PORT | udpout:HOST:PORT | tcp:HOST:PORT | /dev/ttyX[,BAUD] (default "
+                        "udpin:127.0.0.1:14550: loopback only; udpin:0.0.0.0:14550 listens on every interface)")
     r.add_argument("--target", metavar="E,N,HDG", help="target pose: east m, north m, compass heading deg")
     r.add_argument("--target-geo", metavar="LAT,LON,HDG", help="target pose in WGS84 degrees")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -251,6 +267,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--record", metavar="FILE.mcap",
                    help="flight recording (default: flights/flight-YYYYmmdd-HHMMSS.mcap)")
     r.add_argument("--no-record", action="store_true", help="do not record the flight")
+    r.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: sign every frame sent and refuse unsigned or wrongly signed ones; "
+                        "FILE holds the 32-byte key as 64 hex digits or one passphrase line (hashed with SHA-256, "
+                        "as MAVProxy's `signing setup` does). Overrides the config's signing_key_file "
+                        "(relative to the config's folder); the link id is signing_link_id (0)")
     r.set_defaults(func=cmd_run)
 
     for name, text in (("sim", "the internal kinematic simulator (SITL stand-in); see `companion sim -h`"),

@@ -29,13 +29,29 @@ Conventions
   target HEARTBEATs update :attr:`MavlinkLink.autopilot`.
 * ``udpin`` replies to the address the last datagram came from; before any
   datagram arrived it has no peer and ``send`` returns ``b""`` (counted in
-  ``send_failures``).
+  ``send_failures``). The default connection, ``udpin:127.0.0.1:14550``, listens
+  on loopback only; another address (``udpin:0.0.0.0:14550``: every interface)
+  is bound only when given.
+* Signing (MAVLink 2 message signing, ``open_link(signing_key=...)``): every
+  frame sent is signed with the 32-byte secret key (incompat flag 0x01 and a
+  13-byte signature: link id, 48-bit timestamp, 48-bit SHA-256 signature); the
+  timestamp, in 10 µs units since 2015-01-01 00:00:00 UTC, starts at the wall
+  clock and grows by at least one per frame (the larger of the last one + 1 and
+  the wall clock, and never below the newest accepted incoming timestamp).
+  Incoming frames must be signed with the same key: unsigned ones (MAVLink 1
+  included; no message is allowed unsigned, RADIO_STATUS neither), wrong
+  signatures and timestamps not newer than the last accepted one of the same
+  (link id, system, component) stream (replays) are dropped whole and counted
+  in ``unsigned_rejected``, ``bad_signature`` and ``old_timestamp``. A new
+  stream more than one minute behind this link's timestamp is refused as old,
+  as pymavlink does. Key files: :func:`read_signing_key`.
 """
 
 from __future__ import annotations
 
 import collections
 import dataclasses
+import hashlib
 import math
 import os
 import re
@@ -119,6 +135,10 @@ class LinkStats:
     frames_rejected: int = 0
     unknown_ids: int = 0
     from_other: int = 0  # valid frames from a sender other than the target
+    # signing on (open_link(signing_key=...)): intact frames refused, each dropped whole
+    unsigned_rejected: int = 0  # frames without a signature (MAVLink 1 frames included)
+    bad_signature: int = 0  # signed with another key, or altered after signing
+    old_timestamp: int = 0  # good signature, timestamp not newer than its stream's last: replays
     frames_sent: int = 0
     bytes_sent: int = 0
     send_failures: int = 0
@@ -305,6 +325,93 @@ def _check_text(msg) -> None:
 
 
 # --------------------------------------------------------------------------
+# Signing (MAVLink 2 message signing, https://mavlink.io/en/guide/message_signing.html)
+# --------------------------------------------------------------------------
+
+SIGNING_KEY_BYTES = 32
+SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01 00:00:00 UTC in Unix seconds
+SIGNING_TICKS_PER_S = 100_000  # signing timestamps count 10 µs units
+_HEX_KEY = re.compile(r"[0-9A-Fa-f]{64}")
+_KEY_FORMS = (
+    "64 hex digits (the 32-byte key itself, e.g. `openssl rand -hex 32 > FILE`) or one passphrase line "
+    "(hashed with SHA-256 into the key, as MAVProxy's `signing setup PASSPHRASE` does)"
+)
+
+
+def signing_timestamp(unix_s: float) -> int:
+    """MAVLink 2 signing timestamp of Unix time ``unix_s`` (s): 10 µs units since 2015-01-01 UTC, >= 0."""
+    return max(0, int((unix_s - SIGNING_EPOCH_UNIX_S) * SIGNING_TICKS_PER_S))
+
+
+def parse_signing_key(text: str, source: str = "signing key") -> bytes:
+    """The 32-byte MAVLink 2 secret key that ``text`` (a key file's content) stands for.
+
+    ``text`` stripped of surrounding whitespace (the line end included) is
+    either exactly 64 hex digits, the key itself, or a passphrase of one line,
+    whose SHA-256 digest of its UTF-8 bytes is the key (so MAVProxy's
+    ``signing setup PASSPHRASE`` and this file give the same key). A
+    passphrase of 64 hex digits is read as hex. Empty or several lines:
+    LinkError naming ``source`` and what to put in it.
+    """
+    key = text.strip()
+    if not key:
+        raise LinkError(f"{source} is empty; put the signing key in it: {_KEY_FORMS}")
+    if "\n" in key or "\r" in key:
+        raise LinkError(f"{source} holds several lines; put the signing key on one line: {_KEY_FORMS}")
+    if _HEX_KEY.fullmatch(key):
+        return bytes.fromhex(key)
+    return hashlib.sha256(key.encode("utf-8")).digest()
+
+
+def read_signing_key(path: str | os.PathLike) -> bytes:
+    """The 32-byte MAVLink 2 secret key in the file ``path`` (forms: :func:`parse_signing_key`).
+
+    A missing, unreadable or non-UTF-8 file raises LinkError naming it and
+    saying what to put in it.
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise LinkError(f"signing key file {path} is not text; put the signing key in it: {_KEY_FORMS}") from None
+    except OSError as e:
+        raise LinkError(f"cannot read signing key file {path}: {e.strerror or e}; create it (readable by this "
+                        f"user only) holding {_KEY_FORMS}") from None
+    return parse_signing_key(text, f"signing key file {path}")
+
+
+def _refuse_unsigned(parser, msg_id: int) -> bool:
+    """pymavlink's allow_unsigned_callback: no message is accepted unsigned (RADIO_STATUS neither)."""
+    if isinstance(parser, _Parser) and not parser.refusal:
+        parser.refusal = "unsigned_rejected"
+    return False
+
+
+class _Parser(_mav.MAVLink):
+    """pymavlink's decoder that records why signing refused a frame (``refusal``).
+
+    The signature is checked before pymavlink's replay check touches the
+    stream's timestamp, as the MAVLink C library does: a forged frame with a
+    far-future timestamp cannot lock the real sender out.
+    """
+
+    def __init__(self) -> None:
+        super().__init__(None)
+        self.refusal = ""  # '' | 'unsigned_rejected' | 'bad_signature' | 'old_timestamp'
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        digest = hashlib.sha256(self.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        if digest != bytes(msgbuf[-6:]):
+            self.refusal = "bad_signature"
+            return False
+        if not super().check_signature(msgbuf, srcSystem, srcComponent):
+            self.refusal = "old_timestamp"
+            return False
+        return True
+
+
+_REFUSED = object()  # an intact frame that signing refused
+
+# --------------------------------------------------------------------------
 # Framing
 # --------------------------------------------------------------------------
 
@@ -312,17 +419,24 @@ _MAGIC = re.compile(b"[\xfd\xfe]")
 
 
 class _Framer:
-    """Splits bytes into valid frames; keeps an incomplete tail for streams."""
+    """Splits bytes into valid frames; keeps an incomplete tail for streams.
 
-    __slots__ = ("_buf", "_parser", "_datagram", "dropped", "rejected", "unknown")
+    With ``signing`` (a pymavlink MAVLinkSigning holding the key) only frames
+    signed with that key are returned; refused ones are counted in ``refused``.
+    """
 
-    def __init__(self, datagram: bool) -> None:
+    __slots__ = ("_buf", "_parser", "_datagram", "dropped", "rejected", "unknown", "refused")
+
+    def __init__(self, datagram: bool, signing=None) -> None:
         self._buf = bytearray()
-        self._parser = _mav.MAVLink(None)
+        self._parser = _Parser()
+        if signing is not None:
+            self._parser.signing = signing
         self._datagram = datagram
         self.dropped = 0
         self.rejected = 0
         self.unknown = 0
+        self.refused = dict.fromkeys(("unsigned_rejected", "bad_signature", "old_timestamp"), 0)
 
     def feed(self, data: bytes, final: bool | None = None) -> list[tuple[object, bytes]]:
         """Append ``data``; return the (pymavlink msg, frame bytes) found."""
@@ -352,6 +466,9 @@ class _Framer:
             if msg is None:
                 i += 1
                 continue
+            if msg is _REFUSED:  # intact (its CRC is good) but refused by signing: skip it whole
+                i += flen
+                continue
             out.append((msg, bytes(frame)))
             kept += flen
             i += flen
@@ -362,9 +479,14 @@ class _Framer:
         return out
 
     def _decode(self, frame: bytearray):
+        parser = self._parser
+        parser.refusal = ""
         try:
-            msg = self._parser.decode(frame)
+            msg = parser.decode(frame)
         except _mav.MAVError:
+            if parser.refusal:
+                self.refused[parser.refusal] += 1
+                return _REFUSED
             self.rejected += 1
             return None
         if isinstance(msg, _mav.MAVLink_unknown):
@@ -784,10 +906,15 @@ class MavlinkLink:
     """One MAVLink connection: typed receive/send, heartbeat, target state.
 
     Not thread-safe: use one link per thread (the simulator owns its own).
+    With ``signing_key`` (32 bytes) it signs what it sends and accepts only
+    frames signed with that key (see the module notes); ``wall_clock`` gives
+    Unix seconds for the signing timestamps.
     """
 
     def __init__(self, transport, endpoint: Endpoint, *, source_system: int, source_component: int,
-                 target_system: int, target_component: int, clock: Callable[[], int]) -> None:
+                 target_system: int, target_component: int, clock: Callable[[], int],
+                 signing_key: bytes | None = None, signing_link_id: int = 0,
+                 wall_clock: Callable[[], float] = time.time) -> None:
         self._t = transport
         self.endpoint = endpoint
         self.source_system = source_system
@@ -795,8 +922,18 @@ class MavlinkLink:
         self.target_system = target_system
         self.target_component = target_component
         self._clock = clock
+        self._wall_clock = wall_clock
         self._mav = _mav.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
-        self._framer = _Framer(datagram=endpoint.kind in ("udpin", "udpout"))
+        signing = None
+        if signing_key is not None:
+            signing = self._mav.signing  # one state: incoming timestamps move the outgoing one on
+            signing.secret_key = bytes(signing_key)
+            signing.link_id = signing_link_id
+            signing.sign_outgoing = True
+            signing.allow_unsigned_callback = _refuse_unsigned
+            signing.timestamp = signing_timestamp(wall_clock())
+        self._signing = signing
+        self._framer = _Framer(datagram=endpoint.kind in ("udpin", "udpout"), signing=signing)
         self._pending: collections.deque = collections.deque()
         self._c = dict.fromkeys(("bytes_received", "frames_received", "from_other",
                                  "frames_sent", "bytes_sent", "send_failures"), 0)
@@ -867,6 +1004,8 @@ class MavlinkLink:
     def send(self, msg) -> bytes:
         """Encode and send ``msg``; the wire bytes sent, or b"" if it could not go out."""
         _check_text(msg)
+        if self._signing is not None:  # monotonic, and not behind the wall clock (pack adds 1 per frame)
+            self._signing.timestamp = max(self._signing.timestamp, signing_timestamp(self._wall_clock()))
         buf = _pack(to_pymavlink(msg), self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         if not self._t.write(buf):
@@ -908,9 +1047,15 @@ class MavlinkLink:
         return self._autopilot
 
     @property
+    def signing_link_id(self) -> int | None:
+        """The link id this link signs with; None when it does not sign (no key)."""
+        return None if self._signing is None else self._signing.link_id
+
+    @property
     def stats(self) -> LinkStats:
         f = self._framer
-        return LinkStats(bytes_dropped=f.dropped, frames_rejected=f.rejected, unknown_ids=f.unknown, **self._c)
+        return LinkStats(bytes_dropped=f.dropped, frames_rejected=f.rejected, unknown_ids=f.unknown,
+                         **f.refused, **self._c)
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -934,18 +1079,31 @@ def open_link(
     conn: str = DEFAULT_CONNECTION, *, source_system: int = 1,
     source_component: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, target_system: int = 1,
     target_component: int = M.MAV_COMP_ID_AUTOPILOT1, clock: Callable[[], int] = time.monotonic_ns,
+    signing_key: bytes | None = None, signing_link_id: int = 0, wall_clock: Callable[[], float] = time.time,
 ) -> MavlinkLink:
     """Open a MAVLink 2 link.
 
-    ``conn``: udpin:HOST:PORT | udpout:HOST:PORT | tcp:HOST:PORT | /dev/ttyX[,BAUD].
+    ``conn``: udpin:HOST:PORT | udpout:HOST:PORT | tcp:HOST:PORT | /dev/ttyX[,BAUD];
+    the default listens on 127.0.0.1 only (``udpin:0.0.0.0:14550`` listens on
+    every interface).
     ``source_system`` defaults to 1: a companion shares its vehicle's system id
     and identifies itself by component 191 (MAV_COMP_ID_ONBOARD_COMPUTER).
     ``clock`` gives the ``t_ns`` stamped on received envelopes.
+    ``signing_key``: the 32-byte MAVLink 2 secret key (:func:`read_signing_key`
+    reads a key file): sign every frame sent with link id ``signing_link_id``
+    (0..255) and accept only frames signed with it; None (default): no signing.
+    ``wall_clock``: Unix seconds, the base of the signing timestamps.
     """
+    if signing_key is not None and len(signing_key) != SIGNING_KEY_BYTES:
+        raise LinkError(f"a MAVLink signing key has {SIGNING_KEY_BYTES} bytes, got {len(signing_key)}; "
+                        "read it from a key file with read_signing_key")
+    if not 0 <= signing_link_id <= 255:
+        raise LinkError(f"signing link id {signing_link_id} is not a byte: use 0..255")
     ep = parse_connection(conn)
     transport = _TRANSPORTS[ep.kind](ep)
     return MavlinkLink(transport, ep, source_system=source_system, source_component=source_component,
-                       target_system=target_system, target_component=target_component, clock=clock)
+                       target_system=target_system, target_component=target_component, clock=clock,
+                       signing_key=signing_key, signing_link_id=signing_link_id, wall_clock=wall_clock)
 
 
 __all__ = [
@@ -954,4 +1112,5 @@ __all__ = [
     "decode_frames", "read_tlog", "to_typed", "to_pymavlink", "mode_name", "autopilot_kind", "vehicle_kind",
     "custom_mode_for", "set_mode_command", "set_mode_message", "arm_command", "takeoff_command",
     "reposition_command", "message_interval_command", "message_id", "companion_heartbeat",
+    "read_signing_key", "parse_signing_key", "signing_timestamp", "SIGNING_KEY_BYTES",
 ]

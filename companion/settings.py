@@ -10,6 +10,8 @@ PROFILES = ("auto", "copter", "plane")
 NED_MODELS = ("auto", "wgs84", "ardupilot", "px4")
 CLOCKS = ("wall", "autopilot")
 STALE_ACTIONS = ("hold", "stop")
+# string settings that take one of a few words; the others (file names) take any string
+_CHOICES = {"profile": PROFILES, "clock": CLOCKS, "stale_action": STALE_ACTIONS, "ned_model": NED_MODELS}
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +52,11 @@ class CompanionSettings:
     # azimuthal equidistant projection), the exact WGS84 tangent plane for others; or force
     # 'ardupilot' | 'px4' | 'wgs84' (see companion.frames)
     ned_model: str = "auto"
+    # MAVLink 2 signing: a file holding the 32-byte key as 64 hex digits or a passphrase line
+    # (hashed with SHA-256, as MAVProxy does; companion.link.read_signing_key), relative to the
+    # config file's folder; '' = no signing. With a key, unsigned and wrongly signed frames are refused.
+    signing_key_file: str = ""
+    signing_link_id: int = 0  # the link id (0..255) written into the signatures of the frames we send
 
     def __post_init__(self):
         if self.stale_action not in STALE_ACTIONS:
@@ -77,12 +84,16 @@ class CompanionSettings:
                 value = float(value)
                 if default is not None and value < 0:
                     raise ConfigError(source, field, f"must be >= 0, got {value}")
+            elif key in _CHOICES:
+                if value not in _CHOICES[key]:
+                    raise ConfigError(source, field, f"must be one of {', '.join(_CHOICES[key])}, got {value!r}")
             elif isinstance(default, str):
-                choices = {"profile": PROFILES, "clock": CLOCKS, "stale_action": STALE_ACTIONS,
-                           "ned_model": NED_MODELS}[key]
-                if value not in choices:
-                    raise ConfigError(source, field, f"must be one of {', '.join(choices)}, got {value!r}")
+                if not isinstance(value, str):
+                    raise ConfigError(source, field, f"must be a string (a file name), got {value!r}")
             kw[key] = value
+        if kw.get("signing_link_id", 0) > 255:
+            raise ConfigError(source, "companion.signing_link_id",
+                              f"must be 0..255 (a MAVLink signing link id is one byte), got {kw['signing_link_id']}")
         for key in ("cruise_speed_mps", "setpoint_rate_hz", "replan_distance_m", "accel_max_mps2",
                     "lat_accel_max_mps2", "stale_telemetry_s", "telemetry_rate_hz", "telemetry_timeout_s"):
             if key in kw and kw[key] <= 0:

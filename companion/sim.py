@@ -324,10 +324,17 @@ class Simulator:
 
     @classmethod
     def open(cls, conn: str, config: SimConfig = SimConfig(), *, companion_system: int = 1,
-             companion_component: int = M.MAV_COMP_ID_ONBOARD_COMPUTER) -> "Simulator":
-        """Open the sim's own link (e.g. ``udpout:127.0.0.1:14550``) and build the simulator."""
+             companion_component: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, signing_key: bytes | None = None,
+             signing_link_id: int = 0) -> "Simulator":
+        """Open the sim's own link (e.g. ``udpout:127.0.0.1:14550``) and build the simulator.
+
+        ``signing_key`` (32 bytes, :func:`companion.link.read_signing_key`): sign
+        what the sim sends with link id ``signing_link_id`` and refuse unsigned or
+        wrongly signed frames, as an autopilot with signing on does.
+        """
         link = L.open_link(conn, source_system=config.system_id, source_component=config.component_id,
-                           target_system=companion_system, target_component=companion_component)
+                           target_system=companion_system, target_component=companion_component,
+                           signing_key=signing_key, signing_link_id=signing_link_id)
         try:
             return cls(link, config)
         except BaseException:
@@ -1069,6 +1076,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--streams", choices=STREAM_POLICIES, default="requested",
                    help="requested: GLOBAL_POSITION_INT/ATTITUDE only once asked, as on an ArduPilot secondary "
                         "port (default); always: streamed unasked, as on PX4's onboard link")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: sign what the sim sends and refuse unsigned or wrongly signed frames; "
+                        "FILE holds the 32-byte key as 64 hex digits or one passphrase line (hashed with SHA-256, "
+                        "as MAVProxy's `signing setup` does)")
     return p
 
 
@@ -1099,10 +1110,11 @@ def sim_main(argv: list[str] | None = None) -> int:
     except argparse.ArgumentTypeError as e:
         parser.error(str(e))
     try:
-        with Simulator.open(args.connect, cfg) as sim:
+        key = L.read_signing_key(args.signing_key) if args.signing_key else None
+        with Simulator.open(args.connect, cfg, signing_key=key) as sim:
             print(f"sim: {cfg.vehicle} in {cfg.mode} at E{cfg.start_east_m:.0f} N{cfg.start_north_m:.0f} "
-                  f"alt {cfg.start_alt_m:.0f} m, sending to {args.connect} (x{args.time_scale} real time)",
-                  file=sys.stderr)
+                  f"alt {cfg.start_alt_m:.0f} m, sending to {args.connect} (x{args.time_scale} real time"
+                  f"{', signed' if key else ''})", file=sys.stderr)
             sim.run_realtime(args.time_scale, args.duration)
     except KeyboardInterrupt:
         return 0
