@@ -2,15 +2,15 @@
 
 import numpy as np
 import pytest
-from shapely.geometry import Polygon, box
+from shapely.geometry import LineString, Polygon, box
 
 from cpgplan.admissibility import admissible
 from cpgplan.airspace import Airspace, CircleZone, PolygonZone
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.polynomials import cubic_coef, to_world
+from cpgplan.polynomials import cubic_coef
 
-from checks import violations
+from checks import poly, violations, world
 
 O = GeoOrigin(0.0, 0.0, 0.0)
 
@@ -39,7 +39,7 @@ def test_corner_cut_between_samples_is_caught():
     spike = Polygon([(495, 0), (505, 0), (500.3, 400.3), (499.7, 400.3)])
     air = Airspace(O, box(-10, -10, 1010, 1010), polygons=(PolygonZone(spike),), margin_m=0.0)
     arc = straight(0, 400, 1000, 400)
-    assert violations(air, to_world(*arc, np.linspace(0, 1, 200_001))[0])["in_zone"] > 0
+    assert violations(air, world(*arc, np.linspace(0, 1, 200_001))[0])["in_zone"] > 0
     assert not check(air, arc, cell_m=25.0)
     # just above the tip it is clear
     assert check(air, straight(0, 400.6, 1000, 400.6), cell_m=25.0)
@@ -57,7 +57,7 @@ def test_curved_arc_that_bulges_into_a_zone_is_refused():
     L = np.array([1000.0])
     c = cubic_coef(L, np.array([0.8]), np.array([-0.8]))  # bulge to +y ≈ 0.2·L = 200 m
     arc = (np.zeros(1), np.zeros(1), np.zeros(1), L, c)
-    pts = to_world(*arc, np.linspace(0, 1, 100_001))[0]
+    pts = world(*arc, np.linspace(0, 1, 100_001))[0]
     assert violations(air, pts)["in_zone"] > 0
     assert not check(air, arc)
 
@@ -75,7 +75,7 @@ def test_certified_result_agrees_with_dense_sampling_on_random_arcs(seed):
     L, th = np.hypot(*d.T), np.arctan2(d[:, 1], d[:, 0])
     c = cubic_coef(L, rng.uniform(-2, 2, n), rng.uniform(-2, 2, n))
     ok = admissible(air, ClearanceGrid.build(air, max_nodes=40_000), p0[:, 0], p0[:, 1], th, L, c)
-    pts = to_world(p0[:, 0], p0[:, 1], th, L, c, np.linspace(0, 1, 4001))
+    pts = world(p0[:, 0], p0[:, 1], th, L, c, np.linspace(0, 1, 4001))
     for k in range(n):
         bad = sum(violations(air, pts[k]).values()) > 0
         if ok[k]:
@@ -110,7 +110,7 @@ def test_higher_order_arcs_agree_with_dense_sampling(order):
     air = _zone_airspace()
     arcs = _random_arcs(np.random.default_rng(order), 400, order)
     ok = admissible(air, ClearanceGrid.build(air, max_nodes=40_000), *arcs)
-    pts = to_world(*arcs, np.linspace(0, 1, 4001))
+    pts = world(*arcs, np.linspace(0, 1, 4001))
     assert 0 < ok.sum() < len(ok)
     for k in range(len(ok)):
         bad = sum(violations(air, pts[k]).values()) > 0
@@ -127,7 +127,7 @@ def test_padded_cubic_takes_the_general_path_with_the_same_answer():
     cubic = admissible(air, grid, x0, y0, th, L, c)
     padded = admissible(air, grid, x0, y0, th, L, np.pad(c, ((0, 0), (0, 2))))
     differ = np.flatnonzero(cubic != padded)
-    pts = to_world(x0[differ], y0[differ], th[differ], L[differ], c[differ], np.linspace(0, 1, 4001))
+    pts = world(x0[differ], y0[differ], th[differ], L[differ], c[differ], np.linspace(0, 1, 4001))
     for k in range(len(differ)):  # only arcs within a centimetre of a margin may differ
         assert air.clearance(pts[k]).min() < 0.05
 
@@ -145,8 +145,41 @@ def test_low_order_chords(ncoef):
         c[:, 2] = -c[:, 1]  # y = a·u(1 - u)
     ok = admissible(air, grid, x0, y0, th, L, c)
     ref = admissible(air, grid, x0, y0, th, L, np.pad(c, ((0, 0), (0, 4 - ncoef))))
-    pts = to_world(x0, y0, th, L, c, np.linspace(0, 1, 2001))
+    pts = world(x0, y0, th, L, c, np.linspace(0, 1, 2001))
     for k in np.flatnonzero(ok != ref):
         assert air.clearance(pts[k]).min() < 0.05
     for k in np.flatnonzero(ok):
         assert sum(violations(air, pts[k]).values()) == 0
+
+
+def test_needle_tips_poking_centimetres_into_curved_arcs_are_caught():
+    """A needle's tip a few cm inside a curved arc, between samples, on the side the arc bends
+    away from its chords: the chord stretches miss it, only the h²/8·max|y''| term sees it.
+    Judged by shapely on the needle itself against the arc as a dense polyline."""
+    rng = np.random.default_rng(1)
+    n, poking, admitted_clear = 150, 0, 0
+    for _ in range(n):
+        L = rng.uniform(300, 700)
+        c = cubic_coef(np.array([L]), rng.uniform(0.6, 1.5, 1), rng.uniform(-1.5, -0.6, 1))  # bends one way
+        u_tip = rng.uniform(0.05, 0.95)
+        zero = np.zeros(1)
+        p, d1 = world(zero, zero, zero, np.array([L]), c, [u_tip])[0, 0], poly(c, [u_tip], 1)[0, 0]
+        tangent = np.array([L, d1]) / np.hypot(L, d1)
+        up = np.array([-tangent[1], tangent[0]])  # the outside of the bend: +normal where y'' < 0
+        if poly(c, [u_tip], 2)[0, 0] > 0:
+            up = -up
+        depth = rng.uniform(0.02, 0.08)  # m inside the arc
+        tip = p - depth * up
+        needle = Polygon([tip, tip + 150 * up + 0.5 * tangent, tip + 150 * up - 0.5 * tangent])
+        air = Airspace(O, box(-100, -400, L + 100, 400), polygons=(PolygonZone(needle),))
+        curve = LineString(world(zero, zero, zero, np.array([L]), c, np.linspace(0, 1, 200_001))[0])
+        enters = curve.intersects(needle)
+        ok = check(air, (zero, zero, zero, np.array([L]), c), cell_m=25.0)
+        assert not (ok and enters), f"an arc entering a needle by {depth * 100:.1f} cm was admitted"
+        poking += enters
+        # the same needle pulled 0.5 m back from the arc: it is clear, and should mostly pass
+        far = Polygon([tip + 0.5 * up + (q - tip) for q in needle.exterior.coords[:-1]])
+        air_far = Airspace(O, box(-100, -400, L + 100, 400), polygons=(PolygonZone(far),))
+        admitted_clear += (not curve.intersects(far)) and check(air_far, (zero, zero, zero, np.array([L]), c), cell_m=25.0)
+    assert poking == n  # every constructed needle does enter its arc
+    assert admitted_clear >= 0.9 * n  # and the proof is not simply refusing everything near a needle

@@ -106,3 +106,20 @@ def test_object_arrays_are_never_unpickled(graph, tmp_path):
         np.savez(f, **arrays)
     with pytest.raises(GraphFileError):
         CoreGraph.load(p)
+
+
+def test_header_airspace_edited_without_its_hash_is_refused(graph, tmp_path):
+    """A header whose zones were edited (here: circle C shrunk to 20 m) no longer matches the
+    hash stored beside them: the graph's arcs were proven for other zones."""
+    p = graph.save(tmp_path / "g.npz")
+    with np.load(p) as z:
+        arrays = {k: z[k] for k in z.files}
+    header = json.loads(bytes(arrays["header"]).decode())
+    circles = header["airspace"]["circles"]
+    assert circles and circles[0]["radius_m"] == 120.0
+    circles[0]["radius_m"] = 20.0
+    arrays["header"] = np.frombuffer(json.dumps(header).encode(), np.uint8)
+    with open(p, "wb") as f:
+        np.savez(f, **arrays)
+    with pytest.raises(GraphFileError, match="airspace hash mismatch"):
+        CoreGraph.load(p)
