@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -51,12 +52,30 @@ def test_autopilot_clock_detects_stale_telemetry_from_a_simulator_process(urban)
         [sys.executable, "-m", "companion.cli", "sim", "--connect", f"udpout:127.0.0.1:{link.local_address[1]}",
          "--origin", f"{o.lat_deg},{o.lon_deg},{o.alt_m}", "--start", "0,0,45", "--time-scale", "5",
          "--duration", "6"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    comp = Companion(Planner(graph), q.goal)
     try:
-        comp = Companion(Planner(graph), q.goal)
-        run_live(comp, link, clock="autopilot", duration_s=8.5)  # the sim stops at 6 s of its time
+        # no fixed time window: the simulator process may start late and run slow on a loaded
+        # machine; the loop runs until the hold came, for at most 60 s of wall time
+        stop = threading.Event()
+
+        def watch():
+            t0 = time.monotonic()
+            while not any("telemetry stale" in e.text for e in list(comp.events)) and time.monotonic() - t0 < 60:
+                time.sleep(0.05)
+            stop.set()
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
+        run_live(comp, link, clock="autopilot", stop=stop)
+        watcher.join()
+        exited = sim.poll() is not None
     finally:
         sim.kill()
         sim.wait()
         link.close()
-    assert any("telemetry stale" in e.text for e in comp.events)
+    flying = [e.t_ns for e in comp.events if e.kind == "state" and e.data.get("to") == "flying"]
+    stale = [e.t_ns for e in comp.events if "telemetry stale" in e.text]
+    assert flying and stale, [e.text for e in comp.events][-5:]
+    assert exited  # the hold came after the simulator had stopped (at 6 s of its time), not before
+    assert stale[0] > flying[0]
     assert comp.state is State.HOLD
