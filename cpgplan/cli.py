@@ -334,7 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("build", help="build a graph from a config (offline part, Sec. III.A)")
     b.add_argument("config", help="TOML config (see README: Configuration)")
     b.add_argument("--zones", action="append", default=[], metavar="FILE",
-                   help="GeoJSON file whose zones (and domain, if it has one) replace the config's; repeatable")
+                   help="airspace file whose zones (and domain, if it has one) replace the config's: GeoJSON, "
+                        "ED-269, or a geofence (QGroundControl .plan, QGC WPL 110 fence export, legacy ArduPilot "
+                        "'lat lon' list: its inclusion fence is the domain, exclusions are zones); repeatable")
     b.add_argument("-o", "--output", required=True, help="graph file to write (.npz)")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     b.add_argument("--workers", type=int, metavar="N", help="processes for the arcs (default: all cores)")

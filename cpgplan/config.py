@@ -337,8 +337,12 @@ SECTIONS: dict[str, Key] = {
     "airspace": Key(Table({
         "margin_m": Key(Num(0), default=0.0),
         "domain": Key(Ring()),
+        # Airspace files (GeoJSON, ED-269, QGroundControl .plan, QGC WPL 110 or legacy fences; see
+        # cpgplan.geojson.read_zones): domain_geojson / zones_geojson are the older names of the same keys.
+        "domain_file": Key(Str()),
         "domain_geojson": Key(Str()),
-        "zones_geojson": Key(_FILES, default=()),
+        "zones_files": Key(_FILES),
+        "zones_geojson": Key(_FILES),
         "circle": Key(TableArray(Table({
             "name": Key(Str(), default=""),
             "center": Key(_XY, required=True),
@@ -351,7 +355,7 @@ SECTIONS: dict[str, Key] = {
             "holes": Key(ListOf(Ring(), "a list of rings"), default=()),
             **_BAND,
         }), "airspace.polygon"), default=()),
-    }), required=True),
+    })),  # optional: a --zones fence file can give the whole airspace
     "nodes": Key(Table({
         "directions": Key(Int(1), required=True),
         "grid_spacing_m": Key(Num(0, lo_open=True)),
@@ -431,14 +435,17 @@ def load_config(path, zones_files=()) -> PlannerConfig:
 
     ``zones_files`` (the CLI's repeatable ``--zones FILE``, relative to the
     working directory) replace the configuration's zones (``circle``,
-    ``polygon`` and ``zones_geojson``) with those of the given files, and its
-    domain too when one of them has a ``role = "domain"`` feature.
+    ``polygon`` and ``airspace.zones_files``) with those of the given files,
+    and its domain too when one of them has one (a ``role = "domain"``
+    feature, or a geofence's inclusion zones): then the configuration needs no
+    ``[airspace]`` domain, nor any ``[airspace]`` table.
     """
     path = Path(path)
     ctx = _Ctx(str(path))
     d = SCHEMA.check(read_toml(path), "", ctx)
     origin = GeoOrigin(d["origin"]["lat_deg"], d["origin"]["lon_deg"], d["origin"]["alt_m"])
-    airspace, bands = _airspace(d["airspace"], origin, path, tuple(zones_files), ctx)
+    a = d["airspace"] if d["airspace"] is not None else SECTIONS["airspace"].spec.check({}, "airspace", ctx)
+    airspace, bands = _airspace(a, origin, path, tuple(zones_files), ctx)
     vertical = _vertical(d["vertical"], ctx) if d["vertical"] is not None else None
     a3 = None
     if vertical is not None:
@@ -518,10 +525,29 @@ def _zones_file(base: Path, name: str, path: str, ctx: _Ctx, origin: GeoOrigin) 
     return read_zones(f, origin)
 
 
+def _file_key(a: dict, new: str, old: str, ctx: _Ctx) -> str | None:
+    """Which of two names of one key the configuration used (None: neither); both is an error."""
+    if a[new] is not None and a[old] is not None:
+        ctx.fail(f"airspace.{old}", f"give either airspace.{new} or airspace.{old} (its older name), not both")
+    return new if a[new] is not None else old if a[old] is not None else None
+
+
+def _domain_source(gz: GeoZones) -> str:
+    """How a zones file gives a domain, for messages."""
+    return "an inclusion fence (a domain)" if gz.fence is not None else "a role=domain feature"
+
+
 def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _Ctx) -> Airspace:
     base = cfg.parent
-    if a["domain"] is not None and a["domain_geojson"] is not None:
-        ctx.fail("airspace.domain_geojson", "give either airspace.domain or airspace.domain_geojson, not both")
+    dkey = _file_key(a, "domain_file", "domain_geojson", ctx)
+    zkey = _file_key(a, "zones_files", "zones_geojson", ctx)
+    # messages name the keys in the family (old or new names) the configuration uses
+    dname = dkey or ("domain_geojson" if zkey == "zones_geojson" else "domain_file")
+    zname = zkey or ("zones_geojson" if dkey == "domain_geojson" else "zones_files")
+    domain_name = a[dkey] if dkey else None
+    zone_names = a[zkey] if zkey else ()
+    if a["domain"] is not None and domain_name is not None:
+        ctx.fail(f"airspace.{dkey}", f"give either airspace.domain or airspace.{dkey}, not both")
 
     polygons: list[PolygonZone] = []
     circles: list[CircleZone] = []
@@ -535,7 +561,8 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
             gz = read_zones(zf, origin)
             if gz.domain is not None:
                 if domain is not None:
-                    raise ConfigError(str(zf), "features", f"has a role=domain feature, and so has {domain_from}; "
+                    raise ConfigError(str(zf), "(fence)" if gz.fence is not None else "features",
+                                      f"has {_domain_source(gz)}, and so has {domain_from}; "
                                                           "give the domain in one --zones file only")
                 domain, domain_from = gz.domain, zf
             polygons += gz.polygons
@@ -550,15 +577,15 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
             polygons.append(PolygonZone(_polygon(p["exterior"], p["holes"], f"airspace.polygon[{i}]", ctx),
                                         p["name"]))
             pbands.append(_band(p, f"airspace.polygon[{i}]", ctx))
-        domain_file = (base / a["domain_geojson"]).resolve() if a["domain_geojson"] is not None else None
+        domain_file = (base / domain_name).resolve() if domain_name is not None else None
         zone_paths = set()
-        for i, name in enumerate(a["zones_geojson"]):
-            at = f"airspace.zones_geojson[{i}]"
+        for i, name in enumerate(zone_names):
+            at = f"airspace.{zkey}[{i}]"
             gz = _zones_file(base, name, at, ctx, origin)
             zone_paths.add((base / name).resolve())
             if gz.domain is not None and (base / name).resolve() != domain_file:
-                ctx.fail(at, f"{name} has a role=domain feature; name it in airspace.domain_geojson "
-                             "to use it as the domain (zones_geojson only adds zones)")
+                ctx.fail(at, f"{name} has {_domain_source(gz)}; name it in airspace.{dname} too "
+                             f"to use it as the domain ({zkey} only adds zones)")
             polygons += gz.polygons
             circles += gz.circles
             pbands += [_geo_band(b) for b in gz.polygon_bands]
@@ -567,18 +594,20 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
     if domain is None:
         if a["domain"] is not None:
             domain = _polygon(a["domain"], (), "airspace.domain", ctx)
-        elif a["domain_geojson"] is not None:
-            at = "airspace.domain_geojson"
-            gz = _zones_file(base, a["domain_geojson"], at, ctx, origin)
+        elif domain_name is not None:
+            at = f"airspace.{dkey}"
+            gz = _zones_file(base, domain_name, at, ctx, origin)
             if gz.domain is None:
-                ctx.fail(at, f'{a["domain_geojson"]} has no feature with properties.role = "domain"')
-            if gz.n_zones and not zones_files and (base / a["domain_geojson"]).resolve() not in zone_paths:
-                ctx.fail(at, f'{a["domain_geojson"]} also holds {gz.n_zones} no-fly zone(s), which domain_geojson '
-                             "does not read; list the file in airspace.zones_geojson too so that they are used")
+                ctx.fail(at, f"{domain_name} has no inclusion fence (polygon or circle) to be the domain"
+                         if gz.fence is not None else f'{domain_name} has no feature with properties.role = "domain"')
+            if gz.n_zones and not zones_files and (base / domain_name).resolve() not in zone_paths:
+                ctx.fail(at, f"{domain_name} also holds {gz.n_zones} no-fly zone(s), which {dkey} "
+                             f"does not read; list the file in airspace.{zname} too so that they are used")
             domain = gz.domain
         else:
             ctx.fail("airspace.domain", "missing; give airspace.domain = [[east_m, north_m], ...] "
-                                        "or airspace.domain_geojson = FILE (or a --zones file with a domain)")
+                                        f"or airspace.{dname} = FILE (a GeoJSON role=domain feature, or a fence "
+                                        "file with an inclusion fence), or a --zones file with a domain")
     try:
         return (Airspace(origin=origin, domain=domain, polygons=tuple(polygons), circles=tuple(circles),
                          margin_m=a["margin_m"]), tuple(pbands + cbands))

@@ -31,7 +31,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 import numpy as np
 from shapely.geometry import Polygon
@@ -42,6 +42,9 @@ from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.shapecheck import polygon_problem, ring_problem
 from cpgplan.textfile import read_text
+
+if TYPE_CHECKING:
+    from cpgplan.fences import FenceInfo
 
 #: Vertices farther than this (3-D, m) from the origin are refused: the local
 #: tangent plane folds the far side of the Earth onto the near side, and a
@@ -69,7 +72,9 @@ class GeoZones:
     """Zones (and optionally the domain) read from one file, in local ENU metres.
 
     ``polygon_bands[i]`` belongs to ``polygons[i]`` and ``circle_bands[j]`` to
-    ``circles[j]`` (None when the file gave no altitude band).
+    ``circles[j]`` (None when the file gave no altitude band). ``fence`` is
+    set when the file was a geofence (:mod:`cpgplan.fences`): its format,
+    return point, rally points; the domain is then its inclusion zone(s).
     """
 
     domain: Polygon | None = None
@@ -77,6 +82,7 @@ class GeoZones:
     circles: tuple[CircleZone, ...] = ()
     polygon_bands: tuple[AltitudeBand | None, ...] = ()
     circle_bands: tuple[AltitudeBand | None, ...] = ()
+    fence: FenceInfo | None = None
 
     @property
     def bands(self) -> tuple[AltitudeBand | None, ...]:
@@ -97,21 +103,59 @@ def read_geojson(path, origin: GeoOrigin) -> GeoZones:
 
 
 def read_zones(path, origin: GeoOrigin) -> GeoZones:
-    """Zones from a GeoJSON file, or from an EUROCAE ED-269 JSON file (``UASZoneList``)."""
-    obj = load_json(path)
+    """Zones (and the domain, if the file has one) from any airspace file cpgplan reads.
+
+    The format is told by the content, not the file name:
+
+    * text whose first line is ``QGC WPL ...``: a fence export (Mission
+      Planner, MAVProxy), :func:`cpgplan.fences.read_wpl_fence`;
+    * lines of two numbers ``lat lon``: a legacy ArduPilot fence list,
+      :func:`cpgplan.fences.read_legacy_fence`;
+    * JSON with ``"fileType": "Plan"``: a QGroundControl plan, whose geofence
+      is read by :func:`cpgplan.fences.read_qgc_plan`;
+    * JSON with ``UASZoneList``: EUROCAE ED-269 (:mod:`cpgplan.ed269`);
+    * other JSON: GeoJSON.
+    """
+    src = str(path)
+    text = read_text(path)
+    if text.strip() and not text.lstrip().startswith(("{", "[")):
+        from cpgplan import fences
+
+        kind = fences.sniff_text(text)
+        if kind == "wpl":
+            return fences.parse_wpl_fence(text, origin, src)
+        if kind == "legacy":
+            return fences.parse_legacy_fence(text, origin, src)
+        k, line = next((k, s.strip()) for k, s in enumerate(text.splitlines(), 1) if s.strip())
+        raise ConfigError(src, f"line {k}", f"starts with {_show(line[:40])}: not an airspace file cpgplan reads "
+                                            "(GeoJSON, ED-269 or QGroundControl .plan JSON; a 'QGC WPL 110' fence "
+                                            "export; or a legacy fence list of 'lat lon' lines)")
+    obj = parse_json_text(text, src, _ZONES_FILE)
+    if isinstance(obj, dict) and "fileType" in obj and "type" not in obj:
+        from cpgplan.fences import parse_qgc_plan
+
+        return parse_qgc_plan(obj, origin, src)
     if isinstance(obj, dict) and "UASZoneList" in obj and "type" not in obj:
         from cpgplan.ed269 import parse_ed269
 
-        return parse_ed269(obj, origin, str(path))
-    return parse_geojson(obj, origin, str(path))
+        return parse_ed269(obj, origin, src)
+    return parse_geojson(obj, origin, src)
 
 
-def load_json(path):
-    """The JSON value in ``path``; ConfigError (with line/column) if it is not JSON."""
-    src = str(path)
-    text = read_text(path)
+_GEOJSON_FILE = "a GeoJSON FeatureCollection, Feature or geometry"
+_ZONES_FILE = ("an airspace file (GeoJSON, ED-269, a QGroundControl .plan, a 'QGC WPL 110' fence export or a "
+               "legacy fence list)")
+
+
+def load_json(path, what: str = _GEOJSON_FILE):
+    """The JSON value in ``path``; ConfigError (with line/column) if it is not JSON. ``what``: the expected content."""
+    return parse_json_text(read_text(path), str(path), what)
+
+
+def parse_json_text(text: str, src: str, what: str = _GEOJSON_FILE):
+    """The JSON value of ``text`` (the content of file ``src``); ConfigError with line/column if it is not JSON."""
     if not text.strip():
-        raise ConfigError(src, "file", "is empty; expected a GeoJSON FeatureCollection, Feature or geometry")
+        raise ConfigError(src, "file", f"is empty; expected {what}")
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:
