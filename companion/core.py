@@ -32,7 +32,7 @@ import numpy as np
 from companion import frames
 from companion import messages as M
 from companion import link as L
-from companion.errors import FrameError
+from companion.errors import FrameError, LinkError
 from companion.profile import SpeedLimits
 from companion.settings import CompanionSettings
 from companion.streamer import Setpoint, Streamer, hold_setpoint
@@ -60,7 +60,15 @@ COPTER_PARAMS = ("WPNAV_SPEED", "WPNAV_ACCEL")  # cm/s, cm/s²
 COPTER_SPEED_SHARE = 0.9  # of WPNAV_SPEED
 COPTER_ACCEL_SHARE = 0.4  # of WPNAV_ACCEL, along the path
 COPTER_LAT_ACCEL_SHARE = 0.6  # of WPNAV_ACCEL, across it (both together stay within 0.72 of it)
+# PARAM_VALUE answers outside these (autopilot units) are ignored as corrupt, as are NaN and ±inf: the
+# profiles divide by NAVL1_PERIOD and NAVL1_DAMPING and scale with the rest. NAVL1_* are ArduPlane's
+# documented ranges; WP_LOITER_RAD (m, the sign is the loiter direction) beyond 1 km would put the carrot
+# past any graph-sized area; WPNAV_SPEED (cm/s) / WPNAV_ACCEL (cm/s²) from ArduCopter's documented minimum
+# up to well above its maximum (only their share below the settings is used).
+PARAM_RANGES = {"WPNAV_SPEED": (10.0, 5000.0), "WPNAV_ACCEL": (50.0, 2000.0), "WP_LOITER_RAD": (-1000.0, 1000.0),
+                "NAVL1_PERIOD": (1.0, 60.0), "NAVL1_DAMPING": (0.6, 1.0)}
 PARAM_RETRY_S = 2.0
+KIND_LOCK_HEARTBEATS = 3  # consecutive HEARTBEATs of one autopilot and vehicle type fix them for the flight
 CARROT_SWITCH_FACTOR = 1.5  # the carrot stays this many times the L1 capture/circle switch distance away
 KEEP_TRAJECTORY_MIN_M = 100.0  # a failed replan keeps the current trajectory while this much of it is left
 CARROT_APPROACH_DEG = 60.0  # the plane's course crosses towards the path at most this steeply
@@ -118,8 +126,11 @@ class Companion:
         self._stream_start_ns: int | None = None
         self._mode_requested = False
         self._had_control = False  # the autopilot has been seen in the mode the companion flies in
+        self._kind: tuple[int, int] | None = None  # (MAV_AUTOPILOT, MAV_TYPE) once KIND_LOCK_HEARTBEATS agreed
+        self._kind_streak = 0
         self._pending_out: list = []  # messages to send at the next tick (announcements from outside tick)
         self._replanned_in_margin = False
+        self._trajectory_blocked = False  # _emit refused a setpoint of the trajectory being flown
         self._replan_pending = False
         self._next_margin_replan_ns = 0
         self._armed_requested = False
@@ -133,13 +144,25 @@ class Companion:
 
     # -- inputs ------------------------------------------------------------------
     def on_message(self, env: M.Envelope) -> None:
-        """Take one received message (only the configured target's are used)."""
-        if env.src_system != self.s.target_system or env.src_component != self.s.target_component:
+        """Take one received message (only the configured target's are used; target_component 0 = any
+        component of the target system, as in :mod:`companion.link`)."""
+        if env.src_system != self.s.target_system or self.s.target_component not in (0, env.src_component):
             return
         msg = env.msg
         self.telemetry.observe(env)
         if isinstance(msg, M.Heartbeat):
             prev = self.autopilot
+            kind = (msg.autopilot, msg.type)
+            if self._kind is not None and kind != self._kind:
+                # firmware and frame do not change in flight: another device using the target's ids, or a
+                # corrupt frame. Taking it would switch profile, control mode and the mode numbering.
+                self._event(env.t_ns, "status", f"HEARTBEAT ignored: MAV_AUTOPILOT {msg.autopilot}, MAV_TYPE "
+                            f"{msg.type} from the autopilot, which is {self._kind[0]}, {self._kind[1]}")
+                return
+            same = prev is not None and kind == (prev.mav_autopilot, prev.mav_type)
+            self._kind_streak = self._kind_streak + 1 if same else 1
+            if self._kind_streak >= KIND_LOCK_HEARTBEATS:
+                self._kind = kind
             self.autopilot = L.AutopilotState.from_heartbeat(msg, env.src_system, env.src_component, env.t_ns)
             if self.autopilot.mode == self._control_mode():
                 self._had_control = True
@@ -147,14 +170,22 @@ class Companion:
                 self._event(env.t_ns, "mode", f"autopilot {self.autopilot.autopilot} {self.autopilot.vehicle}: "
                             f"mode {self.autopilot.mode}, {'armed' if self.autopilot.armed else 'disarmed'}")
         elif isinstance(msg, M.GpsGlobalOrigin):
-            new = frames.origin_from_gps_global_origin(msg)
+            try:
+                new = frames.origin_from_gps_global_origin(msg)
+            except FrameError as e:  # no autopilot has that origin: keep the last plausible one
+                self._event(env.t_ns, "status", f"EKF origin ignored: {e}")
+                return
             if self.ekf_origin != new:
                 self.ekf_origin = new
                 self._event(env.t_ns, "status", f"EKF origin {new.lat_deg:.7f}, {new.lon_deg:.7f}, {new.alt_m:.1f} m")
         elif isinstance(msg, M.Attitude):
             self._attitude = msg
         elif isinstance(msg, M.ParamValue) and (msg.param_id in PLANE_PARAMS or msg.param_id in COPTER_PARAMS):
-            if msg.param_value == msg.param_value and msg.param_id not in self.autopilot_params:  # not NaN
+            lo, hi = PARAM_RANGES[msg.param_id]
+            if not lo <= msg.param_value <= hi:  # NaN and ±inf fail too
+                self._event(env.t_ns, "status", f"autopilot parameter {msg.param_id} = {msg.param_value:g} "
+                            f"ignored: outside {lo:g}..{hi:g}")
+            elif msg.param_id not in self.autopilot_params:
                 self.autopilot_params[msg.param_id] = float(msg.param_value)
                 self._event(env.t_ns, "status", f"autopilot parameter {msg.param_id} = {msg.param_value:g}")
         elif isinstance(msg, M.GlobalPositionInt):
@@ -228,6 +259,11 @@ class Companion:
                 if self.replanning and self._clearance(ahead) <= 0 and t_ns >= self._next_margin_replan_ns:
                     self._next_margin_replan_ns = t_ns + int(1e9)
                     out += self._replan(t_ns, trigger="margin ahead")
+        if self.state is State.FLYING and self._trajectory_blocked:
+            # the trajectory itself leads into a margin (a fault upstream of the loop): stop following it
+            self._trajectory_blocked = False
+            self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
+            return out + self._enter_hold(t_ns, "trajectory leads into a zone margin: holding")
         if self.state is State.FLYING:
             if self.streamer.remaining_m() <= 0.5 and self.streamer.last is not None:
                 if self._distance_to_target() > 3 * self.s.target_tolerance_m:
@@ -355,6 +391,7 @@ class Companion:
         if self._clearance(sp.xy) <= 0:
             self._event(t_ns, "setpoint_blocked", f"setpoint ({sp.east_m:.1f}, {sp.north_m:.1f}) is inside a "
                         "zone margin or outside the domain: not sent")
+            self._trajectory_blocked = not sp.hold and self.state is State.FLYING
             safe = escape_point(self.airspace, sp.xy, self.s.escape_clearance_m)
             sp = hold_setpoint(t_ns, float(safe[0]), float(safe[1]), sp.up_m, sp.psi)
             if self.airspace.clearance(sp.xy[None, :])[0] <= 0:
@@ -502,12 +539,17 @@ class Companion:
         else:
             ready = True
         if ready and ap.mode != want and not self._mode_requested:
-            out.append(L.set_mode_command(ap, want))
             self._mode_requested = True
-            self._event(t_ns, "mode", f"requested mode {want}")
+            try:
+                out.append(L.set_mode_command(ap, want))
+                self._event(t_ns, "mode", f"requested mode {want}")
+            except LinkError as e:  # the HEARTBEAT names a vehicle type without an ArduPilot mode table
+                self._event(t_ns, "mode", f"cannot request mode {want}: {e}")
         if self.s.arm and not ap.armed and not self._armed_requested and ap.mode == want:
             out.append(L.arm_command(ap, True))
-            if self._profile() == "copter":
+            if self._profile() == "copter" and ap.autopilot != "px4":
+                # PX4 in OFFBOARD climbs to the streamed setpoint once armed: no NAV_TAKEOFF (which would
+                # need the home altitude, PX4 reading param7 as AMSL)
                 out.append(L.takeoff_command(ap, self.s.takeoff_alt_m))
             self._armed_requested = True
             self._event(t_ns, "mode", "requested arm and takeoff")

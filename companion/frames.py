@@ -79,6 +79,13 @@ MAX_ATTITUDE_AGE_MS = 500
 AP_LOCATION_SCALING_FACTOR = 0.011131884502145034  # m per 1e-7 deg at the equator (ArduPilot)
 PX4_RADIUS_OF_EARTH_M = 6371000.0  # CONSTANTS_RADIUS_OF_EARTH (PX4 lib/geo)
 NED_MODELS = ("wgs84", "ardupilot", "px4")
+# What a GLOBAL_POSITION_INT / GPS_GLOBAL_ORIGIN can hold (anything else is a corrupt or hostile message):
+# latitude and longitude in range (degE7), altitudes MSL (m) a vehicle / an EKF origin (where GPS was
+# first used) can have: the Dead Sea shore is -430 m, stratospheric balloons fly below 50 km.
+MAX_LAT_E7 = 900_000_000
+MAX_LON_E7 = 1_800_000_000
+POSITION_ALT_RANGE_M = (-1000.0, 50_000.0)
+EKF_ORIGIN_ALT_RANGE_M = (-1000.0, 10_000.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,8 +162,27 @@ def rotate_enu(ve, vn, vu, from_lat_deg, from_lon_deg, to_lat_deg, to_lon_deg):
 # ---------------------------------------------------------------- telemetry → graph ENU
 
 
+def _check_geodetic(what: str, lat_e7: int, lon_e7: int, alt_mm: int, alt_range_m: tuple[float, float]) -> None:
+    """FrameError unless lat/lon (degE7) are in range, not both 0 (ArduPilot's and PX4's "not set"), and
+    the altitude (mm MSL) is within ``alt_range_m`` (m)."""
+    if lat_e7 == 0 and lon_e7 == 0:
+        raise FrameError(f"{what} has lat = lon = 0: the autopilot has no position estimate yet; "
+                         "wait for a GPS fix and GPS_GLOBAL_ORIGIN before planning")
+    if not (abs(lat_e7) <= MAX_LAT_E7 and abs(lon_e7) <= MAX_LON_E7):
+        raise FrameError(f"{what} has lat {lat_e7 / DEG_E7:g}°, lon {lon_e7 / DEG_E7:g}°: "
+                         "out of range (|lat| <= 90°, |lon| <= 180°), a corrupt message")
+    lo, hi = alt_range_m
+    if not lo <= alt_mm / 1000.0 <= hi:
+        raise FrameError(f"{what} has altitude {alt_mm / 1000.0:g} m MSL: outside {lo:g}..{hi:g} m, a corrupt message")
+
+
 def origin_from_gps_global_origin(msg: M.GpsGlobalOrigin) -> GeoOrigin:
-    """GPS_GLOBAL_ORIGIN (degE7, mm MSL) → GeoOrigin (deg, m MSL)."""
+    """GPS_GLOBAL_ORIGIN (degE7, mm MSL) → GeoOrigin (deg, m MSL).
+
+    FrameError for an origin no autopilot can have: lat = lon = 0 (not set), latitude or
+    longitude out of range, altitude outside ``EKF_ORIGIN_ALT_RANGE_M``.
+    """
+    _check_geodetic("GPS_GLOBAL_ORIGIN", msg.latitude, msg.longitude, msg.altitude, EKF_ORIGIN_ALT_RANGE_M)
     return GeoOrigin(msg.latitude / DEG_E7, msg.longitude / DEG_E7, msg.altitude / 1000.0)
 
 
@@ -206,11 +232,11 @@ def measured_pose(gpi: M.GlobalPositionInt, origin: GeoOrigin, *, attitude: M.At
 
     ATTITUDE is used only if its time_boot_ms is within ``max_attitude_age_ms``
     of the position's. lat = lon = 0 is ArduPilot's "no position" (no GPS /
-    no EKF origin) and raises FrameError rather than a pose thousands of km away.
+    no EKF origin) and raises FrameError rather than a pose thousands of km away;
+    so do a latitude or longitude out of range and an altitude outside
+    ``POSITION_ALT_RANGE_M`` (a corrupt message).
     """
-    if gpi.lat == 0 and gpi.lon == 0:
-        raise FrameError("GLOBAL_POSITION_INT has lat = lon = 0: the autopilot has no position estimate yet; "
-                         "wait for a GPS fix and GPS_GLOBAL_ORIGIN before planning")
+    _check_geodetic("GLOBAL_POSITION_INT", gpi.lat, gpi.lon, gpi.alt, POSITION_ALT_RANGE_M)
     e, n, u = global_position_to_enu(gpi.lat, gpi.lon, gpi.alt, origin)
     ve, vn, vu = global_velocity_to_enu(gpi.vx, gpi.vy, gpi.vz, gpi.lat, gpi.lon, origin)
     yaw = None

@@ -221,6 +221,14 @@ _MODELLED: dict[str, type] = {
     "REQUEST_DATA_STREAM": M.RequestDataStream,
     "PARAM_REQUEST_READ": M.ParamRequestRead,
     "PARAM_VALUE": M.ParamValue,
+    "TRAJECTORY_REPRESENTATION_BEZIER": M.TrajectoryRepresentationBezier,
+    "MISSION_REQUEST_LIST": M.MissionRequestList,
+    "MISSION_COUNT": M.MissionCount,
+    "MISSION_REQUEST_INT": M.MissionRequestInt,
+    "MISSION_REQUEST": M.MissionRequest,
+    "MISSION_ITEM_INT": M.MissionItemInt,
+    "MISSION_ACK": M.MissionAck,
+    "MISSION_ITEM_REACHED": M.MissionItemReached,
 }
 MODELLED_TYPES: tuple[type, ...] = tuple(_MODELLED.values())
 _NAME_OF: dict[type, str] = {cls: name for name, cls in _MODELLED.items()}
@@ -775,11 +783,12 @@ class _UdpIn:
     def fileno(self) -> int:
         return self.sock.fileno()
 
-    def read(self) -> bytes:
+    def read(self) -> bytes | None:
+        """One datagram (b"" for an empty one), or None when nothing is waiting."""
         try:
             data, self.peer = self.sock.recvfrom(_UDP_MAX)
         except (BlockingIOError, ConnectionRefusedError):
-            return b""
+            return None
         return data
 
     def write(self, buf: bytes) -> bool:
@@ -810,11 +819,11 @@ class _UdpOut(_UdpIn):
         self.sock.setblocking(False)
         self.peer = (ep.host, ep.port)
 
-    def read(self) -> bytes:
+    def read(self) -> bytes | None:
         try:
             return self.sock.recv(_UDP_MAX)
         except (BlockingIOError, ConnectionRefusedError):
-            return b""
+            return None
 
     def write(self, buf: bytes) -> bool:
         try:
@@ -842,7 +851,7 @@ class _Tcp:
         try:
             data = self.sock.recv(_UDP_MAX)
         except BlockingIOError:
-            return b""
+            return None
         except OSError as e:
             raise LinkError(f"{self.ep} failed: {e}; reconnect with open_link") from e
         if not data:
@@ -879,8 +888,8 @@ class _Serial:
     def fileno(self) -> int:
         return self.port.fileno()
 
-    def read(self) -> bytes:
-        return bytes(self.port.read(self.port.in_waiting or 1))
+    def read(self) -> bytes | None:
+        return bytes(self.port.read(self.port.in_waiting or 1)) or None
 
     def write(self, buf: bytes) -> bool:
         try:
@@ -979,8 +988,10 @@ class MavlinkLink:
             return
         for _ in range(_MAX_DATAGRAMS_PER_FILL):
             data = self._t.read()
-            if not data:
+            if data is None:  # nothing waiting
                 return
+            if not data:  # an empty datagram: nothing in it, but the ones behind it count
+                continue
             self._c["bytes_received"] += len(data)
             t_ns = self._clock()
             for m, raw in self._framer.feed(data):

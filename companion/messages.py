@@ -258,6 +258,97 @@ class ParamValue:
     param_index: int = 0
 
 
+# -- the mission protocol (MAV_MISSION_TYPE_MISSION 0, _FENCE 1, _RALLY 2) --------------
+MAV_MISSION_TYPE_MISSION = 0
+MAV_MISSION_TYPE_FENCE = 1
+MAV_MISSION_TYPE_RALLY = 2
+MAV_MISSION_ACCEPTED = 0
+MAV_MISSION_ERROR = 1
+MAV_MISSION_INVALID_SEQUENCE = 13
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+MAV_CMD_NAV_WAYPOINT = 16
+
+
+@dataclass(frozen=True, slots=True)
+class MissionRequestList:
+    target_system: int
+    target_component: int
+    mission_type: int = MAV_MISSION_TYPE_MISSION
+
+
+@dataclass(frozen=True, slots=True)
+class MissionCount:
+    target_system: int
+    target_component: int
+    count: int
+    mission_type: int = MAV_MISSION_TYPE_MISSION
+
+
+@dataclass(frozen=True, slots=True)
+class MissionRequestInt:
+    target_system: int
+    target_component: int
+    seq: int
+    mission_type: int = MAV_MISSION_TYPE_MISSION
+
+
+@dataclass(frozen=True, slots=True)
+class MissionRequest:
+    """The float form of MISSION_REQUEST_INT (deprecated; ArduPilot still sends it to GCSs that use it)."""
+
+    target_system: int
+    target_component: int
+    seq: int
+    mission_type: int = MAV_MISSION_TYPE_MISSION
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItemInt:
+    target_system: int
+    target_component: int
+    seq: int
+    frame: int
+    command: int  # MAV_CMD
+    current: int = 0
+    autocontinue: int = 1
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: int = 0  # degE7 latitude (global frames)
+    y: int = 0  # degE7 longitude
+    z: float = 0.0  # m, in the frame's altitude reference
+    mission_type: int = MAV_MISSION_TYPE_MISSION
+
+
+@dataclass(frozen=True, slots=True)
+class MissionAck:
+    target_system: int
+    target_component: int
+    type: int  # MAV_MISSION_RESULT
+    mission_type: int = MAV_MISSION_TYPE_MISSION
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItemReached:
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class TrajectoryRepresentationBezier:
+    """Up to 5 Bézier control points in MAV_FRAME_LOCAL_NED (m); unused slots NaN."""
+
+    time_usec: int
+    pos_x: list  # (5,) m, north
+    pos_y: list  # (5,) m, east
+    pos_z: list  # (5,) m, down
+    delta: list  # (5,) s, the curve's time horizon
+    pos_yaw: list  # (5,) rad, NaN = unchanged
+    valid_points: int
+
+
 @dataclass(frozen=True, slots=True)
 class Unmodelled:
     """A valid MAVLink message of a type this module does not model.

@@ -82,4 +82,6 @@ def speed_profile(traj: Trajectory, limits: SpeedLimits, v_start: float, v_end: 
     # time by trapezoidal 1/v; a zero end speed makes the last step finite with the mean speed
     vm = np.maximum((v[1:] + v[:-1]) / 2, 1e-3)
     t = np.concatenate([[0.0], np.cumsum(h / vm)])
-    return SpeedProfile(s, v, t, v * np.gradient(v, s))
+    # at the very end of the trajectory (s_start = its length) the grid is one point twice: no slope
+    a = v * np.gradient(v, s) if h > 0 else np.zeros_like(v)
+    return SpeedProfile(s, v, t, a)

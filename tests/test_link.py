@@ -45,6 +45,16 @@ SAMPLES = [
     M.RequestDataStream(1, 1, M.MAV_DATA_STREAM_POSITION, 20, 1),
     M.ParamRequestRead(1, 1, "WP_LOITER_RAD", -1),
     M.ParamValue("NAVL1_PERIOD", 15.0, M.MAV_PARAM_TYPE_REAL32, 1200, 731),
+    M.TrajectoryRepresentationBezier(123_456_789, [1.0, 2.0, 3.0, 4.0, 0.0], [-1.0, -2.0, -3.0, -4.0, 0.0],
+                                     [-30.0] * 5, [2.5] * 5, [0.0] * 5, 4),
+    M.MissionRequestList(1, 1, M.MAV_MISSION_TYPE_FENCE),
+    M.MissionCount(255, 190, 7, M.MAV_MISSION_TYPE_FENCE),
+    M.MissionRequestInt(1, 1, 3, M.MAV_MISSION_TYPE_MISSION),
+    M.MissionRequest(1, 1, 2, M.MAV_MISSION_TYPE_MISSION),
+    M.MissionItemInt(1, 1, 4, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 2.0, 0.0, 90.0,
+                     473977420, 85455940, 40.0, M.MAV_MISSION_TYPE_MISSION),
+    M.MissionAck(255, 190, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_FENCE),
+    M.MissionItemReached(3),
 ]
 
 

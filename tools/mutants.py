@@ -109,8 +109,8 @@ MUTANTS = (
                  "        if False:\n            s = max(self._s, min(s, self.nearest_s"),),
            ("tests/test_streamer.py",)),
     Mutant("K-other-senders", "telemetry accepted from any system/component, not only the configured autopilot",
-           (Edit("companion/core.py", "if env.src_system != self.s.target_system or env.src_component != self.s.target_component:",
-                 "if False:"),),
+           (Edit("companion/core.py", "if env.src_system != self.s.target_system or "
+                 "self.s.target_component not in (0, env.src_component):", "if False:"),),
            ("tests/test_signing.py", "tests/test_fuzz.py", "sitl_tests/test_closed_loop.py")),
 )
 
