@@ -6,8 +6,10 @@ Here Δ = domain \\ ⋃ zones ⊕ margin, where
 * the domain is a shapely polygon (holes allowed) in local ENU metres;
 * zones are polygons (convex or not, holes allowed) and exact circles
   (centre, radius): a circle is *not* approximated by a polygon;
-* the safety margin (m) inflates every zone (not the domain): a point is free
-  when its distance to every zone is greater than the margin.
+* the safety margin (m) inflates every zone and shrinks the domain: a point
+  is free when its distance to every zone and to the domain's boundary is
+  greater than the margin (a domain is often a fence the autopilot enforces:
+  touching it would trip the fence's own failsafe).
 
 The central quantity is the signed *clearance* of a point (m): the distance
 to the nearest forbidden point when free, ≤ 0 otherwise. It is 1-Lipschitz,
@@ -102,8 +104,9 @@ class Airspace:
     def clearance(self, xy: np.ndarray) -> np.ndarray:
         """Exact signed clearance (m) of points ``xy`` (n, 2) ENU metres → (n,).
 
-        Positive: distance to the nearest point that is outside the domain or
-        within ``margin_m`` of a zone. Zero or negative: not free.
+        Positive: distance to the nearest point that is within ``margin_m`` of a
+        zone or of the domain's boundary (or outside the domain). Zero or
+        negative: not free.
 
         Distances to the domain boundary and to the zones are computed from
         the few polygon edges near each point (:mod:`cpgplan._segments`)
@@ -122,7 +125,7 @@ class Airspace:
             val = np.minimum(val, np.sqrt((x - cx) ** 2 + (y - cy) ** 2) - (r + m))
         # Level 0, on all points at once.
         d_d, k_d, fallback = dom.distance(x, y)
-        val = np.minimum(val, np.where(k_d, np.where(inside, d_d, -d_d), np.inf))
+        val = np.minimum(val, np.where(k_d, np.where(inside, d_d, -d_d) - m, np.inf))
         if zones is not None:
             in_z = zones.contains(self._zones_union, x, y)
             d_z, k_z, unindexed = zones.distance(x, y)
@@ -135,8 +138,8 @@ class Airspace:
             pz = np.flatnonzero(~k_z & ~unindexed & (zones.reach_m - m < val))
         else:
             pz = np.zeros(0, np.intp)
-        # Outside the domain an unknown domain term is < -reach: always the minimum, always wanted.
-        pd = np.flatnonzero(~k_d & ~fallback & (~inside | (dom.reach_m < val)))
+        # Outside the domain an unknown domain term is < -reach - m: always the minimum, always wanted.
+        pd = np.flatnonzero(~k_d & ~fallback & (~inside | (dom.reach_m - m < val)))
         # Wider levels for the few points left.
         for level in range(1, _KERNEL_LEVELS):
             if not len(pd) and not len(pz):
@@ -145,7 +148,7 @@ class Airspace:
             if len(pd):
                 d, k, unindexed = dom.distance(x[pd], y[pd])
                 i = pd[k]
-                val[i] = np.minimum(val[i], np.where(inside[i], d[k], -d[k]))
+                val[i] = np.minimum(val[i], np.where(inside[i], d[k], -d[k]) - m)
                 fallback[pd[unindexed]] = True
                 pd = pd[~k & ~unindexed]
             if len(pz):
@@ -154,7 +157,7 @@ class Airspace:
                 val[i] = np.minimum(val[i], d[k] - m)
                 fallback[pz[unindexed]] = True
                 pz = pz[~k & ~unindexed]
-            pd = pd[~inside[pd] | (dom.reach_m < val[pd])]
+            pd = pd[~inside[pd] | (dom.reach_m - m < val[pd])]
             pz = pz[zones.reach_m - m < val[pz]] if len(pz) else pz
         fallback[pd] = True
         fallback[pz] = True
@@ -168,7 +171,7 @@ class Airspace:
         pts = shapely.points(x, y)
         inside = shapely.contains_xy(self.domain, x, y)
         d = shapely.distance(self._domain_boundary, pts)
-        d = np.where(inside, d, -d)
+        d = np.where(inside, d, -d) - self.margin_m
         if self._zones_union is not None:
             dz = shapely.distance(self._zones_union, pts) - self.margin_m
             d = np.minimum(d, dz)

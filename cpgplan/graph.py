@@ -25,7 +25,7 @@ from cpgplan.errors import AirspaceMismatchError, GraphFileError
 from cpgplan.nodes import Nodes
 
 FORMAT = "cpg-graph"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the margin keeps arcs off the domain's edge too (graphs of version 1 were proven without)
 
 _ARRAYS = ("positions", "pos", "psi", "src", "dst", "theta", "chord", "length", "coef", "grid_values")
 

@@ -178,8 +178,11 @@ class Planner:
         xy = pose.xy[None, :]
         c = float(self.graph.airspace.clearance(xy)[0])
         if c <= 0:
-            inside = bool(shapely.contains_xy(self.graph.airspace.domain, pose.east_m, pose.north_m))
-            where = "inside a no-fly zone or its margin" if inside else "outside the operational domain"
+            air = self.graph.airspace
+            inside = bool(shapely.contains_xy(air.domain, pose.east_m, pose.north_m))
+            near_edge = inside and shapely.distance(air.domain.boundary, shapely.points(pose.xy)) <= air.margin_m
+            where = ("outside the operational domain" if not inside else
+                     "within the margin of the domain's edge" if near_edge else "inside a no-fly zone or its margin")
             return False, f"{pose} is {where} (clearance {c:.1f} m)"
         if not segment_clear(self.graph.airspace, xy, np.array([pose.psi]), self.compat_distance_m)[0]:
             return False, f"{pose} points into a zone or out of the domain within {self.compat_distance_m:.0f} m"
@@ -258,6 +261,11 @@ class Planner:
             dist, succ = self._search.distances(arcs.node, arcs.length)
         self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
         return status
+
+    @property
+    def goal_reason(self) -> str:
+        """Why the cached goal cannot be planned to ('' when it can or none is set)."""
+        return self._goal.reason if self._goal is not None else ""
 
     # -- a start (steps 2–3) ---------------------------------------------------
     def replan(self, start: Pose2D) -> QueryResult:

@@ -75,9 +75,9 @@ class SideZones:
         circ = np.array([[c.east_m, c.north_m, c.radius_m + m + pad_m, c.radius_m + m] for c in airspace.circles],
                         float).reshape(-1, 4)
         polys, rings, core = [], [], []
-        # zones are inflated by the margin; holes of the domain are forbidden without one
+        # zones and the holes of the domain are inflated by the margin (as in Airspace.clearance)
         shapes = [(z.polygon, m) for z in airspace.polygons]
-        shapes += [(Polygon(h), 0.0) for h in airspace.domain.interiors]
+        shapes += [(Polygon(h), m) for h in airspace.domain.interiors]
         for shp, infl in shapes:
             g = shp.buffer(infl + pad_m, quad_segs=QUAD_SEGS) if infl + pad_m > 0 else shp
             g0 = shp.buffer(infl, quad_segs=QUAD_SEGS) if infl > 0 else shp

@@ -47,8 +47,11 @@ def test_corner_cut_between_samples_is_caught():
 
 def test_margin_is_respected_to_the_centimetre():
     air = Airspace(O, box(0, 0, 1000, 1000), circles=(CircleZone(500, 500, 100),), margin_m=20)
-    assert not check(air, straight(1, 619.9, 999, 619.9))
-    assert check(air, straight(1, 620.1, 999, 620.1))
+    assert not check(air, straight(21, 619.9, 979, 619.9))
+    assert check(air, straight(21, 620.1, 979, 620.1))
+    # the margin keeps arcs off the domain's edge as well
+    assert not check(air, straight(21, 19.9, 979, 19.9))
+    assert check(air, straight(21, 20.1, 979, 20.1))
 
 
 def test_curved_arc_that_bulges_into_a_zone_is_refused():
