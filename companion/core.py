@@ -32,6 +32,7 @@ import numpy as np
 from companion import frames
 from companion import messages as M
 from companion import link as L
+from companion.bezier import bezier_messages, cubic_pieces
 from companion.errors import FrameError, LinkError
 from companion.profile import SpeedLimits
 from companion.settings import CompanionSettings
@@ -39,7 +40,7 @@ from companion.streamer import Setpoint, Streamer, hold_setpoint
 from companion.telemetry import TelemetryRequests
 from cpgplan.airspace import Airspace
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.poses import Pose2D
+from cpgplan.poses import Pose2D, compass_deg_to_psi
 from cpgplan.query import Planner, QueryStatus
 
 log = logging.getLogger("companion")
@@ -50,7 +51,12 @@ MASK_POS_VEL_ACC_YAW = M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 MASK_POS_VEL_YAW = MASK_POS_VEL_ACC_YAW | 64 | 128 | 256
 OFFBOARD_PRESTREAM_S = 1.0
 HOVER_DEPARTURES = 12  # departure headings tried when a copter replans from a hover
-MARGIN_LOOKAHEAD_S = 1.0  # replan early when the vehicle will be in a margin this soon, s
+MARGIN_LOOKAHEAD_S = 1.0  # replan early when braking after this long would end in a margin, s
+MARGIN_REJOIN_S = 2.0  # a vehicle still in a (shallow) margin this long after a rejoin replans it again, s
+BEZIER_TOLERANCE_M = 0.5  # published trajectory: cubic Bézier pieces within this of the arcs, m
+MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT = 86  # COMMAND_ACK.command for a target sent as that message
+GCS_TARGET_MESSAGES = (M.CommandInt, M.CommandLong, M.SetPositionTargetGlobalInt)
+PLANE_HOLD_RADII = 1.5  # a plane's hold point is this many loiter radii outside every margin
 # ArduPlane parameters the plane carrot law reads (PARAM_REQUEST_READ), and the settings used until they come
 PLANE_PARAMS = {"WP_LOITER_RAD": "plane_loiter_radius_m", "NAVL1_PERIOD": "plane_l1_period_s",
                 "NAVL1_DAMPING": "plane_l1_damping"}
@@ -96,11 +102,17 @@ class Companion:
     """One flight towards one target pose on one stored graph."""
 
     def __init__(self, planner: Planner, target: Pose2D, settings: CompanionSettings = CompanionSettings(),
-                 replanning: bool = True):
+                 replanning: bool = True, waypoints: tuple = (), waypoint_seq: tuple = ()):
+        """``waypoints``: poses flown through, in order, before ``target`` (a mission's legs);
+        ``waypoint_seq``: the mission item seq of each waypoint and then of the target, reported
+        in MISSION_ITEM_REACHED (empty: none is sent)."""
         self.planner = planner
         self.airspace: Airspace = planner.graph.airspace
         self.origin: GeoOrigin = self.airspace.origin
-        self.target = target
+        self.legs: list[Pose2D] = [*waypoints, target]
+        self.leg_seq: list[int] = list(waypoint_seq)
+        self.leg = 0  # index of the leg being flown (its end is self.target)
+        self.target = self.legs[0]
         self.s = settings
         self.replanning = replanning
         self.streamer = Streamer(SpeedLimits(settings.cruise_speed_mps, settings.accel_max_mps2,
@@ -130,6 +142,7 @@ class Companion:
         self._kind_streak = 0
         self._pending_out: list = []  # messages to send at the next tick (announcements from outside tick)
         self._replanned_in_margin = False
+        self._margin_rejoin_ns = 0
         self._trajectory_blocked = False  # _emit refused a setpoint of the trajectory being flown
         self._replan_pending = False
         self._next_margin_replan_ns = 0
@@ -138,17 +151,24 @@ class Companion:
         self.sent_setpoints = 0
         self.telemetry = TelemetryRequests(settings.telemetry_rate_hz, settings.stale_telemetry_s,
                                            settings.telemetry_timeout_s)
-        goal_status = planner.set_goal(target)
-        if goal_status is not QueryStatus.OK:
-            raise ValueError(f"target {target} cannot be planned to: {planner._goal.reason}")
+        self._gcs_request = None  # (envelope, pose) of a new target from the ground station, for tick
+        self._published_ns: int | None = None
+        for pose in self.legs:  # every leg end must be plannable; the first one stays the goal
+            status = planner.set_goal(pose)
+            if status is not QueryStatus.OK:
+                raise ValueError(f"target {pose} cannot be planned to: {planner.goal_reason}")
+        planner.set_goal(self.target)
 
     # -- inputs ------------------------------------------------------------------
     def on_message(self, env: M.Envelope) -> None:
         """Take one received message (only the configured target's are used; target_component 0 = any
         component of the target system, as in :mod:`companion.link`)."""
+        msg = env.msg
+        if self._addressed_to_me(msg) and isinstance(msg, GCS_TARGET_MESSAGES):
+            self._take_gcs_target(env)
+            return
         if env.src_system != self.s.target_system or self.s.target_component not in (0, env.src_component):
             return
-        msg = env.msg
         self.telemetry.observe(env)
         if isinstance(msg, M.Heartbeat):
             prev = self.autopilot
@@ -231,10 +251,15 @@ class Companion:
             self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
             return out + self._enter_hold(t_ns, f"autopilot left {self._control_mode()} "
                                                 f"(now {self.autopilot.mode}): holding")
+        if self._gcs_request is not None:
+            out += self._gcs_target(t_ns)
         if self.state is State.ARRIVED:
             return out + self._emit(t_ns, self._hold)
         if self._distance_to_target() <= self.s.target_tolerance_m:
-            return out + self._arrive(t_ns)
+            if self.leg + 1 < len(self.legs):
+                out += self._next_leg(t_ns)
+            else:
+                return out + self._arrive(t_ns)
         need = (self.state is State.WAITING and t_ns >= self._next_retry_ns) or (self.replanning and (
             (self.state is State.HOLD and t_ns >= self._next_retry_ns)
             or self._flown_since_replan >= self.s.replan_distance_m))
@@ -245,18 +270,23 @@ class Companion:
             out += self._replan(t_ns, trigger="start" if self.state is State.WAITING else "retry")
         if self.state is State.FLYING:
             c = self._clearance(np.array([self.pose.east_m, self.pose.north_m]))
-            if c <= 0 and (c < -self.airspace.margin_m / 2 or self._replanned_in_margin or not self.replanning):
+            if c <= 0 and (c < -self.airspace.margin_m / 2 or not self.replanning):
                 self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
-                return out + self._enter_hold(t_ns, "blown deep into a zone margin: holding outside it")
-            if c <= 0:  # shallow: rejoin from the nearest free point without stopping
+                why = "blown deep into a zone margin" if self.replanning else "in a zone margin, replanning off"
+                return out + self._enter_hold(t_ns, f"{why}: holding outside it")
+            if c <= 0 and not self._replanned_in_margin:
+                # shallow: rejoin from the nearest free point without stopping, then fly that rejoin
+                # out of the margin (a hold if it goes deeper; a new rejoin after MARGIN_REJOIN_S)
                 self._replanned_in_margin = True
+                self._margin_rejoin_ns = t_ns
                 out += self._replan(t_ns, from_escape=True, trigger="margin")
-            else:
+            elif c <= 0 and t_ns - self._margin_rejoin_ns >= MARGIN_REJOIN_S * 1e9:
+                self._replanned_in_margin = False  # still in it: rejoin again at the next tick
+            elif c > 0:
                 self._replanned_in_margin = False
                 # drifting towards a margin: replan now, from here, rather than 50 m later
-                ahead = np.array([self.pose.east_m + self.pose.v_east_mps * MARGIN_LOOKAHEAD_S,
-                                  self.pose.north_m + self.pose.v_north_mps * MARGIN_LOOKAHEAD_S])
-                if self.replanning and self._clearance(ahead) <= 0 and t_ns >= self._next_margin_replan_ns:
+                if self.replanning and self._clearance(self._stopping_point()) <= 0 \
+                        and t_ns >= self._next_margin_replan_ns:
                     self._next_margin_replan_ns = t_ns + int(1e9)
                     out += self._replan(t_ns, trigger="margin ahead")
         if self.state is State.FLYING and self._trajectory_blocked:
@@ -273,7 +303,11 @@ class Companion:
                 return out + self._emit(t_ns, hold_setpoint(t_ns, tg.east_m, tg.north_m, self._up(), tg.psi))
             sp = self.streamer.sample(t_ns, self._up(), np.array([self.pose.east_m, self.pose.north_m]))
             self._replan_pending = deferred
-            return out + self._emit(t_ns, sp)
+            out += self._emit(t_ns, sp)
+            if self._published_ns is not None and self.s.publish_trajectory_s > 0 and \
+                    t_ns - self._published_ns >= self.s.publish_trajectory_s * 1e9:
+                out += self._publish_trajectory(t_ns)
+            return out
         if self.state is State.HOLD and self._hold is not None:
             return out + self._emit(t_ns, self._hold)
         return out
@@ -299,6 +333,8 @@ class Companion:
         p = self.pose
         lat = self.s.planning_latency_s
         start = Pose2D(p.east_m + p.v_east_mps * lat, p.north_m + p.v_north_mps * lat, p.psi)
+        if not from_escape and self._clearance(start.xy) <= 0:
+            from_escape = True  # a start in a margin has no admissible arc: start from outside it
         if from_escape:
             xy = escape_point(self.airspace, start.xy, self.s.escape_clearance_m)
             start = Pose2D(float(xy[0]), float(xy[1]), p.psi)
@@ -326,10 +362,10 @@ class Companion:
             self.streamer.set_trajectory(res.trajectory, t_ns, np.array([p.east_m, p.north_m]), v0)
             if self.state is not State.FLYING:
                 self._set_state(t_ns, State.FLYING, "path found: flying")
-            return []
+            return self._publish_trajectory(t_ns)
         if self.state is State.FLYING and not from_escape and self.streamer.active \
-                and self.streamer.remaining_m() > KEEP_TRAJECTORY_MIN_M:
-            # the trajectory being flown is still admissible and the vehicle is outside every
+                and self.streamer.remaining_m() > KEEP_TRAJECTORY_MIN_M and self._on_trajectory():
+            # the trajectory being flown is still admissible, the vehicle is on it and outside every
             # margin: keep flying it, and try again at the next replan (a plane a few metres from
             # a margin, heading slightly into it, has no admissible start arc but is on its path)
             self._event(t_ns, "status", f"replan failed ({res.status.value}): keeping the current trajectory")
@@ -374,13 +410,34 @@ class Companion:
             self._hold = hold_setpoint(t_ns, tg.east_m, tg.north_m, self._up(), tg.psi)
             self._set_state(t_ns, State.ARRIVED, f"target reached ({self._distance_to_target():.1f} m): holding")
             return [self._statustext(M.MAV_SEVERITY_NOTICE, "CPG: target reached, holding")] \
-                + self._emit(t_ns, self._hold)
+                + self._item_reached() + self._emit(t_ns, self._hold)
         return self._emit(t_ns, self._hold)
 
-    def _hold_at_vehicle(self, t_ns: int) -> Setpoint:
-        """Hold at the vehicle, or at the nearest point outside every margin if it is inside one."""
+    def _on_trajectory(self) -> bool:
+        """The vehicle tracks the trajectory being flown: within half a margin of it (a vehicle
+        blown off it gets no protection from the trajectory being admissible)."""
         xy = np.array([self.pose.east_m, self.pose.north_m])
-        xy = escape_point(self.airspace, xy, self.s.escape_clearance_m)
+        near = self.streamer.traj.position([self.streamer.nearest_s(xy)])[0]
+        return float(np.hypot(*(xy - near))) <= max(self.airspace.margin_m / 2, 1.0)
+
+    def _stopping_point(self) -> np.ndarray:
+        """Where the vehicle would be (ENU m) if it braked now at ``accel_max_mps2`` after
+        ``MARGIN_LOOKAHEAD_S``: its velocity times (speed / 2a + lookahead)."""
+        p = self.pose
+        reach_s = p.ground_speed_mps / (2.0 * self.s.accel_max_mps2) + MARGIN_LOOKAHEAD_S
+        return np.array([p.east_m + p.v_east_mps * reach_s, p.north_m + p.v_north_mps * reach_s])
+
+    def _hold_at_vehicle(self, t_ns: int) -> Setpoint:
+        """Hold at the vehicle, or at the nearest point outside every margin if it is inside one.
+
+        A plane circles its hold point at its loiter radius R (clockwise in ArduPlane): the point
+        is put ``PLANE_HOLD_RADII``·R + ``escape_clearance_m`` away from every margin, so the whole
+        circle, and the overshoot of entering it, stays clear."""
+        xy = np.array([self.pose.east_m, self.pose.north_m])
+        clear = self.s.escape_clearance_m
+        if self._profile() == "plane":
+            clear += PLANE_HOLD_RADII * abs(self._plane_param("WP_LOITER_RAD"))
+        xy = escape_point(self.airspace, xy, clear)
         return hold_setpoint(t_ns, float(xy[0]), float(xy[1]), self._up(), self.pose.psi)
 
     # -- output ------------------------------------------------------------------
@@ -554,6 +611,111 @@ class Companion:
             self._armed_requested = True
             self._event(t_ns, "mode", "requested arm and takeoff")
         return out
+
+    # -- legs, and targets from the ground station -------------------------------
+    def _item_reached(self) -> list:
+        return [M.MissionItemReached(self.leg_seq[self.leg])] if self.leg < len(self.leg_seq) else []
+
+    def _next_leg(self, t_ns: int) -> list:
+        """The waypoint ending this leg is reached: announce it, plan the next leg from here
+        without stopping the setpoint stream."""
+        n = self.leg + 1
+        out = [self._statustext(M.MAV_SEVERITY_INFO, f"CPG: waypoint {n} of {len(self.legs)} reached")]
+        out += self._item_reached()
+        self._event(t_ns, "status", f"waypoint {n} of {len(self.legs)} reached ({self._distance_to_target():.1f} m)",
+                    {"leg": n, "seq": self.leg_seq[self.leg] if self.leg < len(self.leg_seq) else None})
+        self.leg = n
+        self.target = self.legs[n]
+        self.planner.set_goal(self.target)  # checked plannable when the legs were given
+        return out + self._replan(t_ns, trigger="waypoint")
+
+    def _addressed_to_me(self, msg) -> bool:
+        return getattr(msg, "target_system", None) == self.s.system_id and \
+            getattr(msg, "target_component", None) == M.MAV_COMP_ID_ONBOARD_COMPUTER
+
+    def _take_gcs_target(self, env: M.Envelope) -> None:
+        """A new target from the ground station (DO_REPOSITION as COMMAND_INT/LONG, or
+        SET_POSITION_TARGET_GLOBAL_INT addressed to the companion): kept for the next tick."""
+        msg = env.msg
+        if isinstance(msg, (M.CommandInt, M.CommandLong)) and msg.command != M.MAV_CMD_DO_REPOSITION:
+            self._pending_out.append(M.CommandAck(msg.command, M.MAV_RESULT_UNSUPPORTED,
+                                                  target_system=env.src_system, target_component=env.src_component))
+            return
+        try:
+            if isinstance(msg, M.CommandInt):
+                lat_e7, lon_e7, yaw_deg = int(msg.x), int(msg.y), msg.param4
+            elif isinstance(msg, M.CommandLong):
+                lat_e7, lon_e7, yaw_deg = int(round(msg.param5 * 1e7)), int(round(msg.param6 * 1e7)), msg.param4
+            else:
+                lat_e7, lon_e7 = int(msg.lat_int), int(msg.lon_int)
+                yaw_deg = math.nan if msg.type_mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else math.degrees(msg.yaw)
+            e, n, _ = frames.global_position_to_enu(lat_e7, lon_e7, 0, self.origin)
+            e, n = float(e), float(n)
+            if not (math.isfinite(e) and math.isfinite(n)) or abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000:
+                raise ValueError("position out of range")
+        except (ValueError, OverflowError, TypeError) as err:
+            self._deny(env, f"target not understood ({err})")
+            return
+        if yaw_deg == yaw_deg and math.isfinite(yaw_deg):  # a heading given (compass deg)
+            psi = float(compass_deg_to_psi(yaw_deg))
+        elif self.pose is not None:  # none: keep the direction from the vehicle to the point
+            psi = math.atan2(n - self.pose.north_m, e - self.pose.east_m)
+        else:
+            psi = self.target.psi
+        self._gcs_request = (env, Pose2D(e, n, psi))
+
+    def _gcs_target(self, t_ns: int) -> list:
+        env, pose = self._gcs_request
+        self._gcs_request = None
+        cmd = getattr(env.msg, "command", MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT)
+        status = self.planner.set_goal(pose)
+        why = self.planner.goal_reason
+        if status is QueryStatus.OK and self.pose is not None:
+            p = self.pose
+            res = self.planner.replan(Pose2D(p.east_m, p.north_m, p.psi))
+            if not res and self._profile() == "copter":
+                res = self.planner.replan(Pose2D(p.east_m, p.north_m, pose.psi))
+            if not res:
+                status, why = res.status, f"no path from the vehicle ({res.reason})"
+        if status is not QueryStatus.OK:
+            self.planner.set_goal(self.target)  # keep flying to the target it had
+            self._event(t_ns, "status", f"new target {pose} denied: {why}")
+            self._pending_out.append(self._statustext(M.MAV_SEVERITY_WARNING, "CPG: target denied: in a zone or unreachable"))
+            return [M.CommandAck(cmd, M.MAV_RESULT_DENIED, target_system=env.src_system, target_component=env.src_component)]
+        self.legs, self.leg_seq, self.leg, self.target = [pose], [], 0, pose  # replaces the rest of a mission
+        self._event(t_ns, "status", f"new target from the ground station: {pose}")
+        out = [M.CommandAck(cmd, M.MAV_RESULT_ACCEPTED, target_system=env.src_system, target_component=env.src_component),
+               self._statustext(M.MAV_SEVERITY_INFO, "CPG: new target accepted")]
+        if self.state is State.ARRIVED:
+            self._set_state(t_ns, State.HOLD, "new target: replanning")
+        if self.state in (State.FLYING, State.HOLD):
+            self._next_retry_ns = t_ns
+            out += self._replan(t_ns, trigger="new target")
+        return out
+
+    def _deny(self, env: M.Envelope, why: str) -> None:
+        self._event(env.t_ns, "status", f"ground station request denied: {why}")
+        cmd = getattr(env.msg, "command", MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT)
+        self._pending_out += [M.CommandAck(cmd, M.MAV_RESULT_DENIED, target_system=env.src_system,
+                                           target_component=env.src_component),
+                              self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: {why}")]
+
+    def _publish_trajectory(self, t_ns: int) -> list:
+        """The trajectory being flown as TRAJECTORY_REPRESENTATION_BEZIER (see companion.bezier), in
+        LOCAL_NED about the EKF origin (the graph origin until it is known)."""
+        if self.s.publish_trajectory_s <= 0 or not self.streamer.active:
+            return []
+        self._published_ns = t_ns
+        traj, pr = self.streamer.traj, self.streamer.profile
+        ctrl, span = cubic_pieces(traj, BEZIER_TOLERANCE_M)
+        ned_origin = self.ekf_origin or self.origin
+        e, n = ctrl[..., 0].ravel(), ctrl[..., 1].ravel()
+        x, y, z = frames.enu_to_ekf_ned(e, n, np.full(e.shape, self._up()), self.origin, ned_origin, self._ned_model())
+        ned = np.stack([np.asarray(x), np.asarray(y), np.asarray(z)], axis=-1).reshape(ctrl.shape[0], 4, 3)
+        ts = np.interp(span, pr.s, pr.t)  # profile time at the piece ends (the profile starts where streaming did)
+        durations = np.where(span[:, 1] > pr.s[0], ts[:, 1] - ts[:, 0], np.nan)
+        t_us = (self.pose.t_ms * 1000) if self.pose is not None else t_ns // 1000
+        return bezier_messages(ned, durations, t_us)
 
     # -- helpers -----------------------------------------------------------------
     def _clearance(self, xy: np.ndarray) -> float:

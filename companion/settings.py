@@ -52,6 +52,9 @@ class CompanionSettings:
     # azimuthal equidistant projection), the exact WGS84 tangent plane for others; or force
     # 'ardupilot' | 'px4' | 'wgs84' (see companion.frames)
     ned_model: str = "auto"
+    # the trajectory being flown, as TRAJECTORY_REPRESENTATION_BEZIER for a ground station to draw: after
+    # each replan and at least this often while flying, s (0: never)
+    publish_trajectory_s: float = 5.0
     # MAVLink 2 signing: a file holding the 32-byte key as 64 hex digits or a passphrase line
     # (hashed with SHA-256, as MAVProxy does; companion.link.read_signing_key), relative to the
     # config file's folder; '' = no signing. With a key, unsigned and wrongly signed frames are refused.

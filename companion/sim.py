@@ -98,6 +98,7 @@ from companion import ap_location as AL
 from companion import link as L
 from companion import messages as M
 from companion.errors import CompanionError, SimError
+from companion.sim_mission import MissionStore
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import compass_deg_to_psi, wrap_angle
 
@@ -317,6 +318,8 @@ class Simulator:
         self._once: list[str] = [] if config.streams == "always" else ["GPS_GLOBAL_ORIGIN", "HOME_POSITION"]
         self.params = dict(config.params or _default_params(config))
         self.acks: collections.deque = collections.deque(maxlen=100)  # last acks sent, for tests
+        lat_e7, lon_e7 = _e7(*self._home_geo[:2])
+        self.missions = MissionStore(config.system_id, config.component_id, (lat_e7, lon_e7, self._home_geo[2]))
         self.sent = 0
         self._snap()
 
@@ -437,6 +440,11 @@ class Simulator:
             handler = _HANDLERS.get(type(env.msg))
             if handler is not None:
                 handler(self, env)
+            elif type(env.msg) in _MISSION_MESSAGES:
+                for m in self.missions.on_message(env, self.t_s):
+                    self._send(m)
+        for m in self.missions.tick(self.t_s):
+            self._send(m)
 
     def _for_me(self, target_system: int, target_component: int | None = None) -> bool:
         if target_system not in (0, self.cfg.system_id):
@@ -728,6 +736,8 @@ class Simulator:
         gain = p.moving_pos_gain if moving and p.moving_pos_gain is not None else p.pos_gain
         # the paper's tracker (moving_pos_gain = 0) follows the velocity alone while moving
         sp, sv, sa = self._shape(dt, None if gain == 0.0 else t.pos, ff, acc)
+        if gain == 0.0:  # no position memory: the shaped target moves with the vehicle (a later hold
+            self._shaped = (list(self.pos[:2]), sv, sa)  # brakes from here, not from a point left behind)
         ce, cn = _sqrt_controller(sp[0] - self.pos[0], sp[1] - self.pos[1], gain, p.lean_accel_mps2)
         return [sv[0] + ce, sv[1] + cn, ff[2] + p.pos_gain * (t.pos[2] - self.pos[2])], (sa[0], sa[1], acc[2])
 
@@ -815,8 +825,13 @@ class Simulator:
         kx, kv = omega * omega, 2.0 * p.l1_damping * omega
         k_l1 = 4.0 * p.l1_damping * p.l1_damping
         va = p.airspeed_mps
-        # north-east components, as the definition is written (x north, y east)
-        vg = (va * math.sin(self.psi) + wind[1], va * math.cos(self.psi) + wind[0])
+        # the ground velocity as the EKF measures it (air + wind + any other drift, here the paper's
+        # disturbance: AP_L1_Control reads _ahrs.groundspeed_vector()), north-east as the definition
+        # is written (x north, y east); at the first step the air velocity plus the wind
+        ve, vn = self.v_ground[0], self.v_ground[1]
+        if self.t_s == 0.0:
+            ve, vn = va * math.cos(self.psi) + wind[0], va * math.sin(self.psi) + wind[1]
+        vg = (vn, ve)
         speed = max(math.hypot(*vg), 1.0)
         l1_dist = p.l1_damping * p.l1_period_s * speed / math.pi
         a = (self.pos[1] - self.centre[1], self.pos[0] - self.centre[0])  # centre → aircraft, NE
@@ -982,6 +997,7 @@ def _cms(v_mps) -> int:
     return max(-32768, min(32767, int(round(float(v_mps) * 100.0))))
 
 
+_MISSION_MESSAGES = (M.MissionRequestList, M.MissionRequestInt, M.MissionCount, M.MissionItemInt)
 _HANDLERS = {
     M.SetMode: Simulator._on_set_mode,
     M.CommandLong: Simulator._on_command_long,

@@ -50,9 +50,11 @@ class Flight:
         return [e for e in self.companion.events if e.kind == kind]
 
 
-class _Capture:
-    def __init__(self):
-        self.sent = []
+class Capture:
+    """An observer keeping every message the companion sent (in ``sent``)."""
+
+    def __init__(self, sent: list | None = None):
+        self.sent = [] if sent is None else sent
 
     def on_received(self, env):
         pass
@@ -83,7 +85,7 @@ def fly(cfg, graph, *, vehicle="copter", wind=WindConfig(), copter=CopterParams(
     sim.step(0.0)
     comp = Companion(Planner(graph), goal, settings, replanning=replanning)
     track = []
-    cap = _Capture()
+    cap = Capture()
 
     def on_step(t):
         track.append((t, sim.state.east_m, sim.state.north_m))
