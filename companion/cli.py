@@ -82,7 +82,61 @@ def cmd_run(args) -> int:
     from companion.runner import run_live
     from cpgplan.query import Planner
 
-    cfg, settings, graph = _load(args.config, args.zones, args.graph, overrides=tuple(args.set))
+    if args.fence_from_autopilot and args.zones:
+        raise CompanionError("give the zones either with --zones FILE or with --fence-from-autopilot, not both")
+    if not args.graph and not (args.fence_from_autopilot and args.build_if_needed):
+        raise CompanionError("give the graph with --graph FILE (or --fence-from-autopilot --build-if-needed "
+                             "to build one for the autopilot's fence)")
+    needs_link_first = args.fence_from_autopilot or args.mission_from_autopilot
+    cfg, settings, graph = (None, None, None) if needs_link_first else \
+        _load(args.config, args.zones, args.graph, overrides=tuple(args.set))
+    if settings is None:  # the settings alone, to open the link before the airspace is known
+        settings = _settings(args.config, tuple(args.set))
+    settings = _run_overrides(settings, args)
+    key = _signing_key(settings, Path(args.config).parent)
+    link = open_link(args.connect, source_system=settings.system_id, target_system=settings.target_system,
+                     target_component=settings.target_component, signing_key=key,
+                     signing_link_id=settings.signing_link_id)
+    try:
+        if needs_link_first:
+            cfg, graph = _preflight_graph(args, link, settings)
+        legs, seqs = _legs(args, link, settings, cfg, graph)
+        comp = Companion(Planner(graph), legs[-1], settings, waypoints=tuple(legs[:-1]), waypoint_seq=tuple(seqs))
+        target = legs[-1]
+        rec = None if args.no_record else _recorder(
+            args.record or Path("flights") / time.strftime("flight-%Y%m%d-%H%M%S.mcap"), graph, target, settings, "live")
+        signing = f"signed (link id {settings.signing_link_id}), unsigned refused" if key else "unsigned"
+        via = f" via {len(legs) - 1} waypoints" if len(legs) > 1 else ""
+        print(f"companion: {args.connect}, target {target}{via}, clock {settings.clock}, {signing}; Ctrl-C to stop")
+        try:
+            run_live(comp, link, clock=settings.clock, duration_s=args.duration, until_arrived=args.exit_on_arrival,
+                     observer=rec)
+        except KeyboardInterrupt:
+            print("stopped")
+        finally:
+            _close_recorder(rec)
+    finally:
+        link.close()
+    print(f"state {comp.state.value}, {comp.replans} replans, {comp.sent_setpoints} setpoints")
+    return 0
+
+
+def _settings(config, overrides):
+    """The [companion] settings of ``config`` with ``--set`` overrides (without loading its airspace)."""
+    from companion.settings import CompanionSettings
+    from cpgplan.config import tomllib
+
+    try:
+        table = dict(tomllib.loads(Path(config).read_text()).get("companion", {}))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise CompanionError(f"cannot read config {config}: {e}") from None
+    for item in overrides:
+        k, v = _parse_set(item)
+        table[k] = v
+    return CompanionSettings.from_dict(table, source=f"{config} (with --set)" if overrides else str(config))
+
+
+def _run_overrides(settings, args):
     if args.clock:
         settings = _replace(settings, clock=args.clock)
     if args.request_mode:
@@ -91,26 +145,55 @@ def cmd_run(args) -> int:
         settings = _replace(settings, arm=True, request_mode=True)
     if args.signing_key:
         settings = _replace(settings, signing_key_file=str(Path(args.signing_key).resolve()))
-    key = _signing_key(settings, Path(args.config).parent)
-    target = _target(args, graph.airspace.origin)
-    comp = Companion(Planner(graph), target, settings)
-    link = open_link(args.connect, source_system=settings.system_id, target_system=settings.target_system,
-                     target_component=settings.target_component, signing_key=key,
-                     signing_link_id=settings.signing_link_id)
-    rec = None if args.no_record else _recorder(
-        args.record or Path("flights") / time.strftime("flight-%Y%m%d-%H%M%S.mcap"), graph, target, settings, "live")
-    signing = f"signed (link id {settings.signing_link_id}), unsigned refused" if key else "unsigned"
-    print(f"companion: {args.connect}, target {target}, clock {settings.clock}, {signing}; Ctrl-C to stop")
-    try:
-        run_live(comp, link, clock=settings.clock, duration_s=args.duration, until_arrived=args.exit_on_arrival,
-                 observer=rec)
-    except KeyboardInterrupt:
-        print("stopped")
-    finally:
-        link.close()
-        _close_recorder(rec)
-    print(f"state {comp.state.value}, {comp.replans} replans, {comp.sent_setpoints} setpoints")
-    return 0
+    return settings
+
+
+def _preflight_graph(args, link, settings):
+    """Config and graph for the run when the fence (or the mission) comes from the autopilot."""
+    from companion import preflight as P
+    from cpgplan.build import cached_graph
+    from cpgplan.graph import CoreGraph
+
+    if not args.fence_from_autopilot:
+        cfg, _, graph = _load(args.config, args.zones, args.graph, overrides=tuple(args.set))
+        return cfg, graph
+    items = P.download(link, 1, target_system=settings.target_system, target_component=settings.target_component)
+    cfg = P.fence_config(args.config, items)
+    a = cfg.airspace
+    print(f"fence from the autopilot: {a.n_zones} zones, domain {a.domain.area / 1e6:.3f} km², hash {a.fingerprint()[:12]}")
+    if args.graph:
+        graph = CoreGraph.load(args.graph)
+        if graph.airspace.fingerprint() == a.fingerprint():
+            return cfg, graph
+        if not args.build_if_needed:
+            raise GraphMismatchError(f"refusing to fly: {args.graph} was built for another fence: "
+                                     f"{P.airspace_difference(graph.airspace, a)}; rebuild it, or pass --build-if-needed")
+        print(f"{args.graph} was built for another fence ({P.airspace_difference(graph.airspace, a)}): building one")
+    path = Path(args.graph_cache) / f"fence-{a.fingerprint()[:12]}.cpg.npz"
+    return cfg, cached_graph(cfg, path, progress=sys.stderr.isatty())
+
+
+def _legs(args, link, settings, cfg, graph):
+    """(poses to fly through, the target last; their mission item seqs) from --target or a mission."""
+    from companion import preflight as P
+    from cpgplan.query import Planner
+
+    if args.mission_from_autopilot or args.mission:
+        if args.target or args.target_geo:
+            raise CompanionError("give either a target (--target/--target-geo) or a mission, not both")
+        origin = graph.airspace.origin
+        if args.mission_from_autopilot:
+            items = P.download(link, 0, target_system=settings.target_system, target_component=settings.target_component)
+            wps = P.waypoints_from_items(items, origin)
+        else:
+            wps = P.mission_file_waypoints(args.mission, origin)
+        planner = Planner(graph)
+        wps = P.check_waypoints(planner, wps, args.skip_blocked_items)
+        poses = P.route(planner, None, wps, int(graph.settings.get("nodes", {}).get("directions", 16)))
+        for w, pose in zip(wps, poses):
+            print(f"  {w.label}: {pose}")
+        return poses, [w.seq for w in wps]
+    return [_target(args, graph.airspace.origin)], []
 
 
 def _signing_key(settings, config_dir: Path) -> bytes | None:
@@ -251,7 +334,23 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="fly beside an autopilot over MAVLink")
     r.add_argument("--config", required=True, help="TOML config (airspace, [companion] settings)")
     r.add_argument("--zones", action="append", default=[], metavar="FILE", help="as for `cpgplan build`")
-    r.add_argument("--graph", required=True, help="graph file built for the same airspace")
+    r.add_argument("--graph", help="graph file built for the same airspace (optional with --fence-from-autopilot "
+                                   "--build-if-needed)")
+    r.add_argument("--fence-from-autopilot", action="store_true",
+                   help="download the fence (MAV_MISSION_TYPE_FENCE) and use it as the airspace: its inclusion polygon "
+                        "is the domain, its exclusions the zones (the config gives origin, margin, node and arc rules); "
+                        "a graph built for another fence is refused")
+    r.add_argument("--build-if-needed", action="store_true",
+                   help="with --fence-from-autopilot: build (and cache in --graph-cache) a graph for the fence when "
+                        "--graph is missing or was built for another one")
+    r.add_argument("--graph-cache", default="graphs", metavar="DIR",
+                   help="where --build-if-needed keeps graphs, named by the fence's airspace hash (default ./graphs)")
+    r.add_argument("--mission-from-autopilot", action="store_true",
+                   help="fly the autopilot's mission (its NAV_WAYPOINT items, in order) instead of --target")
+    r.add_argument("--mission", metavar="FILE", help="fly the NAV_WAYPOINT items of a QGroundControl .plan or a "
+                                                      "QGC WPL 110 .waypoints mission")
+    r.add_argument("--skip-blocked-items", action="store_true",
+                   help="leave out mission waypoints inside a zone's margin (default: refuse the mission)")
     r.add_argument("--connect", default="udpin:127.0.0.1:14550",
                    help="udpin:HOST:PORT | udpout:HOST:PORT | tcp:HOST:PORT | /dev/ttyX[,BAUD] (default "
                         "udpin:127.0.0.1:14550: loopback only; udpin:0.0.0.0:14550 listens on every interface)")

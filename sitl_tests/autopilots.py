@@ -118,6 +118,7 @@ class ControlLink:
         self._last: dict[str, object] = {}
         self._acks: list = []
         self._params: dict[str, float] = {}
+        self._mission: list = []  # mission-protocol requests and acks, for upload()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
@@ -156,6 +157,8 @@ class ControlLink:
                     self._acks.append(msg)
                 elif kind == "PARAM_VALUE":
                     self._params[msg.param_id] = msg.param_value
+                elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
+                    self._mission.append(msg)
                 self._last[kind] = msg
                 self._lock.notify_all()
 
@@ -186,6 +189,29 @@ class ControlLink:
         p = list(params) + [0.0] * (4 - len(params))
         return self._acked(cmd, lambda: self.m.mav.command_int_send(*self.target, frame, cmd, 0, 0, *p, x, y, z),
                            timeout_s)
+
+    def upload(self, items, mission_type: int, timeout_s: float = 30.0) -> int:
+        """Upload ``items`` (gcs.Item) with the mission protocol, as a ground station does; the
+        MISSION_ACK result (0 accepted). ArduPilot asks with MISSION_REQUEST_INT or MISSION_REQUEST."""
+        with self._lock:
+            self._mission.clear()
+        self.m.mav.mission_count_send(*self.target, len(items), mission_type)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                got, self._mission = self._mission, []
+                if not got:
+                    self._lock.wait(0.1)
+            for msg in got:
+                if getattr(msg, "mission_type", mission_type) != mission_type:
+                    continue
+                if msg.get_type() == "MISSION_ACK":
+                    return msg.type
+                it = items[msg.seq]
+                self.m.mav.mission_item_int_send(*self.target, msg.seq, it.frame, it.command, 0, 1, it.param1,
+                                                 it.param2, it.param3, it.param4, int(round(it.lat_deg * 1e7)),
+                                                 int(round(it.lon_deg * 1e7)), it.alt_m, mission_type)
+        raise TimeoutError(f"upload of {len(items)} items (type {mission_type}) not acknowledged in {timeout_s:.0f} s")
 
     def _acked(self, cmd: int, send, timeout_s: float) -> int | None:
         with self._lock:

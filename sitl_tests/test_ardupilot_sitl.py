@@ -20,11 +20,21 @@ import numpy as np
 import pytest
 
 import autopilots as A
+import gcs
 from flights import OUT, ROOT, figures, graph_for, run_companion, wait_exit
 from oracle import read_zones
 
 SPEEDUP = float(os.environ.get("SITL_SPEEDUP", "4"))
 MAV = A.MAV
+
+
+def _copter_guided_takeoff(link, alt_m: float) -> None:
+    """Pre-arm checks, GUIDED, arm, take off to ``alt_m`` above home, over the test's control link."""
+    link.wait_prearm(240)
+    assert link.command(MAV.MAV_CMD_DO_SET_MODE, MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4) == MAV.MAV_RESULT_ACCEPTED
+    link.arm()
+    assert link.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m) == MAV.MAV_RESULT_ACCEPTED
+    link.wait("GLOBAL_POSITION_INT", 120, lambda m: m.relative_alt > (alt_m - 2.0) * 1000)
 
 
 def test_arducopter_flies_urban_in_sitl_wind(tmp_path):
@@ -39,11 +49,7 @@ def test_arducopter_flies_urban_in_sitl_wind(tmp_path):
                      workdir=tmp_path) as (link, _):
         for name, value in (("SIM_WIND_SPD", 6.0), ("SIM_WIND_DIR", 250.0), ("SIM_WIND_TURB", 2.0)):
             link.set_param(name, value)
-        link.wait_prearm(240)
-        assert link.command(MAV.MAV_CMD_DO_SET_MODE, MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4) == MAV.MAV_RESULT_ACCEPTED
-        link.arm()
-        assert link.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 30.0) == MAV.MAV_RESULT_ACCEPTED
-        link.wait("GLOBAL_POSITION_INT", 120, lambda m: m.relative_alt > 28_000)
+        _copter_guided_takeoff(link, 30.0)
         n0 = len(link.rec.track)
         comp = run_companion(["--config", str(config), "--graph", str(graph), "--connect", f"udpin:127.0.0.1:{port}",
                               "--target", ",".join(map(str, goal)), "--clock", "autopilot", "--exit-on-arrival",
@@ -162,3 +168,94 @@ def test_arducopter_position_controller_lag_is_what_the_simulator_models(tmp_pat
     print(f"largest lag behind a 10 m/s step: SITL {lag:.1f} m, companion.sim {sim_lag:.1f} m")
     (OUT / "arducopter_lag.json").write_text(json.dumps({"sitl_lag_m": round(lag, 2), "sim_lag_m": round(sim_lag, 2)}))
     assert sim_lag == pytest.approx(lag, rel=0.25)
+
+
+# a QGroundControl .plan (fence + mission) of gcs.py's test site, written as QGroundControl saves one
+def _qgc_plan(origin, home_alt: float) -> dict:
+    import pymap3d
+
+    def ll(xy):
+        return [list(map(float, pymap3d.enu2geodetic(e, n, 0.0, *origin)[:2])) for e, n in xy]
+
+    items = [{"type": "SimpleItem", "command": 16, "doJumpId": k + 1, "frame": 3, "autoContinue": True,
+              "params": [0, 0, 0, None, la, lo, 30.0]} for k, (la, lo) in enumerate(ll(gcs.SITE_WAYPOINTS))]
+    return {"fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
+            "mission": {"version": 2, "firmwareType": 3, "vehicleType": 2, "cruiseSpeed": 15, "hoverSpeed": 5,
+                        "plannedHomePosition": [origin[0], origin[1], home_alt], "items": items},
+            "geoFence": {"version": 2, "circles": [],
+                         "polygons": [{"version": 1, "inclusion": True, "polygon": ll(gcs.SITE_DOMAIN)}]
+                         + [{"version": 1, "inclusion": False, "polygon": ll(z)} for z in gcs.SITE_EXCLUSIONS]},
+            "rallyPoints": {"version": 2, "points": []}}
+
+
+def _plan_items(plan: dict):
+    """The .plan's fence and mission as mission-protocol items, read here (not by cpgplan)."""
+    from gcs import Item
+    fence = []
+    for p in plan["geoFence"]["polygons"]:
+        cmd = 5001 if p["inclusion"] else 5002
+        fence += [Item(cmd, la, lo, 0.0, param1=len(p["polygon"]), frame=0) for la, lo in p["polygon"]]
+    home = plan["mission"]["plannedHomePosition"]
+    mission = [Item(16, home[0], home[1], 0.0, frame=0)]  # item 0: home, as ArduPilot stores it
+    mission += [Item(it["command"], it["params"][4], it["params"][5], it["params"][6], frame=it["frame"])
+                for it in plan["mission"]["items"]]
+    return fence, mission
+
+
+def test_arducopter_flies_a_qgc_fence_and_mission_from_the_autopilot(tmp_path):
+    """The issue's 'done when': a QGC .plan uploaded to ArduCopter SITL, flown by the companion with
+    --fence-from-autopilot --build-if-needed --mission-from-autopilot and nothing else. The fence is
+    enabled on the autopilot (polygon, breach → RTL): a breach would show as a mode change."""
+    import pymap3d
+    import shapely
+    from shapely.geometry import Polygon
+
+    A.ardupilot_bin()
+    origin = (-35.363261, 149.165230, 584.0)  # ArduPilot's SITL home (CMAC)
+    plan = _qgc_plan(origin, origin[2])
+    (tmp_path / "site.plan").write_text(json.dumps(plan, indent=1))
+    cfg = tmp_path / "site.toml"
+    cfg.write_text(gcs.SITE_CONFIG.format(lat=origin[0], lon=origin[1], alt=origin[2]))
+    fence, mission = _plan_items(json.loads((tmp_path / "site.plan").read_text()))
+    start = (100.0, 100.0)
+    lat, lon, alt = pymap3d.enu2geodetic(*start, 0.0, *origin)
+    port = A.free_udp_port()
+    with A.ardupilot("copter", (lat, lon, alt, 45.0), speedup=SPEEDUP, companion_port=port,
+                     workdir=tmp_path) as (link, _):
+        assert link.upload(fence, 1) == 0
+        assert link.upload(mission, 0) == 0
+        for name, value in (("FENCE_TYPE", 4), ("FENCE_ACTION", 1), ("FENCE_ENABLE", 1),
+                            ("SIM_WIND_SPD", 4.0), ("SIM_WIND_DIR", 250.0), ("SIM_WIND_TURB", 1.0)):
+            link.set_param(name, value)
+        _copter_guided_takeoff(link, 30.0)
+        n0, m0 = len(link.rec.track), len(link.rec.modes)
+        comp = run_companion(["--config", str(cfg), "--connect", f"udpin:127.0.0.1:{port}", "--fence-from-autopilot",
+                              "--build-if-needed", "--graph-cache", str(tmp_path / "graphs"),
+                              "--mission-from-autopilot", "--clock", "autopilot", "--exit-on-arrival",
+                              "--duration", "400", "--record", str(tmp_path / "flight.mcap")], tmp_path, "companion.log")
+        try:
+            wait_exit(comp, 400 / SPEEDUP + 120)
+        finally:
+            comp.stop()
+        track = link.rec.track[n0:]
+        modes = [link.rec.modes[m0 - 1][1]] + [m for _, m in link.rec.modes[m0:]]  # from the companion's start
+        texts = [t for _, t in link.rec.statustexts]
+    log = comp.output()
+    xy = np.array([pymap3d.geodetic2enu(s.lat_deg, s.lon_deg, origin[2], *origin)[:2] for s in track])
+    domain, zones = Polygon(gcs.SITE_DOMAIN), shapely.union_all([Polygon(z) for z in gcs.SITE_EXCLUSIONS])
+    pts = shapely.points(xy)
+    clearance = np.minimum(shapely.distance(zones, pts), shapely.distance(domain.exterior, pts))
+    near = [int(np.argmin(np.hypot(*(xy - np.array(w)).T))) for w in gcs.SITE_WAYPOINTS]
+    reached = [ln for ln in log.splitlines() if "waypoint" in ln and "reached" in ln]
+    fig = {"waypoints_reached": len(reached) + ("state arrived" in log), "closest_to_waypoints_m":
+           [round(float(np.hypot(*(xy[i] - np.array(w)))), 2) for i, w in zip(near, gcs.SITE_WAYPOINTS)],
+           "min_clearance_m": round(float(clearance.min()), 2),
+           "flight_s": round(track[-1].t_s - track[0].t_s, 1), "modes": sorted(set(modes)),
+           "fence_texts": [t for t in texts if "fence" in t.lower()]}
+    print(json.dumps(fig))
+    (OUT / "arducopter_qgc_mission.json").write_text(json.dumps(fig, indent=1))
+    assert "fence from the autopilot: 2 zones" in log and "state arrived" in log, log[-3000:]
+    assert len(reached) == 2
+    assert near == sorted(near) and max(fig["closest_to_waypoints_m"]) <= 6.0
+    assert shapely.contains(domain, pts).all() and not shapely.intersects(zones, pts).any()
+    assert set(modes) == {4}, f"the autopilot left GUIDED (modes {modes}): a fence breach?"

@@ -64,8 +64,12 @@ SMALL_SIGMA = Sigma(max_chord_m=400.0, max_turn_deg=70.0, tangent_margin_deg=10.
 FLIGHT_S = 25.0  # simulated seconds: enough for several replans, ~1 s of CPU
 
 
-def fly_lockstep(graph, airspace, *, observer=None, duration_s: float = FLIGHT_S, settings=None, target=None):
-    """A copter simulator and a Companion in lock step over loopback UDP; returns (companion, stats)."""
+def fly_lockstep(graph, airspace, *, observer=None, duration_s: float = FLIGHT_S, settings=None, target=None,
+                 companion_kw=None, on_step=None, until_arrived=True, sim_kw=None):
+    """A copter simulator and a Companion in lock step over loopback UDP; returns (companion, stats).
+
+    ``companion_kw``: more Companion arguments (waypoints, ...); ``on_step(sim, link, t_s)`` runs after
+    every step (a ground station's moves); ``sim_kw``: SimConfig fields."""
     from companion import link as L
     from companion import sim as S
     from companion.core import Companion
@@ -76,8 +80,8 @@ def fly_lockstep(graph, airspace, *, observer=None, duration_s: float = FLIGHT_S
 
     settings = settings or CompanionSettings(cruise_speed_mps=15.0)
     target = target or Pose2D.from_compass(900.0, 700.0, 45.0)
-    cfg = S.SimConfig(origin=airspace.origin, start_east_m=100.0, start_north_m=100.0, start_heading_deg=45.0,
-                      start_alt_m=30.0, position_rate_hz=20.0)
+    cfg = S.SimConfig(**{**dict(origin=airspace.origin, start_east_m=100.0, start_north_m=100.0,
+                                start_heading_deg=45.0, start_alt_m=30.0, position_rate_hz=20.0), **(sim_kw or {})})
     clock = {"t": 0}
     link = L.open_link("udpin:127.0.0.1:0", clock=lambda: clock["t"])
     sim = S.Simulator.open(f"udpout:127.0.0.1:{link.local_address[1]}", cfg)
@@ -89,8 +93,10 @@ def fly_lockstep(graph, airspace, *, observer=None, duration_s: float = FLIGHT_S
 
     sim.step = stepped
     try:
-        companion = Companion(Planner(graph), target, settings)
-        stats = run_lockstep(companion, link, sim, dt_s=0.02, duration_s=duration_s, observer=observer)
+        companion = Companion(Planner(graph), target, settings, **(companion_kw or {}))
+        hook = (lambda t: on_step(sim, link, t)) if on_step is not None else None
+        stats = run_lockstep(companion, link, sim, dt_s=0.02, duration_s=duration_s, observer=observer,
+                             on_step=hook, until_arrived=until_arrived)
     finally:
         sim.close()
         link.close()
