@@ -8,6 +8,7 @@ as the test itself wrote it (shapely on the test's ENU polygons).
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -90,3 +91,42 @@ def test_fence_and_mission_from_the_autopilot_are_flown(tmp_path):
     near = [int(np.argmin(np.hypot(*(pts - np.array(w)).T))) for w in WAYPOINTS]
     assert near == sorted(near)
     assert all(np.hypot(*(pts[i] - np.array(w))) <= 6.0 for i, w in zip(near, WAYPOINTS))
+
+
+def test_a_graph_for_another_fence_is_refused_and_says_which_zones_differ(tmp_path):
+    """The graph is built for the site without its second exclusion; the autopilot's fence has it."""
+    from cpgplan.cli import main as cpgplan_main
+
+    cfg = tmp_path / "site.toml"
+    cfg.write_text(gcs.SITE_CONFIG.format(lat=ORIGIN.lat_deg, lon=ORIGIN.lon_deg, alt=ORIGIN.alt_m))
+    other = tmp_path / "other.plan"
+    other.write_text(json.dumps({"fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
+                                 "mission": {"version": 2, "items": [], "plannedHomePosition": [0, 0, 0]},
+                                 "rallyPoints": {"version": 2, "points": []},
+                                 "geoFence": {"version": 2, "circles": [], "polygons": [
+                                     {"version": 1, "inclusion": True, "polygon": [list(p) for p in latlon(gcs.SITE_DOMAIN)]},
+                                     {"version": 1, "inclusion": False,
+                                      "polygon": [list(p) for p in latlon(gcs.SITE_EXCLUSIONS[0])]}]}}))
+    graph = tmp_path / "other.cpg.npz"
+    assert cpgplan_main(["build", str(cfg), "--zones", str(other), "-o", str(graph), "--no-progress"]) == 0
+    sim = S.Simulator.open("udpin:127.0.0.1:0", S.SimConfig(origin=ORIGIN, start_east_m=100.0, start_north_m=100.0))
+    runner = S.SimThread(sim, time_scale=10.0)
+    try:
+        m = gcs.connect(f"udpout:127.0.0.1:{sim.link.local_address[1]}", timeout_s=20)
+        try:
+            fence = gcs.fence_items(latlon(gcs.SITE_DOMAIN), [latlon(z) for z in gcs.SITE_EXCLUSIONS])
+            assert gcs.upload(m, fence, gcs.FENCE) == 0
+        finally:
+            m.close()
+        run = subprocess.run(
+            [sys.executable, "-m", "companion.cli", "run", "--config", str(cfg), "--graph", str(graph), "--connect",
+             f"udpout:127.0.0.1:{sim.link.local_address[1]}", "--fence-from-autopilot", "--target", "900,700,0",
+             "--no-record"], cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+            timeout=120)
+    finally:
+        runner.stop()
+        sim.close()
+    assert run.returncode == 2, run.stdout + run.stderr
+    err = run.stderr.strip().splitlines()[-1]
+    assert "refusing to fly" in err and "built for another fence" in err
+    assert "a zone only in the fence at E 315 m, N 435 m" in err, err  # the second exclusion's centroid

@@ -234,3 +234,45 @@ def test_the_trajectory_is_published_as_bezier_curves_on_the_flown_path(graph, a
     first = [e for e in comp.events if e.kind == "replan"][0].data["path"]
     gap = [np.hypot(*(np.array(first) - p).T).min() for p in pts[:30]]
     assert max(gap) < 6.0  # on the first plan's path (sampled every 10 m)
+
+
+def test_a_real_qgc_plan_gives_its_nav_waypoints_in_order(shared_data):
+    from companion.preflight import mission_file_waypoints
+
+    path = shared_data / "plan" / "mission_only_no_fence.plan"
+    plan = json.loads(path.read_text())
+    lat0, lon0, _ = plan["mission"]["plannedHomePosition"]
+    origin = GeoOrigin(lat0, lon0, 0.0)
+    want = [it for it in plan["mission"]["items"] if it["type"] == "SimpleItem" and it["command"] == 16]
+    got = mission_file_waypoints(path, origin)
+    assert len(got) == len(want) == 3  # the takeoff, the camera command and the RTL are not legs
+    for w, it in zip(got, want):
+        e, n, _ = pymap3d.geodetic2enu(it["params"][4], it["params"][5], 0.0, lat0, lon0, 0.0)
+        assert (w.east_m, w.north_m) == pytest.approx((e, n), abs=0.01)
+        assert w.seq == it["doJumpId"]
+
+
+def test_a_mission_waypoint_in_a_zone_is_refused_or_skipped(graph):
+    from companion.errors import CompanionError
+    from companion.preflight import Waypoint, check_waypoints, route
+    from cpgplan.query import Planner
+
+    planner = Planner(graph)
+    wps = [Waypoint(450.0, 150.0, None, 1, "item 1"), Waypoint(300.0, 450.0, None, 2, "item 2"),
+           Waypoint(900.0, 700.0, 0.0, 3, "item 3")]
+    with pytest.raises(CompanionError, match=r"item 2 at E 300 m, N 450 m is inside a zone's margin.*--skip-blocked-items"):
+        check_waypoints(planner, wps, skip_blocked=False)
+    kept = check_waypoints(planner, wps, skip_blocked=True, log=lambda s: None)
+    assert [w.seq for w in kept] == [1, 3]
+    poses = route(planner, Pose2D(100.0, 100.0, 0.8), kept, 16)
+    assert poses[1].psi == 0.0  # a given heading is kept
+    # the chosen heading at item 1 is the best of the 16: no other one gives a shorter route
+    def total(psi):
+        planner.set_goal(Pose2D(450.0, 150.0, psi))
+        a = planner.replan(Pose2D(100.0, 100.0, 0.8))
+        planner.set_goal(poses[1])
+        b = planner.replan(Pose2D(450.0, 150.0, psi))
+        return (a.length_m + b.length_m) if a and b else math.inf
+    best = total(poses[0].psi)
+    assert math.isfinite(best)
+    assert all(best <= total(k * 2 * math.pi / 16) + 1e-6 for k in range(16))
