@@ -86,6 +86,7 @@ def test_sigkill_in_flight_loses_at_most_the_last_second_and_the_log_replays(fil
     assert got.truncated  # no footer: the writer never finished
     assert len(got.inbound) > 100 and len(got.outbound) > 20, "the flight had not started"
     lost_s = (killed_ns - got.inbound[-1][0]) * 1e-9
+    print(f"SIGKILL lost the last {lost_s:.2f} s of log")
     assert 0 <= lost_s < flush_s + 0.2, f"the last {lost_s:.2f} s were lost"  # a flush period + a loop turn
     # the truncated log replays on the graph it was flown with
     out = subprocess.run(_companion("replay", str(rec), "--graph", str(graph), "--json"), cwd=d, env=env,

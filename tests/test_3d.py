@@ -23,12 +23,14 @@ from cpgplan.geodesy import GeoOrigin
 from cpgplan.graph import CoreGraph
 from cpgplan.graph3d import CoreGraph3D, load_graph
 from cpgplan.nodes import NodeRules
-from cpgplan.polynomials import cubic_coef, polyval
+from cpgplan.polynomials import cubic_coef, polyval  # polyval: only where it is what is tested
 from cpgplan.poses import Pose2D, Pose3D
 from cpgplan.query import Planner
 from cpgplan.query3d import Planner3D
 from cpgplan.sigma import Sigma
 from cpgplan.vertical import VerticalSettings, poly_range, profile_coef, shift_scale, slope_within
+
+from checks import poly
 
 RULES = NodeRules(directions=16, grid_spacing_m=120.0, contour_offset_m=30.0, contour_spacing_m=120.0,
                   min_separation_m=50.0, compat_distance_m=10.0)
@@ -92,8 +94,8 @@ def assert_bands_ok(tr, a3: Airspace3D):
 def assert_joints_c1(tr):
     h = tr.horizontal
     k = tr.n_arcs
-    z_end = polyval(tr.zcoef, np.ones(1))[:, 0]
-    z_start = polyval(tr.zcoef, np.zeros(1))[:, 0]
+    z_end = poly(tr.zcoef, np.ones(1))[:, 0]
+    z_start = poly(tr.zcoef, np.zeros(1))[:, 0]
     np.testing.assert_allclose(z_end[:-1], z_start[1:], atol=1e-6)
     s = h.joints_s[1:-1]
     eps = 1e-4
@@ -131,8 +133,8 @@ def test_slope_within_is_certified_and_tight(profile):
     tan = math.tan(math.radians(8.0))
     ok = slope_within(chord, coef, zc, tan)
     u = np.linspace(0, 1, 4001)
-    yu = polyval(coef[:, 1:] * np.arange(1, 4), u)
-    zu = polyval(zc[:, 1:] * np.arange(1, 4), u)
+    yu = poly(coef[:, 1:] * np.arange(1, 4), u)
+    zu = poly(zc[:, 1:] * np.arange(1, 4), u)
     true = (np.abs(zu) / np.hypot(chord[:, None], yu)).max(axis=1)
     assert (true[ok] <= tan * (1 + 1e-6)).all()  # never accepts a violation
     assert (true[~ok] > tan * 0.98).all()  # refuses only arcs at or near the limit
@@ -143,7 +145,7 @@ def test_cubic_profile_has_level_ends_and_pose_angles():
     chord = np.array([300.0])
     coef = cubic_coef(chord, np.array([0.3]), np.array([-0.2]))
     zc = profile_coef("cubic", [10.0], [40.0])
-    np.testing.assert_allclose(polyval(zc, np.array([0.0, 1.0]))[0], [10, 40])
+    np.testing.assert_allclose(poly(zc, np.array([0.0, 1.0]))[0], [10, 40])
     zc = profile_coef("cubic", [10.0], [40.0], chord, coef, tan0=0.05, tan1=-0.02)
     h = Pose3D(0, 0, 10, 0)  # noqa: F841 (documentation: end angles are dz/ds_h)
     yu0, yu1 = coef[0, 1], (coef[0, 1:] * np.arange(1, 4)).sum()
@@ -164,11 +166,11 @@ def test_banded_admissibility_against_dense_shapely():
     coef = cubic_coef(chord, rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n))
     zc = profile_coef("cubic", rng.uniform(0, 120, n), rng.uniform(0, 120, n))
     ok = admissible_3d(a3, x0, y0, theta, chord, coef, zc)
-    from cpgplan.polynomials import to_world
+    from checks import world
 
     u = np.linspace(0, 1, 801)
-    p = to_world(x0, y0, theta, chord, coef, u)
-    z = polyval(zc, u)
+    p = world(x0, y0, theta, chord, coef, u)
+    z = poly(zc, u)
     m = a3.base.margin_m
     d_low = shapely.distance(a3.base.polygons[0].polygon, shapely.points(p[..., 0], p[..., 1]))
     c = a3.base.circles[0]
@@ -186,11 +188,11 @@ def test_graph_arcs_obey_climb_limit_and_layers(g3):
     ids = rng.choice(g3.n_arcs, 3000, replace=False)
     x0, y0, th, L, coef, zc = g3.arc_columns(ids)
     u = np.linspace(0, 1, 801)
-    yu = polyval(coef[:, 1:] * np.arange(1, coef.shape[1]), u)
-    zu = polyval(zc[:, 1:] * np.arange(1, 4), u)
+    yu = poly(coef[:, 1:] * np.arange(1, coef.shape[1]), u)
+    zu = poly(zc[:, 1:] * np.arange(1, 4), u)
     assert (np.abs(zu) / np.hypot(L[:, None], yu)).max() <= VERT.tan_max * (1 + 1e-9)
     z = g3.node_xyz(g3.src[ids])[:, 2]
-    np.testing.assert_allclose(polyval(zc, np.zeros(1))[:, 0], z)
+    np.testing.assert_allclose(poly(zc, np.zeros(1))[:, 0], z)
     dz = np.abs(np.diff(g3.layers))
     assert ((g3.dst // g3.n_nodes_2d) != (g3.src // g3.n_nodes_2d)).any()  # arcs between layers exist
     assert dz.min() > 0
@@ -248,7 +250,7 @@ def test_linear_profile_paper_variant():
     assert r, r.reason
     assert_climb_ok(r.trajectory, v.tan_max)
     assert_bands_ok(r.trajectory, a3)
-    z_end = polyval(r.trajectory.zcoef, np.ones(1))[:-1, 0]
+    z_end = poly(r.trajectory.zcoef, np.ones(1))[:-1, 0]
     np.testing.assert_allclose(z_end, r.trajectory.zcoef[1:, 0], atol=1e-9)  # C0 in altitude
 
 
