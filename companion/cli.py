@@ -25,6 +25,8 @@ from cpgplan.errors import AirspaceMismatchError, CpgError
 
 log = logging.getLogger("companion")
 DEFAULT_CONFIG = Path("configs") / "urban.toml"
+LIVE_HELP = ("serve the flight live to Foxglove (WebSocket, ws://HOST:PORT; default 127.0.0.1:8765, loopback "
+             "only); needs foxglove-sdk: pip install -e '.[live]'")
 POSE_FLAGS = ("--target", "--target-geo")  # values may start with '-' (west, south)
 
 
@@ -105,16 +107,20 @@ def cmd_run(args) -> int:
         target = legs[-1]
         rec = None if args.no_record else _recorder(
             args.record or Path("flights") / time.strftime("flight-%Y%m%d-%H%M%S.mcap"), graph, target, settings, "live")
+        live = _live(args.live, graph, settings)
+        observer = _observers(rec, live)
         signing = f"signed (link id {settings.signing_link_id}), unsigned refused" if key else "unsigned"
         via = f" via {len(legs) - 1} waypoints" if len(legs) > 1 else ""
         print(f"companion: {args.connect}, target {target}{via}, clock {settings.clock}, {signing}; Ctrl-C to stop")
         try:
             run_live(comp, link, clock=settings.clock, duration_s=args.duration, until_arrived=args.exit_on_arrival,
-                     observer=rec)
+                     observer=observer)
         except KeyboardInterrupt:
             print("stopped")
         finally:
             _close_recorder(rec)
+            if live is not None:
+                live.close()
     finally:
         link.close()
     print(f"state {comp.state.value}, {comp.replans} replans, {comp.sent_setpoints} setpoints")
@@ -231,6 +237,24 @@ def _close_recorder(rec) -> None:
             print(f"warning: recording incomplete: {status.error}", file=sys.stderr)
 
 
+def _live(address, graph, settings):
+    """The live view asked for with ``--live [[HOST:]PORT]`` (None when not asked), airspace published."""
+    if address is None:
+        return None
+    from companion.live import open_live, parse_address
+
+    view = open_live(parse_address(address), airspace=graph.airspace, settings=settings)
+    print(f"live view: {view.url} (Foxglove: Open connection, Foxglove WebSocket)")
+    return view
+
+
+def _observers(*observers):
+    from companion.live import Observers
+
+    present = [o for o in observers if o is not None]
+    return present[0] if len(present) == 1 else (Observers(*present) if present else None)
+
+
 def _replace(settings, **kw):
     from dataclasses import replace
 
@@ -279,15 +303,19 @@ def cmd_demo(args) -> int:
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
     rec = None if args.no_record else _recorder(out_dir / "demo_flight.mcap", graph, q.goal, settings, "demo")
+    live = _live(args.live, graph, settings)
+    observer = _observers(rec, live)
     try:
         while comp.state is not State.ARRIVED and time.perf_counter() < stop_at:
-            run_live(comp, link, clock="autopilot", duration_s=1.0, observer=rec)
+            run_live(comp, link, clock="autopilot", duration_s=1.0, observer=observer)
     finally:
         stop.set()
         thread.stop()
         sim.close()
         link.close()
         _close_recorder(rec)
+        if live is not None:
+            live.close()
     tr = np.array(track)[:, 1:]
     d_end = float(np.hypot(*(tr[-1] - q.goal.xy)))
     clear = graph.airspace.clearance(tr)
@@ -366,6 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--record", metavar="FILE.mcap",
                    help="flight recording (default: flights/flight-YYYYmmdd-HHMMSS.mcap)")
     r.add_argument("--no-record", action="store_true", help="do not record the flight")
+    r.add_argument("--live", nargs="?", const="", default=None, metavar="[HOST:]PORT",
+                   help=LIVE_HELP)
     r.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: sign every frame sent and refuse unsigned or wrongly signed ones; "
                         "FILE holds the 32-byte key as 64 hex digits or one passphrase line (hashed with SHA-256, "
@@ -387,6 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--timeout", type=float, default=400.0, help="give up after this many simulated seconds")
     d.add_argument("--no-replan", action="store_true", help="fly the first plan only (shows the drift)")
     d.add_argument("--no-record", action="store_true", help="do not write out/demo_flight.mcap")
+    d.add_argument("--live", nargs="?", const="", default=None, metavar="[HOST:]PORT",
+                   help=LIVE_HELP)
     d.set_defaults(func=cmd_demo)
     return p
 

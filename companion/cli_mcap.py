@@ -78,7 +78,7 @@ def build_replay_parser() -> argparse.ArgumentParser:
         "companion on a simulated clock, as fast as the CPU allows, and compare its outputs and plans with the "
         "recorded ones."))
     p.add_argument("file", help="companion .mcap (from the recorder or `companion convert`)")
-    p.add_argument("--graph", required=True, help="stored graph (.cpg.npz) to plan on; another graph than the "
+    p.add_argument("--graph", help="stored graph (.cpg.npz) to plan on; another graph than the "
                                                   "recorded one shows where the plans differ")
     p.add_argument("--target", type=_target, default=None,
                    help="target pose EAST_M,NORTH_M,HEADING_DEG (m in the graph's ENU frame, compass degrees); "
@@ -90,6 +90,10 @@ def build_replay_parser() -> argparse.ArgumentParser:
     p.add_argument("--expect-identical", action="store_true",
                    help="exit 1 unless every non-heartbeat frame sent equals the recorded one")
     p.add_argument("--json", action="store_true", help="print the summary as JSON instead of text")
+    p.add_argument("--live", nargs="?", const="", default=None, metavar="[HOST:]PORT",
+                   help="play the recording into a Foxglove live view (default 127.0.0.1:8765) at --speed instead "
+                        "of replanning it; needs foxglove-sdk: pip install -e '.[live]'")
+    p.add_argument("--speed", type=float, default=1.0, help="with --live: times the recorded pace (default 1)")
     return p
 
 
@@ -100,6 +104,10 @@ def replay_main(argv: list[str] | None = None) -> int:
 
     parser = build_replay_parser()
     args = parser.parse_args(argv)
+    if args.live is not None:
+        return _replay_live(args)
+    if not args.graph:
+        parser.error("the following arguments are required: --graph (or --live to watch the recording)")
     try:
         rec = read_recording(args.file)
         graph = _graph(args.graph)
@@ -128,6 +136,31 @@ def replay_main(argv: list[str] | None = None) -> int:
         print(f"companion replay: {res.recorder_status.error}", file=sys.stderr)
     if args.expect_identical and not res.identical:
         return 1
+    return 0
+
+
+def _replay_live(args) -> int:
+    """``companion replay FILE --live``: the recording's channels into a live view, at --speed."""
+    from companion.live import open_live, parse_address, replay_live
+    from companion.replay import read_recording
+
+    try:
+        rec = read_recording(args.file)  # refuses what is not a companion MCAP, with the reason
+        view = open_live(parse_address(args.live))
+    except (CompanionError, CpgError, OSError, ValueError) as e:
+        print(f"companion replay: {e}", file=sys.stderr)
+        return 2
+    print(f"live view: {view.url}; playing {rec.path} at x{args.speed:g} (Ctrl-C to stop)")
+    try:
+        n = replay_live(args.file, view, speed=args.speed)
+        print(f"played {n} messages")
+    except KeyboardInterrupt:
+        print("stopped")
+    except CompanionError as e:
+        print(f"companion replay: {e}", file=sys.stderr)
+        return 2
+    finally:
+        view.close()
     return 0
 
 

@@ -69,116 +69,26 @@ def _compression(name: str):
     return CompressionType.NONE
 
 
-class McapRecorder:
-    """Record a run. ``path``: the .mcap file (created, parent must exist).
+class TopicPublisher:
+    """An :class:`~companion.runner.Observer` that turns a run into the messages of
+    :mod:`companion.topics`; subclasses say where they go (:meth:`_put`): an MCAP file
+    (:class:`McapRecorder`), a live Foxglove server (:mod:`companion.live`). One place
+    decides what goes on which channel, so a file and a live view cannot differ."""
 
-    ``airspace`` (cpgplan Airspace), ``target`` (Pose2D), ``settings``
-    (CompanionSettings) are the inputs a replay needs to rebuild the same
-    Companion; they go into the ``companion`` metadata record and the
-    ``airspace.json`` attachment. ``flush_period_s``: wall seconds between
-    forced chunk closes; ``chunk_size``: bytes (uncompressed) before a chunk
-    closes early; ``compression``: 'lz4' | 'zstd' | 'none'; ``clock``: wall
-    clock for the flush period (ns).
-    """
-
-    def __init__(self, path, *, airspace=None, target=None, settings=None, source: str = "live",
-                 flush_period_s: float = 1.0, chunk_size: int = 256 * 1024, compression: str = "lz4",
-                 clock: Callable[[], int] = time.monotonic_ns, altitude_m: float | None = None) -> None:
-        self.path = str(path)
+    def __init__(self, airspace=None, settings=None, altitude_m: float | None = None) -> None:
         self._airspace = airspace
         self._origin = airspace.origin if airspace is not None else None
         self._alt = altitude_m if altitude_m is not None else (getattr(settings, "altitude_m", None) or 0.0)
-        self._clock = clock
-        self._flush_ns = int(flush_period_s * 1e9)
-        self._writer = None
-        self._file = None
-        self._error = ""
-        self._n = 0
-        self._seq: dict[str, int] = {}
         self._received = 0
-        self._closed = False
-        self._channels: dict[str, int] = {}
-        try:
-            from mcap.writer import Writer
 
-            self._file = open(self.path, "wb")
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=_compression(compression))
-            self._writer.start(profile="", library=T.LIBRARY)
-            self._writer.add_metadata(T.METADATA_NAME, self._metadata(airspace, target, settings, source))
-            if airspace is not None:
-                self._writer.add_attachment(0, 0, T.AIRSPACE_ATTACHMENT, "application/json",
-                                            json.dumps(airspace.to_dict()).encode())
-            schema_ids: dict[str, int] = {}
-            for topic in T.ALL_TOPICS:
-                sid = 0
-                if topic.schema is not None:
-                    if topic.schema_name not in schema_ids:
-                        schema_ids[topic.schema_name] = self._writer.register_schema(
-                            topic.schema_name, topic.schema_encoding, topic.schema_bytes())
-                    sid = schema_ids[topic.schema_name]
-                self._channels[topic.name] = self._writer.register_channel(topic.name, topic.message_encoding, sid)
-            self._file.flush()
-            self._last_flush = clock()
-        except Exception as e:  # noqa: BLE001 - the flight goes on whatever happens here
-            self._fail(f"cannot record to {self.path}: {e}")
-
-    # -- status --------------------------------------------------------------------------
-    @property
-    def status(self) -> RecorderStatus:
-        return RecorderStatus(self.path, not self._error, self._error, self._n, self._closed)
-
-    @property
-    def recording(self) -> bool:
-        return self._writer is not None and not self._error
-
-    def _fail(self, why: str) -> None:
-        if not self._error:
-            self._error = (f"{why}; recording stopped, the flight goes on "
-                           "(check the path is writable and the disk has space)")
-            log.warning("recorder: %s", self._error)
-        self._writer = None
-        if self._file is not None:
-            try:
-                self._file.close()
-            except Exception:  # noqa: BLE001
-                pass
-            self._file = None
-
-    @staticmethod
-    def _metadata(airspace, target, settings, source: str) -> dict:
-        md = {"format": T.FORMAT, "source": source}
-        if target is not None:
-            md["target"] = json.dumps([float(target.east_m), float(target.north_m), float(target.psi)])
-        if settings is not None:
-            md["settings"] = json.dumps(dataclasses.asdict(settings))
-        if airspace is not None:
-            md["airspace_hash"] = airspace.fingerprint()
-        return md
-
-    # -- writing -------------------------------------------------------------------------
     def _put(self, topic: T.Topic, t_ns: int, data: bytes) -> None:
-        seq = self._seq.get(topic.name, 0)
-        self._seq[topic.name] = seq + 1
-        self._writer.add_message(self._channels[topic.name], int(t_ns), data, int(t_ns), sequence=seq % (1 << 32))
-        self._n += 1
+        raise NotImplementedError
+
+    def _guard(self, fn, *args) -> None:
+        raise NotImplementedError
 
     def _json(self, topic: T.Topic, t_ns: int, obj) -> None:
         self._put(topic, t_ns, T.dumps(obj))
-
-    def _maybe_flush(self) -> None:
-        now = self._clock()
-        if now - self._last_flush >= self._flush_ns:
-            self._writer.flush()
-            self._last_flush = now
-
-    def _guard(self, fn, *args) -> None:
-        if self._writer is None:
-            return
-        try:
-            fn(*args)
-            self._maybe_flush()
-        except Exception as e:  # noqa: BLE001 - never into the control loop
-            self._fail(f"writing {self.path} failed: {e}")
 
     # -- Observer ------------------------------------------------------------------------
     def on_received(self, env: M.Envelope) -> None:
@@ -205,33 +115,6 @@ class McapRecorder:
         """Write the airspace (GeoJSON + SceneUpdate) at ``t_ns``; done by the runner helpers at start."""
         if self._airspace is not None:
             self._guard(self._record_airspace, t_ns)
-
-    def flush(self) -> None:
-        if self._writer is not None:
-            try:
-                self._writer.flush()
-                self._last_flush = self._clock()
-            except Exception as e:  # noqa: BLE001
-                self._fail(f"writing {self.path} failed: {e}")
-
-    def close(self) -> RecorderStatus:
-        """Finish the file (summary, index); returns the status. Safe to call twice."""
-        if self._writer is not None:
-            try:
-                self._writer.finish()
-                self._file.close()
-            except Exception as e:  # noqa: BLE001
-                self._fail(f"finishing {self.path} failed: {e}")
-            self._writer = None
-            self._file = None
-        self._closed = True
-        return self.status
-
-    def __enter__(self) -> "McapRecorder":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     # -- what goes on which channel --------------------------------------------------------
     def _record_message(self, direction: str, msg, raw: bytes, t_ns: int, src_sys, src_comp) -> None:
@@ -302,6 +185,138 @@ class McapRecorder:
         self._json(T.ZONES_SCENE_T, t_ns, {"deletions": [], "entities": [_entity(t_ns, "airspace", lines)]})
 
 
+class McapRecorder(TopicPublisher):
+    """Record a run. ``path``: the .mcap file (created, parent must exist).
+
+    ``airspace`` (cpgplan Airspace), ``target`` (Pose2D), ``settings``
+    (CompanionSettings) are the inputs a replay needs to rebuild the same
+    Companion; they go into the ``companion`` metadata record and the
+    ``airspace.json`` attachment. ``flush_period_s``: wall seconds between
+    forced chunk closes; ``chunk_size``: bytes (uncompressed) before a chunk
+    closes early; ``compression``: 'lz4' | 'zstd' | 'none'; ``clock``: wall
+    clock for the flush period (ns).
+    """
+
+    def __init__(self, path, *, airspace=None, target=None, settings=None, source: str = "live",
+                 flush_period_s: float = 1.0, chunk_size: int = 256 * 1024, compression: str = "lz4",
+                 clock: Callable[[], int] = time.monotonic_ns, altitude_m: float | None = None) -> None:
+        super().__init__(airspace, settings, altitude_m)
+        self.path = str(path)
+        self._clock = clock
+        self._flush_ns = int(flush_period_s * 1e9)
+        self._writer = None
+        self._file = None
+        self._error = ""
+        self._n = 0
+        self._seq: dict[str, int] = {}
+        self._closed = False
+        self._channels: dict[str, int] = {}
+        try:
+            from mcap.writer import Writer
+
+            self._file = open(self.path, "wb")
+            self._writer = Writer(self._file, chunk_size=chunk_size, compression=_compression(compression))
+            self._writer.start(profile="", library=T.LIBRARY)
+            self._writer.add_metadata(T.METADATA_NAME, self._metadata(airspace, target, settings, source))
+            if airspace is not None:
+                self._writer.add_attachment(0, 0, T.AIRSPACE_ATTACHMENT, "application/json",
+                                            json.dumps(airspace.to_dict()).encode())
+            schema_ids: dict[str, int] = {}
+            for topic in T.ALL_TOPICS:
+                sid = 0
+                if topic.schema is not None:
+                    if topic.schema_name not in schema_ids:
+                        schema_ids[topic.schema_name] = self._writer.register_schema(
+                            topic.schema_name, topic.schema_encoding, topic.schema_bytes())
+                    sid = schema_ids[topic.schema_name]
+                self._channels[topic.name] = self._writer.register_channel(topic.name, topic.message_encoding, sid)
+            self._file.flush()
+            self._last_flush = clock()
+        except Exception as e:  # noqa: BLE001 - the flight goes on whatever happens here
+            self._fail(f"cannot record to {self.path}: {e}")
+
+    # -- status --------------------------------------------------------------------------
+    @property
+    def status(self) -> RecorderStatus:
+        return RecorderStatus(self.path, not self._error, self._error, self._n, self._closed)
+
+    @property
+    def recording(self) -> bool:
+        return self._writer is not None and not self._error
+
+    def _fail(self, why: str) -> None:
+        if not self._error:
+            self._error = (f"{why}; recording stopped, the flight goes on "
+                           "(check the path is writable and the disk has space)")
+            log.warning("recorder: %s", self._error)
+        self._writer = None
+        if self._file is not None:
+            try:
+                self._file.close()
+            except Exception:  # noqa: BLE001
+                pass
+            self._file = None
+
+    @staticmethod
+    def _metadata(airspace, target, settings, source: str) -> dict:
+        md = {"format": T.FORMAT, "source": source}
+        if target is not None:
+            md["target"] = json.dumps([float(target.east_m), float(target.north_m), float(target.psi)])
+        if settings is not None:
+            md["settings"] = json.dumps(dataclasses.asdict(settings))
+        if airspace is not None:
+            md["airspace_hash"] = airspace.fingerprint()
+        return md
+
+    # -- writing -------------------------------------------------------------------------
+    def _put(self, topic: T.Topic, t_ns: int, data: bytes) -> None:
+        seq = self._seq.get(topic.name, 0)
+        self._seq[topic.name] = seq + 1
+        self._writer.add_message(self._channels[topic.name], int(t_ns), data, int(t_ns), sequence=seq % (1 << 32))
+        self._n += 1
+
+    def _maybe_flush(self) -> None:
+        now = self._clock()
+        if now - self._last_flush >= self._flush_ns:
+            self._writer.flush()
+            self._last_flush = now
+
+    def _guard(self, fn, *args) -> None:
+        if self._writer is None:
+            return
+        try:
+            fn(*args)
+            self._maybe_flush()
+        except Exception as e:  # noqa: BLE001 - never into the control loop
+            self._fail(f"writing {self.path} failed: {e}")
+
+    def flush(self) -> None:
+        if self._writer is not None:
+            try:
+                self._writer.flush()
+                self._last_flush = self._clock()
+            except Exception as e:  # noqa: BLE001
+                self._fail(f"writing {self.path} failed: {e}")
+
+    def close(self) -> RecorderStatus:
+        """Finish the file (summary, index); returns the status. Safe to call twice."""
+        if self._writer is not None:
+            try:
+                self._writer.finish()
+                self._file.close()
+            except Exception as e:  # noqa: BLE001
+                self._fail(f"finishing {self.path} failed: {e}")
+            self._writer = None
+            self._file = None
+        self._closed = True
+        return self.status
+
+    def __enter__(self) -> "McapRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
 def _line(xy, z: float, rgba, loop: bool = True) -> dict:
     r, g, b, a = rgba
     return {"type": 1 if loop else 0,
@@ -324,4 +339,4 @@ def open_recorder(path, **kw) -> McapRecorder:
     return rec
 
 
-__all__ = ["McapRecorder", "RecorderStatus", "open_recorder"]
+__all__ = ["McapRecorder", "RecorderStatus", "TopicPublisher", "open_recorder"]

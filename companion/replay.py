@@ -383,7 +383,7 @@ def _m(x) -> str:
 
 
 def replay(path, graph, *, target: Pose2D | None = None, settings: CompanionSettings | None = None,
-           out=None, recording: Recording | None = None) -> ReplayResult:
+           out=None, recording: Recording | None = None, observer=None) -> ReplayResult:
     """Feed the recorded telemetry of ``path`` to a fresh Companion on ``graph``.
 
     ``target`` and ``settings`` default to the recorded ones (required for a
@@ -406,7 +406,7 @@ def replay(path, graph, *, target: Pose2D | None = None, settings: CompanionSett
             ours = fr.src_system == settings.target_system and fr.src_component == settings.target_component
             envelopes.append(M.Envelope(fr.msg, fr.src_system, fr.src_component, t_ns, fr.raw, ours))
     turns = turns_for(rec, len(envelopes), per_record)
-    observer = None
+    extra, observer = observer, None
     if out is not None:
         from companion.recorder import open_recorder
 
@@ -414,7 +414,12 @@ def replay(path, graph, *, target: Pose2D | None = None, settings: CompanionSett
     companion = Companion(Planner(graph), target, settings)
     link = ReplayLink(envelopes, source_system=settings.system_id)
     t0 = time.perf_counter()
-    stats = run_replay(companion, link, turns, observer)
+    if extra is not None:  # another observer beside the file (a live view, companion.live)
+        from companion.live import Observers
+
+        stats = run_replay(companion, link, turns, Observers(observer, extra))
+    else:
+        stats = run_replay(companion, link, turns, observer)
     wall = time.perf_counter() - t0
     status = observer.close() if observer is not None else None
     sim_s = (turns[-1][0] - turns[0][0]) * 1e-9 if turns else 0.0
