@@ -224,3 +224,15 @@ def test_a_stuck_publisher_drops_and_counts_instead_of_blocking_the_loop(monkeyp
         gate.set()
         monkeypatch.undo()
         view.close()
+
+
+def test_the_panels_figure_is_drawn_from_a_recording_and_foreign_files_are_refused(recorded_flight, tmp_path,
+                                                                                      shared_data, capsys):
+    from tools.plot_recording import main
+
+    path, _, _ = recorded_flight
+    assert main([str(path), "-o", str(tmp_path / "p.png")]) == 0
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main([str(shared_data / "mcap" / "foreign_ros2_bag.mcap"), "-o", str(tmp_path / "q.png")]) == 2
+    assert "has no /vehicle/fix messages: not a companion flight" in capsys.readouterr().err
+    assert not (tmp_path / "q.png").exists()
