@@ -53,6 +53,7 @@ OFFBOARD_PRESTREAM_S = 1.0
 HOVER_DEPARTURES = 12  # departure headings tried when a copter replans from a hover
 MARGIN_LOOKAHEAD_S = 1.0  # replan early when braking after this long would end in a margin, s
 MARGIN_REJOIN_S = 2.0  # a vehicle still in a (shallow) margin this long after a rejoin replans it again, s
+ARRIVAL_SAMPLES = 2  # positions in a row within the tolerance make an arrival (one forged position does not)
 BEZIER_TOLERANCE_M = 0.5  # published trajectory: cubic Bézier pieces within this of the arcs, m
 MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT = 86  # COMMAND_ACK.command for a target sent as that message
 GCS_TARGET_MESSAGES = (M.CommandInt, M.CommandLong, M.SetPositionTargetGlobalInt)
@@ -152,6 +153,7 @@ class Companion:
         self.telemetry = TelemetryRequests(settings.telemetry_rate_hz, settings.stale_telemetry_s,
                                            settings.telemetry_timeout_s)
         self._gcs_request = None  # (envelope, pose) of a new target from the ground station, for tick
+        self._near_target = 0  # consecutive positions within target_tolerance_m of the target
         self._published_ns: int | None = None
         for pose in self.legs:  # every leg end must be plannable; the first one stays the goal
             status = planner.set_goal(pose)
@@ -223,6 +225,8 @@ class Companion:
             self._t_pose_ns = env.t_ns
             if self._up_m is None:
                 self._up_m = pose.up_m
+            near = self._distance_to_target() <= self.s.target_tolerance_m
+            self._near_target = self._near_target + 1 if near else 0
 
     # -- the loop ----------------------------------------------------------------
     def due(self, t_ns: int) -> bool:
@@ -255,7 +259,7 @@ class Companion:
             out += self._gcs_target(t_ns)
         if self.state is State.ARRIVED:
             return out + self._emit(t_ns, self._hold)
-        if self._distance_to_target() <= self.s.target_tolerance_m:
+        if self._near_target >= ARRIVAL_SAMPLES:
             if self.leg + 1 < len(self.legs):
                 out += self._next_leg(t_ns)
             else:
@@ -626,6 +630,7 @@ class Companion:
                     {"leg": n, "seq": self.leg_seq[self.leg] if self.leg < len(self.leg_seq) else None})
         self.leg = n
         self.target = self.legs[n]
+        self._near_target = 0
         self.planner.set_goal(self.target)  # checked plannable when the legs were given
         return out + self._replan(t_ns, trigger="waypoint")
 
@@ -683,6 +688,7 @@ class Companion:
             self._pending_out.append(self._statustext(M.MAV_SEVERITY_WARNING, "CPG: target denied: in a zone or unreachable"))
             return [M.CommandAck(cmd, M.MAV_RESULT_DENIED, target_system=env.src_system, target_component=env.src_component)]
         self.legs, self.leg_seq, self.leg, self.target = [pose], [], 0, pose  # replaces the rest of a mission
+        self._near_target = 0
         self._event(t_ns, "status", f"new target from the ground station: {pose}")
         out = [M.CommandAck(cmd, M.MAV_RESULT_ACCEPTED, target_system=env.src_system, target_component=env.src_component),
                self._statustext(M.MAV_SEVERITY_INFO, "CPG: new target accepted")]

@@ -157,3 +157,19 @@ def test_stale_telemetry_holds_in_place_and_says_so(graph):
     for _ in range(30):  # telemetry back: it flies on
         ap.step()
     assert comp.state is State.FLYING
+
+
+def test_one_forged_position_at_the_target_is_not_an_arrival(graph):
+    comp, ap = start(graph, replanning=True)
+    for _ in range(10):
+        ap.step()
+    real = (ap.e, ap.n)
+    ap.e, ap.n = 900.0, 700.0  # one GLOBAL_POSITION_INT claims the vehicle is at the target ...
+    comp.on_message(ap.envelope(ap.position()))
+    ap.sent += comp.tick(ap.t_ms * 1_000_000 + 100_000_000)  # and a tick comes before the next position
+    assert comp.state is State.FLYING
+    ap.e, ap.n = real  # ... the next ones say where it really is
+    for _ in range(5):
+        ap.step()
+    assert comp.state is State.FLYING
+    assert not any(isinstance(m, M.StatusText) and "target reached" in m.text for m in ap.sent)
