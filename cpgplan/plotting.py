@@ -22,7 +22,7 @@ def _plt():
 
 
 def draw_airspace(ax, airspace: Airspace, km: bool = False) -> None:
-    """Domain outline, zones (filled) and their margins (dashed), in m or km."""
+    """Domain outline, zones (filled) and the margins (dashed: around zones and inside the domain's edge), in m or km."""
     s = 1e-3 if km else 1.0
 
     def ring(r, **kw):
@@ -40,6 +40,10 @@ def draw_airspace(ax, airspace: Airspace, km: bool = False) -> None:
                 c = np.asarray(h.coords) * s
                 ax.fill(c[:, 0], c[:, 1], color="white", lw=0)
     if airspace.margin_m > 0:
+        inner = airspace.domain.buffer(-airspace.margin_m, quad_segs=16)
+        for poly in getattr(inner, "geoms", [inner]):
+            for r in ([] if poly.is_empty else [poly.exterior, *poly.interiors]):
+                ring(r, color="0.35", lw=0.6, ls="--")
         for shp in airspace.zone_shapes(inflated=True):
             for poly in getattr(shp, "geoms", [shp]):
                 for r in [poly.exterior, *poly.interiors]:
