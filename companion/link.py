@@ -809,7 +809,7 @@ class _UdpIn:
 
 
 class _UdpOut(_UdpIn):
-    def __init__(self, ep: Endpoint) -> None:  # noqa: super not called on purpose
+    def __init__(self, ep: Endpoint) -> None:  # _UdpIn.__init__ (bind) is not called on purpose: udpout connects
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.connect((ep.host, ep.port))

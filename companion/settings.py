@@ -79,8 +79,9 @@ class CompanionSettings:
                 if not isinstance(value, bool):
                     raise ConfigError(source, field, f"must be true or false, got {value!r}")
             elif isinstance(default, int) and not isinstance(default, bool):
-                if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                    raise ConfigError(source, field, f"must be a whole number >= 0, got {value!r}")
+                # every whole-number setting is a MAVLink id (system, component, signing link): one byte
+                if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 255:
+                    raise ConfigError(source, field, f"must be a whole number 0..255 (a MAVLink id), got {value!r}")
             elif isinstance(default, float) or default is None:
                 if not isinstance(value, (int, float)) or isinstance(value, bool) or value != value:
                     raise ConfigError(source, field, f"must be a number, got {value!r}")
@@ -94,9 +95,6 @@ class CompanionSettings:
                 if not isinstance(value, str):
                     raise ConfigError(source, field, f"must be a string (a file name), got {value!r}")
             kw[key] = value
-        if kw.get("signing_link_id", 0) > 255:
-            raise ConfigError(source, "companion.signing_link_id",
-                              f"must be 0..255 (a MAVLink signing link id is one byte), got {kw['signing_link_id']}")
         for key in ("cruise_speed_mps", "setpoint_rate_hz", "replan_distance_m", "accel_max_mps2",
                     "lat_accel_max_mps2", "stale_telemetry_s", "telemetry_rate_hz", "telemetry_timeout_s"):
             if key in kw and kw[key] <= 0:

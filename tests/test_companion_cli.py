@@ -50,6 +50,7 @@ def test_negative_local_target_and_set_overrides(southern, capsys):
 
 @pytest.mark.parametrize("item, message", [
     ("cruise_speed_mps=fast", "companion.cruise_speed_mps: must be a number, got 'fast'"),
+    ("system_id=300", "companion.system_id: must be a whole number 0..255 (a MAVLink id), got 300"),
     ("no_such_key=1", "companion.no_such_key: unknown key"),
     ("cruise_speed_mps", "--set 'cruise_speed_mps': expected KEY=VALUE"),
 ])

@@ -386,7 +386,7 @@ def test_signing_settings_are_validated():
     assert (CompanionSettings().signing_key_file, CompanionSettings().signing_link_id) == ("", 0)
     with pytest.raises(ConfigError, match="companion.signing_key_file: must be a string"):
         CompanionSettings.from_dict({"signing_key_file": 42}, source="c.toml")
-    with pytest.raises(ConfigError, match="companion.signing_link_id: must be 0..255"):
+    with pytest.raises(ConfigError, match=r"companion.signing_link_id: must be a whole number 0\.\.255 \(a MAVLink id\), got 256"):
         CompanionSettings.from_dict({"signing_link_id": 256}, source="c.toml")
     with pytest.raises(ConfigError, match="companion.profile: must be one of"):  # the choice fields still checked
         CompanionSettings.from_dict({"profile": "rover"}, source="c.toml")
