@@ -81,7 +81,7 @@ def _target(args, origin):
 def cmd_run(args) -> int:
     from companion.core import Companion
     from companion.link import open_link
-    from companion.runner import run_live
+    from companion.runner import Observers, run_live
     from cpgplan.query import Planner
 
     if args.fence_from_autopilot and args.zones:
@@ -108,7 +108,7 @@ def cmd_run(args) -> int:
         rec = None if args.no_record else _recorder(
             args.record or Path("flights") / time.strftime("flight-%Y%m%d-%H%M%S.mcap"), graph, target, settings, "live")
         live = _live(args.live, graph, settings)
-        observer = _observers(rec, live)
+        observer = Observers(rec, live)
         signing = f"signed (link id {settings.signing_link_id}), unsigned refused" if key else "unsigned"
         via = f" via {len(legs) - 1} waypoints" if len(legs) > 1 else ""
         print(f"companion: {args.connect}, target {target}{via}, clock {settings.clock}, {signing}; Ctrl-C to stop")
@@ -248,13 +248,6 @@ def _live(address, graph, settings):
     return view
 
 
-def _observers(*observers):
-    from companion.live import Observers
-
-    present = [o for o in observers if o is not None]
-    return present[0] if len(present) == 1 else (Observers(*present) if present else None)
-
-
 def _replace(settings, **kw):
     from dataclasses import replace
 
@@ -266,7 +259,7 @@ def cmd_demo(args) -> int:
     """The simulator and the companion on UDP loopback; writes the Fig. 9 style PNG."""
     from companion.core import Companion, State
     from companion.link import open_link
-    from companion.runner import run_live
+    from companion.runner import Observers, run_live
     from companion.sim import CopterParams, SimConfig, Simulator, SimThread, WindConfig
     from cpgplan.query import Planner
 
@@ -304,7 +297,7 @@ def cmd_demo(args) -> int:
     sampler.start()
     rec = None if args.no_record else _recorder(out_dir / "demo_flight.mcap", graph, q.goal, settings, "demo")
     live = _live(args.live, graph, settings)
-    observer = _observers(rec, live)
+    observer = Observers(rec, live)
     try:
         while comp.state is not State.ARRIVED and time.perf_counter() < stop_at:
             run_live(comp, link, clock="autopilot", duration_s=1.0, observer=observer)

@@ -55,7 +55,6 @@ MARGIN_LOOKAHEAD_S = 1.0  # replan early when braking after this long would end 
 MARGIN_REJOIN_S = 2.0  # a vehicle still in a (shallow) margin this long after a rejoin replans it again, s
 ARRIVAL_SAMPLES = 2  # positions in a row within the tolerance make an arrival (one forged position does not)
 BEZIER_TOLERANCE_M = 0.5  # published trajectory: cubic Bézier pieces within this of the arcs, m
-MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT = 86  # COMMAND_ACK.command for a target sent as that message
 GCS_TARGET_MESSAGES = (M.CommandInt, M.CommandLong, M.SetPositionTargetGlobalInt)
 PLANE_HOLD_RADII = 1.5  # a plane's hold point is this many loiter radii outside every margin
 # ArduPlane parameters the plane carrot law reads (PARAM_REQUEST_READ), and the settings used until they come
@@ -145,7 +144,8 @@ class Companion:
         self._replanned_in_margin = False
         self._margin_rejoin_ns = 0
         self._trajectory_blocked = False  # _emit refused a setpoint of the trajectory being flown
-        self._replan_pending = False
+        self._pending_trigger = ""  # a replan left for after_tick ('distance', 'waypoint'), '' none
+        self._goal_pending = False  # a goal search left for after_tick (a mission's next leg)
         self._next_margin_replan_ns = 0
         self._armed_requested = False
         self.replans = 0
@@ -155,11 +155,9 @@ class Companion:
         self._gcs_request = None  # (envelope, pose) of a new target from the ground station, for tick
         self._near_target = 0  # consecutive positions within target_tolerance_m of the target
         self._published_ns: int | None = None
-        for pose in self.legs:  # every leg end must be plannable; the first one stays the goal
-            status = planner.set_goal(pose)
-            if status is not QueryStatus.OK:
+        for pose in reversed(self.legs):  # every leg end must be plannable; the first one is left the goal
+            if planner.set_goal(pose) is not QueryStatus.OK:
                 raise ValueError(f"target {pose} cannot be planned to: {planner.goal_reason}")
-        planner.set_goal(self.target)
 
     # -- inputs ------------------------------------------------------------------
     def on_message(self, env: M.Envelope) -> None:
@@ -255,8 +253,6 @@ class Companion:
             self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
             return out + self._enter_hold(t_ns, f"autopilot left {self._control_mode()} "
                                                 f"(now {self.autopilot.mode}): holding")
-        if self._gcs_request is not None:
-            out += self._gcs_target(t_ns)
         if self.state is State.ARRIVED:
             return out + self._emit(t_ns, self._hold)
         if self._near_target >= ARRIVAL_SAMPLES:
@@ -299,17 +295,18 @@ class Companion:
             self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
             return out + self._enter_hold(t_ns, "trajectory leads into a zone margin: holding")
         if self.state is State.FLYING:
-            if self.streamer.remaining_m() <= 0.5 and self.streamer.last is not None:
+            # (a mission's next leg is planned in after_tick: until then the last leg's end is the setpoint)
+            if self.streamer.remaining_m() <= 0.5 and self.streamer.last is not None and not self._goal_pending:
                 if self._distance_to_target() > 3 * self.s.target_tolerance_m:
                     return out + self._enter_hold(t_ns, "end of trajectory short of the target: replanning")
                 # the setpoint is at the target: hold it there until the vehicle is within tolerance
                 tg = self.target
                 return out + self._emit(t_ns, hold_setpoint(t_ns, tg.east_m, tg.north_m, self._up(), tg.psi))
             sp = self.streamer.sample(t_ns, self._up(), np.array([self.pose.east_m, self.pose.north_m]))
-            self._replan_pending = deferred
+            if deferred:
+                self._pending_trigger = self._pending_trigger or "distance"
             out += self._emit(t_ns, sp)
-            if self._published_ns is not None and self.s.publish_trajectory_s > 0 and \
-                    t_ns - self._published_ns >= self.s.publish_trajectory_s * 1e9:
+            if self._published_ns is not None and t_ns - self._published_ns >= self.s.publish_trajectory_s * 1e9:
                 out += self._publish_trajectory(t_ns)
             return out
         if self.state is State.HOLD and self._hold is not None:
@@ -326,11 +323,22 @@ class Companion:
         self._pending_out.append(self._statustext(M.MAV_SEVERITY_CRITICAL, f"CPG: {text}"))
 
     def after_tick(self, t_ns: int) -> list:
-        """Run the replan deferred by :meth:`tick` (call right after sending tick's messages)."""
-        if not self._replan_pending:
-            return []
-        self._replan_pending = False
-        return self._replan(t_ns, trigger="distance") if self.state is State.FLYING else []
+        """The work :meth:`tick` leaves until its setpoint is out (call right after sending tick's
+        messages): a new target from the ground station, the goal search of a mission's next leg,
+        and the replan due; so the setpoint stream keeps its period whatever they cost."""
+        out = []
+        if self._gcs_request is not None:
+            msgs, accepted = self._gcs_target(t_ns)
+            out += msgs
+            if accepted:  # planned to the new target already: a leg switch or replan due is moot
+                self._goal_pending, self._pending_trigger = False, ""
+        trigger, self._pending_trigger = self._pending_trigger, ""
+        if self._goal_pending:
+            self._goal_pending = False
+            self.planner.set_goal(self.target)  # checked plannable when the legs were given
+        if trigger and self.state is State.FLYING:
+            out += self._replan(t_ns, trigger=trigger)
+        return out
 
     # -- steps -------------------------------------------------------------------
     def _replan(self, t_ns: int, from_escape: bool = False, trigger: str = "distance") -> list:
@@ -631,8 +639,8 @@ class Companion:
         self.leg = n
         self.target = self.legs[n]
         self._near_target = 0
-        self.planner.set_goal(self.target)  # checked plannable when the legs were given
-        return out + self._replan(t_ns, trigger="waypoint")
+        self._goal_pending, self._pending_trigger = True, "waypoint"  # in after_tick, off the setpoint path
+        return out
 
     def _addressed_to_me(self, msg) -> bool:
         return getattr(msg, "target_system", None) == self.s.system_id and \
@@ -654,14 +662,13 @@ class Companion:
             else:
                 lat_e7, lon_e7 = int(msg.lat_int), int(msg.lon_int)
                 yaw_deg = math.nan if msg.type_mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else math.degrees(msg.yaw)
-            e, n, _ = frames.global_position_to_enu(lat_e7, lon_e7, 0, self.origin)
-            e, n = float(e), float(n)
-            if not (math.isfinite(e) and math.isfinite(n)) or abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000:
-                raise ValueError("position out of range")
-        except (ValueError, OverflowError, TypeError) as err:
-            self._deny(env, f"target not understood ({err})")
+            frames.check_geodetic("the target", lat_e7, lon_e7, 0, (0.0, 0.0))
+            e, n, _ = (float(v) for v in frames.global_position_to_enu(lat_e7, lon_e7, 0, self.origin))
+        except (ValueError, OverflowError, TypeError, FrameError) as err:
+            self._event(env.t_ns, "status", f"ground station request denied: target not understood ({err})")
+            self._pending_out += self._deny(env, "CPG: target not understood")
             return
-        if yaw_deg == yaw_deg and math.isfinite(yaw_deg):  # a heading given (compass deg)
+        if math.isfinite(yaw_deg):  # a heading given (compass deg)
             psi = float(compass_deg_to_psi(yaw_deg))
         elif self.pose is not None:  # none: keep the direction from the vehicle to the point
             psi = math.atan2(n - self.pose.north_m, e - self.pose.east_m)
@@ -669,10 +676,11 @@ class Companion:
             psi = self.target.psi
         self._gcs_request = (env, Pose2D(e, n, psi))
 
-    def _gcs_target(self, t_ns: int) -> list:
+    def _gcs_target(self, t_ns: int) -> tuple[list, bool]:
+        """Plan to the ground station's new target: (messages, accepted)."""
         env, pose = self._gcs_request
         self._gcs_request = None
-        cmd = getattr(env.msg, "command", MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT)
+        cmd = getattr(env.msg, "command", M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT)
         status = self.planner.set_goal(pose)
         why = self.planner.goal_reason
         if status is QueryStatus.OK and self.pose is not None:
@@ -685,8 +693,7 @@ class Companion:
         if status is not QueryStatus.OK:
             self.planner.set_goal(self.target)  # keep flying to the target it had
             self._event(t_ns, "status", f"new target {pose} denied: {why}")
-            self._pending_out.append(self._statustext(M.MAV_SEVERITY_WARNING, "CPG: target denied: in a zone or unreachable"))
-            return [M.CommandAck(cmd, M.MAV_RESULT_DENIED, target_system=env.src_system, target_component=env.src_component)]
+            return self._deny(env, "CPG: target denied: in a zone or unreachable"), False
         self.legs, self.leg_seq, self.leg, self.target = [pose], [], 0, pose  # replaces the rest of a mission
         self._near_target = 0
         self._event(t_ns, "status", f"new target from the ground station: {pose}")
@@ -697,14 +704,13 @@ class Companion:
         if self.state in (State.FLYING, State.HOLD):
             self._next_retry_ns = t_ns
             out += self._replan(t_ns, trigger="new target")
-        return out
+        return out, True
 
-    def _deny(self, env: M.Envelope, why: str) -> None:
-        self._event(env.t_ns, "status", f"ground station request denied: {why}")
-        cmd = getattr(env.msg, "command", MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT)
-        self._pending_out += [M.CommandAck(cmd, M.MAV_RESULT_DENIED, target_system=env.src_system,
-                                           target_component=env.src_component),
-                              self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: {why}")]
+    def _deny(self, env: M.Envelope, text: str) -> list:
+        """COMMAND_ACK DENIED to the ground station's request, and ``text`` as a STATUSTEXT."""
+        cmd = getattr(env.msg, "command", M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT)
+        return [M.CommandAck(cmd, M.MAV_RESULT_DENIED, target_system=env.src_system, target_component=env.src_component),
+                self._statustext(M.MAV_SEVERITY_WARNING, text)]
 
     def _publish_trajectory(self, t_ns: int) -> list:
         """The trajectory being flown as TRAJECTORY_REPRESENTATION_BEZIER (see companion.bezier), in

@@ -162,7 +162,7 @@ def rotate_enu(ve, vn, vu, from_lat_deg, from_lon_deg, to_lat_deg, to_lon_deg):
 # ---------------------------------------------------------------- telemetry → graph ENU
 
 
-def _check_geodetic(what: str, lat_e7: int, lon_e7: int, alt_mm: int, alt_range_m: tuple[float, float]) -> None:
+def check_geodetic(what: str, lat_e7: int, lon_e7: int, alt_mm: int, alt_range_m: tuple[float, float]) -> None:
     """FrameError unless lat/lon (degE7) are in range, not both 0 (ArduPilot's and PX4's "not set"), and
     the altitude (mm MSL) is within ``alt_range_m`` (m)."""
     if lat_e7 == 0 and lon_e7 == 0:
@@ -182,7 +182,7 @@ def origin_from_gps_global_origin(msg: M.GpsGlobalOrigin) -> GeoOrigin:
     FrameError for an origin no autopilot can have: lat = lon = 0 (not set), latitude or
     longitude out of range, altitude outside ``EKF_ORIGIN_ALT_RANGE_M``.
     """
-    _check_geodetic("GPS_GLOBAL_ORIGIN", msg.latitude, msg.longitude, msg.altitude, EKF_ORIGIN_ALT_RANGE_M)
+    check_geodetic("GPS_GLOBAL_ORIGIN", msg.latitude, msg.longitude, msg.altitude, EKF_ORIGIN_ALT_RANGE_M)
     return GeoOrigin(msg.latitude / DEG_E7, msg.longitude / DEG_E7, msg.altitude / 1000.0)
 
 
@@ -236,7 +236,7 @@ def measured_pose(gpi: M.GlobalPositionInt, origin: GeoOrigin, *, attitude: M.At
     so do a latitude or longitude out of range and an altitude outside
     ``POSITION_ALT_RANGE_M`` (a corrupt message).
     """
-    _check_geodetic("GLOBAL_POSITION_INT", gpi.lat, gpi.lon, gpi.alt, POSITION_ALT_RANGE_M)
+    check_geodetic("GLOBAL_POSITION_INT", gpi.lat, gpi.lon, gpi.alt, POSITION_ALT_RANGE_M)
     e, n, u = global_position_to_enu(gpi.lat, gpi.lon, gpi.alt, origin)
     ve, vn, vu = global_velocity_to_enu(gpi.vx, gpi.vy, gpi.vz, gpi.lat, gpi.lon, origin)
     yaw = None

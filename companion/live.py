@@ -189,28 +189,3 @@ def replay_live(path, view: LiveView, speed: float = 1.0, sleep=time.sleep, cloc
             pass
     view.drain()
     return n
-
-
-class Observers:
-    """Several observers as one (the recorder and the live view), in order."""
-
-    def __init__(self, *observers) -> None:
-        self._obs = [o for o in observers if o is not None]
-
-    def on_received(self, env) -> None:
-        for o in self._obs:
-            o.on_received(env)
-
-    def on_sent(self, msg, raw: bytes, t_ns: int) -> None:
-        for o in self._obs:
-            o.on_sent(msg, raw, t_ns)
-
-    def on_event(self, event) -> None:
-        for o in self._obs:
-            o.on_event(event)
-
-    def on_tick(self, t_ns: int) -> None:
-        for o in self._obs:
-            hook = getattr(o, "on_tick", None)
-            if hook is not None:
-                hook(t_ns)

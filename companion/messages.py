@@ -55,6 +55,7 @@ MAV_RESULT_DENIED = 2
 MAV_RESULT_UNSUPPORTED = 3
 MAV_RESULT_FAILED = 4
 MAVLINK_MSG_ID_SET_MODE = 11  # ArduPilot acks SET_MODE with COMMAND_ACK(command=11)
+MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT = 86  # the COMMAND_ACK.command answering a target sent as that message
 ARM_FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: force (skip checks)
 MAV_CMD_REQUEST_MESSAGE = 512  # param1 = message id: send that message once
 MAV_CMD_GUIDED_CHANGE_ALTITUDE = 43001  # ArduPlane GUIDED: param3 = altitude, frame of the command

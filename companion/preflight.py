@@ -158,20 +158,11 @@ def mission_file_waypoints(path, origin: GeoOrigin) -> list[Waypoint]:
     except (OSError, UnicodeDecodeError) as e:
         raise CompanionError(f"cannot read mission file {path}: {e}") from None
     if text.lstrip().startswith("QGC WPL"):
-        items = []
-        for k, line in enumerate(text.splitlines()[1:], 2):
-            cols = line.split("\t") if "\t" in line else line.split()
-            if not cols:
-                continue
-            if len(cols) != 12:
-                raise CompanionError(f"{path}: line {k}: {len(cols)} columns, a QGC WPL 110 row has 12")
-            try:
-                seq, cmd = int(cols[0]), int(cols[3])
-                p4, lat, lon = float(cols[7]), float(cols[8]), float(cols[9])
-            except ValueError:
-                raise CompanionError(f"{path}: line {k}: not a QGC WPL 110 row of numbers") from None
-            items.append(M.MissionItemInt(0, 0, seq, int(cols[2]), cmd, 0, 1, 0, 0, 0, p4,
-                                          int(round(lat * 1e7)), int(round(lon * 1e7)), float(cols[10])))
+        from cpgplan.fences import wpl_rows
+
+        items = [M.MissionItemInt(0, 0, seq, frame, cmd, 0, 1, 0, 0, 0, p4, int(round(la * 1e7)), int(round(lo * 1e7)),
+                                  alt)
+                 for _, (seq, _, frame, cmd, _, _, _, p4, la, lo, alt, _) in wpl_rows(text, str(path))]
         return waypoints_from_items(items, origin)
     try:
         plan = json.loads(text)
@@ -215,16 +206,16 @@ def route(planner, start: Pose2D | None, waypoints: list[Waypoint], directions: 
     """Poses for ``waypoints``: a given heading is kept; the others are chosen among ``directions``
     equally spaced ones so that the total route length is least (from ``start``, or from the first
     waypoint when the vehicle's pose is not known yet; each leg's length from the graph; a
-    candidate that cannot be planned to is left out)."""
+    candidate that cannot be planned to is left out: its cost is infinite)."""
     cands = []
     for w in waypoints:
         psis = [w.psi] if w.psi is not None else list(np.arange(directions) * 2 * np.pi / directions)
-        poses = [Pose2D(w.east_m, w.north_m, float(p)) for p in psis]
-        cands.append([p for p in poses if planner.set_goal(p) is QueryStatus.OK] or poses[:1])
-    # cost[i][b]: least length to candidate b of waypoint i; back[i][b]: its predecessor
+        cands.append([Pose2D(w.east_m, w.north_m, float(p)) for p in psis])
+    # cost[i][b]: least length to candidate b of waypoint i (inf: not plannable); back[i][b]: its predecessor.
+    # Each candidate's goal search is done once, in the loop over its incoming leg.
     cost, back = [], []
-    if start is None:
-        cost.append([0.0] * len(cands[0]))
+    if start is None:  # the first waypoint's candidates: only whether they can be planned to
+        cost.append([0.0 if planner.set_goal(p) is QueryStatus.OK else math.inf for p in cands[0]])
         back.append([0] * len(cands[0]))
         prev_poses, prev_cost, rest = cands[0], cost[0], cands[1:]
     else:
@@ -232,8 +223,11 @@ def route(planner, start: Pose2D | None, waypoints: list[Waypoint], directions: 
     for poses in rest:
         c_i, b_i = [], []
         for p in poses:
-            planner.set_goal(p)
             best, arg = math.inf, -1
+            if planner.set_goal(p) is not QueryStatus.OK:
+                c_i.append(best)
+                b_i.append(arg)
+                continue
             for a, (q, cq) in enumerate(zip(prev_poses, prev_cost)):
                 if not math.isfinite(cq):
                     continue

@@ -36,7 +36,7 @@ from companion import messages as M
 from companion import topics as T
 from companion.core import Companion
 from companion.errors import RecordingError
-from companion.runner import RunStats, loop_turn
+from companion.runner import Observers, RunStats, loop_turn
 from companion.settings import CompanionSettings
 from cpgplan.poses import Pose2D
 from cpgplan.query import Planner
@@ -414,12 +414,7 @@ def replay(path, graph, *, target: Pose2D | None = None, settings: CompanionSett
     companion = Companion(Planner(graph), target, settings)
     link = ReplayLink(envelopes, source_system=settings.system_id)
     t0 = time.perf_counter()
-    if extra is not None:  # another observer beside the file (a live view, companion.live)
-        from companion.live import Observers
-
-        stats = run_replay(companion, link, turns, Observers(observer, extra))
-    else:
-        stats = run_replay(companion, link, turns, observer)
+    stats = run_replay(companion, link, turns, Observers(observer, extra))  # extra: e.g. a live view
     wall = time.perf_counter() - t0
     status = observer.close() if observer is not None else None
     sim_s = (turns[-1][0] - turns[0][0]) * 1e-9 if turns else 0.0

@@ -32,6 +32,29 @@ class Observer(Protocol):
     # when the observer has it (the recorder stores tick times so replay reproduces them).
 
 
+class Observers:
+    """Several observers as one (the recorder and the live view), in order."""
+
+    def __init__(self, *observers) -> None:
+        self._obs = [o for o in observers if o is not None]
+
+    def on_received(self, env) -> None:
+        for o in self._obs:
+            o.on_received(env)
+
+    def on_sent(self, msg, raw: bytes, t_ns: int) -> None:
+        for o in self._obs:
+            o.on_sent(msg, raw, t_ns)
+
+    def on_event(self, event) -> None:
+        for o in self._obs:
+            o.on_event(event)
+
+    def on_tick(self, t_ns: int) -> None:
+        for o in self._obs:
+            _tick_hook(o, t_ns)
+
+
 def _tick_hook(observer, t_ns: int) -> None:
     hook = getattr(observer, "on_tick", None)
     if hook is not None:

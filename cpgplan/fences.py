@@ -570,20 +570,11 @@ _WPL_COLUMNS = ("index", "current", "frame", "command", "param1", "param2", "par
                 "latitude", "longitude", "altitude", "autocontinue")
 
 
-def read_wpl_fence(path, origin: GeoOrigin) -> GeoZones:
-    """A fence saved as ``QGC WPL 110`` text (Mission Planner, MAVProxy): domain and zones in ENU m."""
-    return parse_wpl_fence(read_text(path), origin, str(path))
-
-
-def parse_wpl_fence(text: str, origin: GeoOrigin, source: str = "<wpl>") -> GeoZones:
-    """The fence in ``QGC WPL 110`` text (see :func:`read_wpl_fence`); errors name lines and items.
-
-    Row 0 with command 16 (Mission Planner's home row) is kept as
-    ``FenceInfo.home``; 5100 rows are rally points; other non-fence rows
-    (mission commands) before or after the fence items are left out and listed
-    in ``FenceInfo.skipped``; one between fence items is an error. Item
-    indices must count up from the first row by one.
-    """
+def wpl_rows(text: str, source: str = "<wpl>") -> list[tuple[int, list]]:
+    """The rows of a ``QGC WPL 110`` text: ``(line number, [index, current, frame, command,
+    param1..4, latitude, longitude, altitude, autocontinue])`` (whole numbers as int), in file
+    order; ConfigError naming the line for a bad header, column count or number. Missions and
+    fences use the same form (:func:`parse_wpl_fence`, ``companion.preflight``)."""
     lines = list(_significant_lines(text))
     if not lines or not lines[0][1].startswith("QGC WPL"):
         _fail(source, "line 1", "must be the header 'QGC WPL 110' (a Mission Planner / MAVProxy waypoint file)")
@@ -605,6 +596,24 @@ def parse_wpl_fence(text: str, origin: GeoOrigin, source: str = "<wpl>") -> GeoZ
                     else "a number"
                 _fail(source, f"line {k}", f"column {name} must be {kind}, got {c!r}")
         rows.append((k, vals))
+    return rows
+
+
+def read_wpl_fence(path, origin: GeoOrigin) -> GeoZones:
+    """A fence saved as ``QGC WPL 110`` text (Mission Planner, MAVProxy): domain and zones in ENU m."""
+    return parse_wpl_fence(read_text(path), origin, str(path))
+
+
+def parse_wpl_fence(text: str, origin: GeoOrigin, source: str = "<wpl>") -> GeoZones:
+    """The fence in ``QGC WPL 110`` text (see :func:`read_wpl_fence`); errors name lines and items.
+
+    Row 0 with command 16 (Mission Planner's home row) is kept as
+    ``FenceInfo.home``; 5100 rows are rally points; other non-fence rows
+    (mission commands) before or after the fence items are left out and listed
+    in ``FenceInfo.skipped``; one between fence items is an error. Item
+    indices must count up from the first row by one.
+    """
+    rows = wpl_rows(text, source)
     if not rows:
         _fail(source, "file", "holds no items after its header: no fence in it")
     for (k, v), (_, prev) in zip(rows[1:], rows[:-1]):

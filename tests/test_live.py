@@ -22,7 +22,8 @@ import pytest
 pytest.importorskip("foxglove", reason="the live view needs foxglove-sdk (pip install -e '.[live]')")
 websockets_sync = pytest.importorskip("websockets.sync.client")
 
-from companion.live import LiveView, Observers, parse_address, replay_live  # noqa: E402
+from companion.live import LiveView, parse_address, replay_live  # noqa: E402
+from companion.runner import Observers  # noqa: E402
 from companion.recorder import open_recorder  # noqa: E402
 from companion.replay import read_recording  # noqa: E402
 from companion.settings import CompanionSettings  # noqa: E402
