@@ -162,10 +162,13 @@ def _enu(lat_deg, lon_deg):
 def test_three_waypoints_are_flown_in_order_outside_every_zone(graph, airspace):
     legs = [Pose2D.from_compass(450.0, 150.0, 90.0), Pose2D.from_compass(900.0, 100.0, 0.0),
             Pose2D.from_compass(900.0, 700.0, 0.0)]
-    track = []
-    comp, _ = fly_lockstep(graph, airspace, duration_s=400.0, target=legs[-1],
+    track, sent = [], []
+    comp, _ = fly_lockstep(graph, airspace, duration_s=400.0, target=legs[-1], observer=Capture(sent),
                            companion_kw=dict(waypoints=tuple(legs[:-1]), waypoint_seq=(1, 2, 3)),
                            on_step=lambda sim, link, t: track.append((sim.state.east_m, sim.state.north_m)))
+    assert [m.seq for m in sent if isinstance(m, M.MissionItemReached)] == [1, 2, 3]  # on the wire, in order
+    assert [m.text for m in sent if isinstance(m, M.StatusText) and "waypoint" in m.text] == [
+        "CPG: waypoint 1 of 3 reached", "CPG: waypoint 2 of 3 reached"]
     track = np.array(track)
     assert comp.state.value == "arrived"
     reached = [e.data["seq"] for e in comp.events if e.text.startswith("waypoint")]
