@@ -9,7 +9,9 @@ Bézier curve with control points
 (the Hermite form). An arc of higher order (QP arcs) is split at u-midpoints
 until that Hermite cubic of each piece stays within ``tol_m`` of the arc
 (checked on 16 interior points per piece, by parameter: a bound on the
-geometric distance).
+geometric distance). A 3-D trajectory's altitude is a cubic z(u) per arc
+(:class:`cpgplan.graph3d.Trajectory3D`), so its pieces are 3-D cubics in the
+same Hermite form: the control points get z, and the check measures in 3-D.
 
 The MAVLink form is TRAJECTORY_REPRESENTATION_BEZIER (id 333): up to five
 control points in MAV_FRAME_LOCAL_NED (x north, y east, z down, m, about the
@@ -46,21 +48,35 @@ def _arc_points(traj: Trajectory, i: np.ndarray, u: np.ndarray) -> tuple[np.ndar
 
 
 def _hermite(p0, d0, p1, d1, h):
-    """Cubic Bézier control points (n, 4, 2) with ends p0, p1 and end derivatives d·h."""
+    """Cubic Bézier control points (n, 4, d) with ends p0, p1 and end derivatives d·h."""
     return np.stack([p0, p0 + d0 * h[:, None] / 3, p1 - d1 * h[:, None] / 3, p1], axis=1)
 
 
 def _bezier_eval(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Points (n, m, 2) of cubic Béziers ``ctrl`` (n, 4, 2) at ``t`` (m,)."""
+    """Points (n, m, d) of cubic Béziers ``ctrl`` (n, 4, d) at ``t`` (m,)."""
     w = np.stack([(1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t**2 * (1 - t), t**3], axis=-1)  # (m, 4)
     return np.einsum("mk,nkd->nmd", w, ctrl)
 
 
-def cubic_pieces(traj: Trajectory, tol_m: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
-    """Cubic Bézier pieces of ``traj``: control points (p, 4, 2) ENU m and the arc-length
-    span (p, 2) m of each, in path order; within ``tol_m`` of the trajectory."""
+def _arc_points_3d(traj, zcoef, i, u):
+    """As :func:`_arc_points` with the altitude: (n, m, 3) each (``zcoef`` None: 2-D, (n, m, 2))."""
+    pos, der = _arc_points(traj, i, u)
+    if zcoef is None:
+        return pos, der
+    c = zcoef[i]
+    powers = u[..., None] ** np.arange(c.shape[1])
+    z = np.einsum("nmk,nk->nm", powers, c)
+    dz = np.einsum("nmk,nk->nm", powers[..., :-1], c[:, 1:] * np.arange(1, c.shape[1]))
+    return np.concatenate([pos, z[..., None]], -1), np.concatenate([der, dz[..., None]], -1)
+
+
+def cubic_pieces(traj, tol_m: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic Bézier pieces of ``traj`` (2-D or 3-D): control points (p, 4, 2 or 3) ENU m and the
+    horizontal arc-length span (p, 2) m of each, in path order; within ``tol_m`` of the trajectory."""
     if tol_m <= 0:
         raise ValueError(f"tol_m must be > 0, got {tol_m}")
+    zcoef = getattr(traj, "zcoef", None)
+    traj = getattr(traj, "horizontal", traj)
     arc = np.arange(traj.n_arcs)
     ua, ub = np.zeros(traj.n_arcs), np.ones(traj.n_arcs)
     exact = traj.coef.shape[1] <= 4 or not np.any(traj.coef[:, 4:])
@@ -68,13 +84,13 @@ def cubic_pieces(traj: Trajectory, tol_m: float = 0.1) -> tuple[np.ndarray, np.n
     done_arc, done_ua, done_ub, done_ctrl = [], [], [], []
     for _ in range(MAX_SPLITS + 1):
         h = ub - ua
-        ends, der = _arc_points(traj, arc, np.stack([ua, ub], axis=1))
+        ends, der = _arc_points_3d(traj, zcoef, arc, np.stack([ua, ub], axis=1))
         ctrl = _hermite(ends[:, 0], der[:, 0], ends[:, 1], der[:, 1], h)
         if exact:
             ok = np.ones(len(arc), bool)
         else:
-            true, _ = _arc_points(traj, arc, ua[:, None] + h[:, None] * t)
-            ok = np.hypot(*(true - _bezier_eval(ctrl, t)).transpose(2, 0, 1)).max(axis=1) <= tol_m
+            true, _ = _arc_points_3d(traj, zcoef, arc, ua[:, None] + h[:, None] * t)
+            ok = np.linalg.norm(true - _bezier_eval(ctrl, t), axis=-1).max(axis=1) <= tol_m
         done_arc.append(arc[ok]), done_ua.append(ua[ok]), done_ub.append(ub[ok]), done_ctrl.append(ctrl[ok])
         if ok.all():
             break

@@ -5,13 +5,16 @@
 * ``companion demo``: both on loopback, the paper's wind-disturbed urban mission (Fig. 9).
 
 Targets are ``EAST,NORTH,HEADING`` (local ENU metres, compass degrees) or,
-with ``--target-geo``, ``LAT,LON,HEADING`` (WGS84 degrees).
+with ``--target-geo``, ``LAT,LON,HEADING`` (WGS84 degrees). On a 3-D graph they
+carry an altitude: ``EAST,NORTH,UP,HEADING`` (UP m above the config origin's
+altitude, the graph's reference) or ``LAT,LON,ALT_MSL,HEADING`` (m above sea level).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import time
@@ -20,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.errors import CompanionError, GraphMismatchError
-from cpgplan.cli import _fix_negative_values, parse_pose
+from cpgplan.cli import _fix_negative_values
 from cpgplan.errors import AirspaceMismatchError, CpgError
 
 log = logging.getLogger("companion")
@@ -49,7 +52,7 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
     """Config, settings and a graph that matches the config's airspace (built if asked)."""
     from companion.settings import CompanionSettings
     from cpgplan.config import load_config
-    from cpgplan.graph import CoreGraph
+    from cpgplan.graph3d import load_graph
 
     cfg = load_config(config, zones_files=zones)
     table = dict(cfg.companion)
@@ -61,19 +64,34 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
         from cpgplan.build import cached_graph
 
         return cfg, settings, cached_graph(cfg, out_dir / (Path(config).stem + ".cpg.npz"))
-    graph = CoreGraph.load(graph_path)
+    graph = load_graph(graph_path)
+    dims = getattr(graph, "dims", 2)
+    if dims != cfg.dims:
+        raise GraphMismatchError(f"refusing to fly: {config} describes a {cfg.dims}-D airspace but {graph_path} is a "
+                                 f"{dims}-D graph; build the graph from this config with `cpgplan build`")
     try:
-        graph.check_airspace(cfg.airspace, str(config))
+        graph.check_airspace(cfg.airspace3d if dims == 3 else cfg.airspace, str(config))
     except AirspaceMismatchError as e:
         raise GraphMismatchError(f"refusing to fly: {e}") from None
     return cfg, settings, graph
 
 
-def _target(args, origin):
+def _target(args, graph):
+    """The --target / --target-geo pose for ``graph`` (2-D: Pose2D; 3-D: Pose3D, --target-geo's
+    altitude m above sea level, converted to the graph's reference: m above the origin's altitude)."""
+    from cpgplan.cli import parse_pose_nd
+    from cpgplan.poses import Pose3D
+
+    origin, dims = graph.airspace.origin, getattr(graph, "dims", 2)
     if args.target_geo:
-        return parse_pose(args.target_geo, True, origin)
+        pose = parse_pose_nd(args.target_geo, dims, True, origin)
+        if dims == 3:
+            pose = Pose3D(pose.east_m, pose.north_m, pose.up_m - origin.alt_m, pose.psi)
+        return pose
     if args.target:
-        return parse_pose(args.target, False, origin)
+        return parse_pose_nd(args.target, dims, False, origin)
+    if dims == 3:
+        raise CompanionError("give the target with --target E,N,U,HDG or --target-geo LAT,LON,ALT_MSL,HDG")
     raise CompanionError("give the target with --target E,N,HDG or --target-geo LAT,LON,HDG")
 
 
@@ -82,7 +100,7 @@ def cmd_run(args) -> int:
     from companion.core import Companion
     from companion.link import open_link
     from companion.runner import Observers, run_live
-    from cpgplan.query import Planner
+    from cpgplan.query3d import planner_for
 
     if args.fence_from_autopilot and args.zones:
         raise CompanionError("give the zones either with --zones FILE or with --fence-from-autopilot, not both")
@@ -103,7 +121,7 @@ def cmd_run(args) -> int:
         if needs_link_first:
             cfg, graph = _preflight_graph(args, link, settings)
         legs, seqs = _legs(args, link, settings, cfg, graph)
-        comp = Companion(Planner(graph), legs[-1], settings, waypoints=tuple(legs[:-1]), waypoint_seq=tuple(seqs))
+        comp = Companion(planner_for(graph), legs[-1], settings, waypoints=tuple(legs[:-1]), waypoint_seq=tuple(seqs))
         target = legs[-1]
         rec = None if args.no_record else _recorder(
             args.record or Path("flights") / time.strftime("flight-%Y%m%d-%H%M%S.mcap"), graph, target, settings, "live")
@@ -158,23 +176,26 @@ def _preflight_graph(args, link, settings):
     """Config and graph for the run when the fence (or the mission) comes from the autopilot."""
     from companion import preflight as P
     from cpgplan.build import cached_graph
-    from cpgplan.graph import CoreGraph
+    from cpgplan.graph3d import load_graph
 
     if not args.fence_from_autopilot:
         cfg, _, graph = _load(args.config, args.zones, args.graph, overrides=tuple(args.set))
         return cfg, graph
     items = P.download(link, 1, target_system=settings.target_system, target_component=settings.target_component)
     cfg = P.fence_config(args.config, items)
-    a = cfg.airspace
-    print(f"fence from the autopilot: {a.n_zones} zones, domain {a.domain.area / 1e6:.3f} km², hash {a.fingerprint()[:12]}")
+    a = cfg.airspace3d if cfg.dims == 3 else cfg.airspace
+    plan_view = getattr(a, "base", a)
+    print(f"fence from the autopilot: {plan_view.n_zones} zones, domain {plan_view.domain.area / 1e6:.3f} km², "
+          f"hash {a.fingerprint()[:12]}")
     if args.graph:
-        graph = CoreGraph.load(args.graph)
+        graph = load_graph(args.graph)
         if graph.airspace.fingerprint() == a.fingerprint():
             return cfg, graph
+        why = P.airspace_difference(getattr(graph.airspace, "base", graph.airspace), plan_view)
         if not args.build_if_needed:
             raise GraphMismatchError(f"refusing to fly: {args.graph} was built for another fence: "
-                                     f"{P.airspace_difference(graph.airspace, a)}; rebuild it, or pass --build-if-needed")
-        print(f"{args.graph} was built for another fence ({P.airspace_difference(graph.airspace, a)}): building one")
+                                     f"{why}; rebuild it, or pass --build-if-needed")
+        print(f"{args.graph} was built for another fence ({why}): building one")
     path = Path(args.graph_cache) / f"fence-{a.fingerprint()[:12]}.cpg.npz"
     return cfg, cached_graph(cfg, path, progress=sys.stderr.isatty())
 
@@ -182,7 +203,7 @@ def _preflight_graph(args, link, settings):
 def _legs(args, link, settings, cfg, graph):
     """(poses to fly through, the target last; their mission item seqs) from --target or a mission."""
     from companion import preflight as P
-    from cpgplan.query import Planner
+    from cpgplan.query3d import planner_for
 
     if args.mission_from_autopilot or args.mission:
         if args.target or args.target_geo:
@@ -193,13 +214,13 @@ def _legs(args, link, settings, cfg, graph):
             wps = P.waypoints_from_items(items, origin)
         else:
             wps = P.mission_file_waypoints(args.mission, origin)
-        planner = Planner(graph)
+        planner = planner_for(graph)
         wps = P.check_waypoints(planner, wps, args.skip_blocked_items)
         poses = P.route(planner, None, wps, int(graph.settings.get("nodes", {}).get("directions", 16)))
         for w, pose in zip(wps, poses):
             print(f"  {w.label}: {pose}")
         return poses, [w.seq for w in wps]
-    return [_target(args, graph.airspace.origin)], []
+    return [_target(args, graph)], []
 
 
 def _signing_key(settings, config_dir: Path) -> bytes | None:
@@ -255,33 +276,52 @@ def _replace(settings, **kw):
 
 
 # -- demo ------------------------------------------------------------------------
+DEMO_MIN_ALT_M = 10.0  # the demo's copter starts in flight, at least this high (a grounded one needs a take-off)
+
+
 def cmd_demo(args) -> int:
-    """The simulator and the companion on UDP loopback; writes the Fig. 9 style PNG."""
+    """The simulator and the companion on loopback: the config's first [[query]] (through its
+    ``via`` poses), flown by a copter; writes the flown track against the plan as a PNG."""
     from companion.core import Companion, State
     from companion.link import open_link
     from companion.runner import Observers, run_live
     from companion.sim import CopterParams, SimConfig, Simulator, SimThread, WindConfig
-    from cpgplan.query import Planner
+    from cpgplan.query3d import planner_for
 
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cfg, settings, graph = _load(args.config, [], None, out_dir)
+    config = Path(args.config) if args.scenario is None else Path("configs") / f"{args.scenario}.toml"
+    if args.scenario is not None and not config.is_file():
+        raise CompanionError(f"no scenario {args.scenario!r}: {config} does not exist (scenarios are the configs "
+                             "in ./configs, e.g. --scenario paper_3d)")
+    cfg, settings, graph = _load(config, [], None, out_dir)
     if not cfg.queries:
-        raise CompanionError(f"{args.config}: the demo flies its first [[query]]; the config has none")
+        raise CompanionError(f"{config}: the demo flies its first [[query]]; the config has none")
     q = cfg.queries[0]
-    comp = Companion(Planner(graph), q.goal, settings, replanning=not args.no_replan)
+    three_d = cfg.dims == 3
+    planner = planner_for(graph)
+    plan = planner.plan_via([q.start, *q.via, q.goal]) if three_d else None
+    comp = Companion(planner, q.goal, settings, replanning=not args.no_replan, waypoints=tuple(q.via))
     link = open_link("udpin:127.0.0.1:0", target_system=settings.target_system)
     port = link.local_address[1]
     wind = WindConfig.paper() if args.wind == "paper" else WindConfig()
+    # 2-D: the paper's tracker (no position feedback while moving, Sec. V.B); 3-D: the copter holds
+    # its position as ArduCopter does (see README: the paper's tracker does not settle on Fig. 10's last leg)
+    paper_tracker = args.wind == "paper" and not three_d
     sim_cfg = SimConfig(vehicle="copter", origin=graph.airspace.origin, start_east_m=q.start.east_m,
-                        start_north_m=q.start.north_m, start_heading_deg=q.start.heading_deg, start_alt_m=30.0,
-                        wind=wind, copter=CopterParams(moving_pos_gain=0.0 if args.wind == "paper" else None))
+                        start_north_m=q.start.north_m, start_heading_deg=q.start.heading_deg,
+                        start_alt_m=max(q.start.up_m, DEMO_MIN_ALT_M) if three_d else 30.0,
+                        wind=wind, copter=CopterParams(moving_pos_gain=0.0 if paper_tracker else None))
+    timeout = args.timeout
+    if timeout is None:  # simulated seconds: the plan at half the cruise speed, or 400 s
+        timeout = 2 * plan.length_m / settings.cruise_speed_mps + 300 if plan else 400.0
     sim = Simulator.open(f"udpout:127.0.0.1:{port}", sim_cfg)
     track = []
     thread = SimThread(sim, time_scale=args.time_scale)
-    print(f"demo: {q.name} from {q.start} to {q.goal}, wind {args.wind}, x{args.time_scale:g} real time")
+    via = f" via {len(q.via)} waypoints" if q.via else ""
+    print(f"demo: {q.name} from {q.start} to {q.goal}{via}, wind {args.wind}, x{args.time_scale:g} real time")
     t0 = time.perf_counter()
-    stop_at = t0 + args.timeout / args.time_scale
+    stop_at = t0 + timeout / args.time_scale
 
     import threading
 
@@ -290,12 +330,13 @@ def cmd_demo(args) -> int:
     def sample():
         while not stop.is_set():
             s = sim.state
-            track.append((s.t_s, s.east_m, s.north_m))
+            track.append((s.t_s, s.east_m, s.north_m, s.up_m, math.hypot(s.v_east_mps, s.v_north_mps), s.v_up_mps))
             time.sleep(0.05 / args.time_scale)
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
-    rec = None if args.no_record else _recorder(out_dir / "demo_flight.mcap", graph, q.goal, settings, "demo")
+    name = "demo_flight" if config.stem == DEFAULT_CONFIG.stem else f"demo_flight_{config.stem}"
+    rec = None if args.no_record else _recorder(out_dir / f"{name}.mcap", graph, q.goal, settings, "demo")
     live = _live(args.live, graph, settings)
     observer = Observers(rec, live)
     try:
@@ -309,42 +350,39 @@ def cmd_demo(args) -> int:
         _close_recorder(rec)
         if live is not None:
             live.close()
-    tr = np.array(track)[:, 1:]
-    d_end = float(np.hypot(*(tr[-1] - q.goal.xy)))
-    clear = graph.airspace.clearance(tr)
-    from shapely import distance, points, union_all
+    tr = np.array(track)
+    png = out_dir / f"{name}.png"
+    from companion.figures import plot_flight, plot_flight_3d
 
-    zones = union_all(graph.airspace.zone_shapes(inflated=False))
-    to_zones = float(distance(zones, points(tr)).min())
-    first = next((e for e in comp.events if e.kind == "replan" and e.data.get("path")), None)
-    png = out_dir / "demo_flight.png"
-    _plot_flight(graph, tr, np.array(first.data["path"]) if first else None, comp, png,
-                 f"{q.name}: {comp.replans} replans, {d_end:.1f} m from target")
-    print(f"outcome: {comp.state.value}, {d_end:.1f} m from the target, {comp.replans} replans, "
-          f"min clearance to zone margins {clear.min():.1f} m, to zones {to_zones:.1f} m, "
-          f"{time.perf_counter() - t0:.1f} s wall")
+    if three_d:
+        xyz = tr[:, 1:4]
+        d_end = float(np.linalg.norm(xyz[-1] - [q.goal.east_m, q.goal.north_m, q.goal.up_m]))
+        clear = graph.airspace.signed_distance(xyz)
+        moving = tr[:, 4] > 1.0
+        climb = float(np.degrees(np.arctan2(np.abs(tr[moving, 5]), tr[moving, 4])).max()) if moving.any() else 0.0
+        title = f"{q.name}: {comp.replans} replans, {d_end:.1f} m from target, max climb {climb:.1f}°"
+        plot_flight_3d(graph, tr, plan.trajectory if plan else None, comp, png, title,
+                       waypoints=[q.start, *q.via, q.goal])
+        print(f"outcome: {comp.state.value}, {d_end:.1f} m from the target (3-D), {comp.replans} replans, "
+              f"min 3-D clearance to zone margins and altitude limits {clear.min():.2f} m, max flight-path angle "
+              f"{climb:.2f}° (limit {math.degrees(math.atan(graph.vertical.tan_max)):g}°), "
+              f"{time.perf_counter() - t0:.1f} s wall")
+    else:
+        xy = tr[:, 1:3]
+        d_end = float(np.hypot(*(xy[-1] - q.goal.xy)))
+        clear = graph.airspace.clearance(xy)
+        from shapely import distance, points, union_all
+
+        zones = union_all(graph.airspace.zone_shapes(inflated=False))
+        to_zones = float(distance(zones, points(xy)).min())
+        first = next((e for e in comp.events if e.kind == "replan" and e.data.get("path")), None)
+        plot_flight(graph, xy, np.array(first.data["path"]) if first else None, comp, png,
+                    f"{q.name}: {comp.replans} replans, {d_end:.1f} m from target")
+        print(f"outcome: {comp.state.value}, {d_end:.1f} m from the target, {comp.replans} replans, "
+              f"min clearance to zone margins {clear.min():.1f} m, to zones {to_zones:.1f} m, "
+              f"{time.perf_counter() - t0:.1f} s wall")
     print(f"wrote {png}")
     return 0 if comp.state is State.ARRIVED else 1
-
-
-def _plot_flight(graph, track, first_plan, comp, out: Path, title: str) -> None:
-    from cpgplan.plotting import _plt, draw_airspace
-
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(10, 7.5))
-    draw_airspace(ax, graph.airspace)
-    if first_plan is not None:
-        ax.plot(first_plan[:, 0], first_plan[:, 1], "k--", lw=1.2, label="nominal trajectory (first plan)")
-    how = f"replanned every {comp.s.replan_distance_m:g} m" if comp.replanning else "no replanning"
-    ax.plot(track[:, 0], track[:, 1], "tab:red", lw=1.6, label=f"flown ({how})")
-    rp = np.array([e.data["start"][:2] for e in comp.events if e.kind == "replan" and "start" in e.data])
-    if len(rp):
-        ax.plot(rp[:, 0], rp[:, 1], ".", color="tab:blue", ms=4, label="replans")
-    ax.legend(loc="lower right", fontsize=8)
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -375,8 +413,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--connect", default="udpin:127.0.0.1:14550",
                    help="udpin:HOST:PORT | udpout:HOST:PORT | tcp:HOST:PORT | /dev/ttyX[,BAUD] (default "
                         "udpin:127.0.0.1:14550: loopback only; udpin:0.0.0.0:14550 listens on every interface)")
-    r.add_argument("--target", metavar="E,N,HDG", help="target pose: east m, north m, compass heading deg")
-    r.add_argument("--target-geo", metavar="LAT,LON,HDG", help="target pose in WGS84 degrees")
+    r.add_argument("--target", metavar="E,N[,U],HDG", help="target pose: east m, north m, compass heading deg; on a "
+                   "3-D graph also up m (above the config origin's altitude)")
+    r.add_argument("--target-geo", metavar="LAT,LON[,ALT],HDG", help="target pose in WGS84 degrees; on a 3-D graph "
+                   "also the altitude, m above sea level")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a [companion] setting of the config, e.g. --set cruise_speed_mps=22 (repeatable)")
     r.add_argument("--clock", choices=("wall", "autopilot"), help="loop clock (default: the config's, wall)")
@@ -402,12 +442,16 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser(name, help=text, add_help=False).set_defaults(func=None)
 
     d = sub.add_parser("demo", help="simulator + companion on loopback: the wind-disturbed urban mission")
-    d.add_argument("--config", default=str(DEFAULT_CONFIG))
+    d.add_argument("--config", default=str(DEFAULT_CONFIG), help="config whose first [[query]] is flown "
+                   f"(default {DEFAULT_CONFIG})")
+    d.add_argument("--scenario", metavar="NAME", help="the config configs/NAME.toml, e.g. paper_3d: the paper's "
+                   "Fig. 10 waypoints on the 3-D graph (writes out/demo_flight_NAME.png)")
     d.add_argument("--out", default="out", help="output folder (default ./out)")
     d.add_argument("--wind", choices=("paper", "none"), default="paper",
                    help="paper: -0.1 m per metre flown on east and north, uncompensated along the path")
     d.add_argument("--time-scale", type=float, default=10.0, help="simulated seconds per wall second")
-    d.add_argument("--timeout", type=float, default=400.0, help="give up after this many simulated seconds")
+    d.add_argument("--timeout", type=float, default=None, help="give up after this many simulated seconds "
+                   "(default 400; 3-D: twice the plan's flight time at cruise speed + 300)")
     d.add_argument("--no-replan", action="store_true", help="fly the first plan only (shows the drift)")
     d.add_argument("--no-record", action="store_true", help="do not write out/demo_flight.mcap")
     d.add_argument("--live", nargs="?", const="", default=None, metavar="[HOST:]PORT",

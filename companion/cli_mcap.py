@@ -16,19 +16,24 @@ from cpgplan.errors import CpgError
 
 
 def _graph(path: str):
-    from cpgplan.graph import CoreGraph
+    """A stored 2-D or 3-D graph."""
+    from cpgplan.graph3d import load_graph
 
-    return CoreGraph.load(path)
+    return load_graph(path)
 
 
 def _target(text: str):
-    from cpgplan.poses import Pose2D
+    """``E,N,HDG`` (a 2-D graph) or ``E,N,U,HDG`` (a 3-D one): m in the graph's ENU frame, compass degrees."""
+    from cpgplan.poses import Pose2D, Pose3D
 
     try:
-        e, n, h = (float(x) for x in text.split(","))
+        v = [float(x) for x in text.split(",")]
+        if len(v) not in (3, 4):
+            raise ValueError
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--target: expected EAST_M,NORTH_M,HEADING_DEG, got {text!r}") from None
-    return Pose2D.from_compass(e, n, h)
+        raise argparse.ArgumentTypeError(f"--target: expected EAST_M,NORTH_M,HEADING_DEG (or EAST_M,NORTH_M,UP_M,"
+                                         f"HEADING_DEG on a 3-D graph), got {text!r}") from None
+    return Pose2D.from_compass(*v) if len(v) == 3 else Pose3D.from_compass(*v)
 
 
 def _override(text: str) -> tuple[str, object]:
@@ -81,7 +86,8 @@ def build_replay_parser() -> argparse.ArgumentParser:
     p.add_argument("--graph", help="stored graph (.cpg.npz) to plan on; another graph than the "
                                                   "recorded one shows where the plans differ")
     p.add_argument("--target", type=_target, default=None,
-                   help="target pose EAST_M,NORTH_M,HEADING_DEG (m in the graph's ENU frame, compass degrees); "
+                   help="target pose EAST_M,NORTH_M,HEADING_DEG, or EAST_M,NORTH_M,UP_M,HEADING_DEG on a 3-D graph "
+                        "(m in the graph's ENU frame, UP above the origin's altitude; compass degrees); "
                         "default: the recorded target (required for a converted tlog)")
     p.add_argument("--set", dest="overrides", type=_override, action="append", default=[], metavar="KEY=VALUE",
                    help="override one companion setting (units in the key name, e.g. replan_distance_m=30, "

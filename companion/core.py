@@ -17,10 +17,17 @@ Per tick (``setpoint_rate_hz``):
    sent through the output profile (copter: position+velocity+acceleration
    targets; plane: a DO_REPOSITION carrot ahead on the path);
 4. within ``target_tolerance_m`` of the target → HOLD at the target.
+
+On a 3-D graph (:class:`cpgplan.query3d.Planner3D`, paper Sec. V.C) the same loop flies in 3-D:
+the measured pose has its altitude (GLOBAL_POSITION_INT ``alt`` minus the config origin's
+altitude: the graph's altitude reference) and flight-path angle, setpoints take the
+trajectory's altitude, climb rate and vertical acceleration, every check is against the zones
+at their altitude bands (:mod:`companion.space`), and distances (arrival, replanning) are 3-D.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 import math
@@ -36,12 +43,13 @@ from companion.bezier import bezier_messages, cubic_pieces
 from companion.errors import FrameError, LinkError
 from companion.profile import SpeedLimits
 from companion.settings import CompanionSettings
+from companion.space import FlightSpace
 from companion.streamer import Setpoint, Streamer, hold_setpoint
 from companion.telemetry import TelemetryRequests
 from cpgplan.airspace import Airspace
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.poses import Pose2D, compass_deg_to_psi
-from cpgplan.query import Planner, QueryStatus
+from cpgplan.poses import Pose2D, Pose3D, compass_deg_to_psi
+from cpgplan.query import QueryStatus
 
 log = logging.getLogger("companion")
 
@@ -51,6 +59,7 @@ MASK_POS_VEL_ACC_YAW = M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 MASK_POS_VEL_YAW = MASK_POS_VEL_ACC_YAW | 64 | 128 | 256
 OFFBOARD_PRESTREAM_S = 1.0
 HOVER_DEPARTURES = 12  # departure headings tried when a copter replans from a hover
+COPTER_TURN_DEPARTURES_DEG = (15.0, -15.0, 30.0, -30.0, 45.0, -45.0)  # tried when a moving copter has no start arc
 MARGIN_LOOKAHEAD_S = 1.0  # replan early when braking after this long would end in a margin, s
 MARGIN_REJOIN_S = 2.0  # a vehicle still in a (shallow) margin this long after a rejoin replans it again, s
 ARRIVAL_SAMPLES = 2  # positions in a row within the tolerance make an arrival (one forged position does not)
@@ -62,22 +71,27 @@ PLANE_PARAMS = {"WP_LOITER_RAD": "plane_loiter_radius_m", "NAVL1_PERIOD": "plane
                 "NAVL1_DAMPING": "plane_l1_damping"}
 # ArduCopter's GUIDED position controller shapes the target with these (AC_WPNav): setpoints that ask
 # for more make it lag and overshoot corners. The copter profile keeps within a share of them.
-COPTER_PARAMS = ("WPNAV_SPEED", "WPNAV_ACCEL")  # cm/s, cm/s²
-COPTER_SPEED_SHARE = 0.9  # of WPNAV_SPEED
+# 3-D: WPNAV_SPEED_UP / WPNAV_SPEED_DN (cm/s) and WPNAV_ACCEL_Z (cm/s²) limit its climb in GUIDED (ModeGuided).
+COPTER_PARAMS = ("WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "WPNAV_ACCEL_Z")
+COPTER_SPEED_SHARE = 0.9  # of WPNAV_SPEED (and of WPNAV_SPEED_UP / _DN)
 COPTER_ACCEL_SHARE = 0.4  # of WPNAV_ACCEL, along the path
 COPTER_LAT_ACCEL_SHARE = 0.6  # of WPNAV_ACCEL, across it (both together stay within 0.72 of it)
+COPTER_VERT_ACCEL_SHARE = 0.5  # of WPNAV_ACCEL_Z (the along-path term a·tan γ comes on top)
 # PARAM_VALUE answers outside these (autopilot units) are ignored as corrupt, as are NaN and ±inf: the
 # profiles divide by NAVL1_PERIOD and NAVL1_DAMPING and scale with the rest. NAVL1_* are ArduPlane's
 # documented ranges; WP_LOITER_RAD (m, the sign is the loiter direction) beyond 1 km would put the carrot
 # past any graph-sized area; WPNAV_SPEED (cm/s) / WPNAV_ACCEL (cm/s²) from ArduCopter's documented minimum
 # up to well above its maximum (only their share below the settings is used).
-PARAM_RANGES = {"WPNAV_SPEED": (10.0, 5000.0), "WPNAV_ACCEL": (50.0, 2000.0), "WP_LOITER_RAD": (-1000.0, 1000.0),
+PARAM_RANGES = {"WPNAV_SPEED": (10.0, 5000.0), "WPNAV_ACCEL": (50.0, 2000.0), "WPNAV_SPEED_UP": (10.0, 2000.0),
+                "WPNAV_SPEED_DN": (10.0, 2000.0), "WPNAV_ACCEL_Z": (50.0, 1000.0), "WP_LOITER_RAD": (-1000.0, 1000.0),
                 "NAVL1_PERIOD": (1.0, 60.0), "NAVL1_DAMPING": (0.6, 1.0)}
 PARAM_RETRY_S = 2.0
 KIND_LOCK_HEARTBEATS = 3  # consecutive HEARTBEATs of one autopilot and vehicle type fix them for the flight
 CARROT_SWITCH_FACTOR = 1.5  # the carrot stays this many times the L1 capture/circle switch distance away
 KEEP_TRAJECTORY_MIN_M = 100.0  # a failed replan keeps the current trajectory while this much of it is left
+PLANE_TECS_TIME_CONST_S = 5.0  # ArduPlane's TECS_TIME_CONST default: the lag of its climb to a new altitude
 CARROT_APPROACH_DEG = 60.0  # the plane's course crosses towards the path at most this steeply
+START_GAMMA_SHARE = 0.9  # a 3-D start's flight-path angle is the measured one within this share of the climb limit
 
 
 class State(enum.Enum):
@@ -101,22 +115,24 @@ class Event:
 class Companion:
     """One flight towards one target pose on one stored graph."""
 
-    def __init__(self, planner: Planner, target: Pose2D, settings: CompanionSettings = CompanionSettings(),
+    def __init__(self, planner, target: Pose2D | Pose3D, settings: CompanionSettings = CompanionSettings(),
                  replanning: bool = True, waypoints: tuple = (), waypoint_seq: tuple = ()):
-        """``waypoints``: poses flown through, in order, before ``target`` (a mission's legs);
-        ``waypoint_seq``: the mission item seq of each waypoint and then of the target, reported
-        in MISSION_ITEM_REACHED (empty: none is sent)."""
+        """``planner``: a :class:`cpgplan.query.Planner` (2-D graph, poses Pose2D) or a
+        :class:`cpgplan.query3d.Planner3D` (3-D graph, poses Pose3D); ``waypoints``: poses flown
+        through, in order, before ``target`` (a mission's legs); ``waypoint_seq``: the mission
+        item seq of each waypoint and then of the target, reported in MISSION_ITEM_REACHED
+        (empty: none is sent)."""
         self.planner = planner
-        self.airspace: Airspace = planner.graph.airspace
+        self.space = FlightSpace.of(planner.graph)
+        self.airspace: Airspace = self.space.airspace  # the plan view
         self.origin: GeoOrigin = self.airspace.origin
-        self.legs: list[Pose2D] = [*waypoints, target]
+        self.legs: list = [*waypoints, target]
         self.leg_seq: list[int] = list(waypoint_seq)
         self.leg = 0  # index of the leg being flown (its end is self.target)
         self.target = self.legs[0]
         self.s = settings
         self.replanning = replanning
-        self.streamer = Streamer(SpeedLimits(settings.cruise_speed_mps, settings.accel_max_mps2,
-                                             settings.lat_accel_max_mps2))
+        self.streamer = Streamer(SpeedLimits())  # the limits are set at each replan (speed_limits)
         self.state = State.WAITING
         self.events: list[Event] = []
         self.autopilot: L.AutopilotState | None = None
@@ -215,9 +231,9 @@ class Companion:
             except FrameError as e:
                 self._event(env.t_ns, "status", f"position dropped: {e}")
                 return
-            xy = np.array([pose.east_m, pose.north_m])
+            xy = np.array([pose.east_m, pose.north_m, pose.up_m if self.space.dims == 3 else 0.0])
             if self._last_xy is not None:
-                self._flown_since_replan += float(np.hypot(*(xy - self._last_xy)))
+                self._flown_since_replan += float(np.linalg.norm(xy - self._last_xy))
             self._last_xy = xy
             self.pose = pose
             self._t_pose_ns = env.t_ns
@@ -268,9 +284,13 @@ class Companion:
         deferred = need and self.state is State.FLYING
         if need and not deferred:
             out += self._replan(t_ns, trigger="start" if self.state is State.WAITING else "retry")
+        problem = self._altitude_problem()
+        if problem and self.state is State.FLYING:
+            self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
+            return out + self._enter_hold(t_ns, f"{problem}: holding")
         if self.state is State.FLYING:
-            c = self._clearance(np.array([self.pose.east_m, self.pose.north_m]))
-            if c <= 0 and (c < -self.airspace.margin_m / 2 or not self.replanning):
+            c = self._clearance(self._vehicle_xyz())
+            if c <= 0 and (c < -self.space.margin_m / 2 or not self.replanning):
                 self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
                 why = "blown deep into a zone margin" if self.replanning else "in a zone margin, replanning off"
                 return out + self._enter_hold(t_ns, f"{why}: holding outside it")
@@ -301,8 +321,10 @@ class Companion:
                     return out + self._enter_hold(t_ns, "end of trajectory short of the target: replanning")
                 # the setpoint is at the target: hold it there until the vehicle is within tolerance
                 tg = self.target
-                return out + self._emit(t_ns, hold_setpoint(t_ns, tg.east_m, tg.north_m, self._up(), tg.psi))
-            sp = self.streamer.sample(t_ns, self._up(), np.array([self.pose.east_m, self.pose.north_m]))
+                return out + self._emit(t_ns, hold_setpoint(t_ns, tg.east_m, tg.north_m, self._target_up(), tg.psi))
+            p = self.pose
+            sp = self.streamer.sample(t_ns, self._up(), np.array([p.east_m, p.north_m]),
+                                      np.array([p.v_east_mps, p.v_north_mps]))
             if deferred:
                 self._pending_trigger = self._pending_trigger or "distance"
             out += self._emit(t_ns, sp)
@@ -343,27 +365,50 @@ class Companion:
     # -- steps -------------------------------------------------------------------
     def _replan(self, t_ns: int, from_escape: bool = False, trigger: str = "distance") -> list:
         p = self.pose
+        problem = self._altitude_problem()
+        if problem:  # no start pose there: hold inside the limits (an escape point) until it is back
+            self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
+            self._event(t_ns, "status", f"no replan: {problem}")
+            return self._enter_hold(t_ns, f"{problem}: holding")
         lat = self.s.planning_latency_s
-        start = Pose2D(p.east_m + p.v_east_mps * lat, p.north_m + p.v_north_mps * lat, p.psi)
-        if not from_escape and self._clearance(start.xy) <= 0:
+        xyz = self._vehicle_xyz() + lat * np.array([p.v_east_mps, p.v_north_mps, p.v_up_mps if self.space.dims == 3 else 0.0])
+        xyz = self.space.within_limits(xyz, self.s.altitude_limit_slack_m)[0]
+        if not from_escape and self._clearance(xyz) <= 0:
             from_escape = True  # a start in a margin has no admissible arc: start from outside it
         if from_escape:
-            xy = escape_point(self.airspace, start.xy, self.s.escape_clearance_m)
-            start = Pose2D(float(xy[0]), float(xy[1]), p.psi)
+            xyz = self.space.escape_point(xyz, self.s.escape_clearance_m)
             self._event(t_ns, "status", "inside a zone margin: replanning from the nearest free point")
+        gamma = self._measured_gamma()
+        on_path = self._path_vertical(xyz) if not from_escape else None
+        if on_path is not None:
+            xyz[2], gamma = on_path
+        start = self.space.pose(*xyz, p.psi, gamma)
         t0 = time.perf_counter()
         res = self.planner.replan(start)
-        if self._profile() == "copter" and p.ground_speed_mps < self.s.min_course_speed_mps:
-            # a hovering copter may leave in any direction: take the best of a few departure headings
-            for psi in np.linspace(-np.pi, np.pi, HOVER_DEPARTURES, endpoint=False):
-                alt = self.planner.replan(Pose2D(start.east_m, start.north_m, float(psi)))
+        if not res and gamma != 0.0:
+            # near an altitude limit or a band the measured climb may have no arc (a cubic profile
+            # from it overshoots): the vehicle can level off, so try a level start
+            start = self.space.pose(*xyz, p.psi, 0.0)
+            res = self.planner.replan(start)
+        hovering = p.ground_speed_mps < self.s.min_course_speed_mps
+        if self._profile() == "copter" and (hovering or not res):
+            # a hovering copter may leave in any direction: take the best of a few departure headings;
+            # a moving one without a start arc along its course (drifted to a margin, heading into
+            # it) turns a little rather than stop
+            headings = np.linspace(-np.pi, np.pi, HOVER_DEPARTURES, endpoint=False) if hovering else \
+                p.psi + np.radians(COPTER_TURN_DEPARTURES_DEG)
+            g0 = getattr(start, "gamma", 0.0)
+            for psi in headings:
+                pose = self.space.pose(*xyz, float(psi), g0)
+                alt = self.planner.replan(pose)
                 if alt and (not res or alt.length_m < res.length_m):
-                    res, start = alt, Pose2D(start.east_m, start.north_m, float(psi))
+                    res, start = alt, pose
         ms = (time.perf_counter() - t0) * 1e3
         flown, self._flown_since_replan = self._flown_since_replan, 0.0
         self.replans += 1
         data = {"trigger": trigger, "flown_m": flown,
                 "start": [start.east_m, start.north_m, start.heading_deg], "status": res.status.value,
+                "start_up_m": getattr(start, "up_m", None),
                 "length_m": res.length_m if res else None, "latency_ms": ms, "reason": res.reason,
                 "path": res.trajectory.sample(10.0).round(2).tolist() if res else []}
         self._event(t_ns, "replan", f"replan #{self.replans} from {start}: {res.status.value}"
@@ -419,7 +464,7 @@ class Companion:
     def _arrive(self, t_ns: int) -> list:
         if self.state is not State.ARRIVED:
             tg = self.target
-            self._hold = hold_setpoint(t_ns, tg.east_m, tg.north_m, self._up(), tg.psi)
+            self._hold = hold_setpoint(t_ns, tg.east_m, tg.north_m, self._target_up(), tg.psi)
             self._set_state(t_ns, State.ARRIVED, f"target reached ({self._distance_to_target():.1f} m): holding")
             return [self._statustext(M.MAV_SEVERITY_NOTICE, "CPG: target reached, holding")] \
                 + self._item_reached() + self._emit(t_ns, self._hold)
@@ -428,16 +473,20 @@ class Companion:
     def _on_trajectory(self) -> bool:
         """The vehicle tracks the trajectory being flown: within half a margin of it (a vehicle
         blown off it gets no protection from the trajectory being admissible)."""
-        xy = np.array([self.pose.east_m, self.pose.north_m])
-        near = self.streamer.traj.position([self.streamer.nearest_s(xy)])[0]
-        return float(np.hypot(*(xy - near))) <= max(self.airspace.margin_m / 2, 1.0)
+        xyz = self._vehicle_xyz()
+        s = self.streamer.nearest_s(xyz[:2])
+        near = self.streamer.traj.position([s])[0]
+        dz = xyz[2] - self.streamer.up_at(s, xyz[2])
+        return float(np.linalg.norm([*(xyz[:2] - near), dz])) <= max(self.space.margin_m / 2, 1.0)
 
     def _stopping_point(self) -> np.ndarray:
-        """Where the vehicle would be (ENU m) if it braked now at ``accel_max_mps2`` after
+        """Where the vehicle would be (ENU m, (3,)) if it braked now at ``accel_max_mps2`` after
         ``MARGIN_LOOKAHEAD_S``: its velocity times (speed / 2a + lookahead)."""
         p = self.pose
         reach_s = p.ground_speed_mps / (2.0 * self.s.accel_max_mps2) + MARGIN_LOOKAHEAD_S
-        return np.array([p.east_m + p.v_east_mps * reach_s, p.north_m + p.v_north_mps * reach_s])
+        v_up = p.v_up_mps if self.space.dims == 3 else 0.0
+        xyz = self._vehicle_xyz() + reach_s * np.array([p.v_east_mps, p.v_north_mps, v_up])
+        return self.space.within_limits(xyz, self.s.altitude_limit_slack_m)[0]
 
     def _hold_at_vehicle(self, t_ns: int) -> Setpoint:
         """Hold at the vehicle, or at the nearest point outside every margin if it is inside one.
@@ -445,25 +494,26 @@ class Companion:
         A plane circles its hold point at its loiter radius R (clockwise in ArduPlane): the point
         is put ``PLANE_HOLD_RADII``·R + ``escape_clearance_m`` away from every margin, so the whole
         circle, and the overshoot of entering it, stays clear."""
-        xy = np.array([self.pose.east_m, self.pose.north_m])
         clear = self.s.escape_clearance_m
         if self._profile() == "plane":
             clear += PLANE_HOLD_RADII * abs(self._plane_param("WP_LOITER_RAD"))
-        xy = escape_point(self.airspace, xy, clear)
-        return hold_setpoint(t_ns, float(xy[0]), float(xy[1]), self._up(), self.pose.psi)
+        xyz = self.space.escape_point(self._vehicle_xyz(), clear)
+        up = float(xyz[2]) if self.space.dims == 3 else self._up()
+        return hold_setpoint(t_ns, float(xyz[0]), float(xyz[1]), up, self.pose.psi)
 
     # -- output ------------------------------------------------------------------
     def _emit(self, t_ns: int, sp: Setpoint | None) -> list:
         """Check a setpoint against the airspace, then encode it for the autopilot."""
         if sp is None:
             return []
-        if self._clearance(sp.xy) <= 0:
-            self._event(t_ns, "setpoint_blocked", f"setpoint ({sp.east_m:.1f}, {sp.north_m:.1f}) is inside a "
-                        "zone margin or outside the domain: not sent")
+        if self._clearance(self._setpoint_xyz(sp)) <= 0:
+            self._event(t_ns, "setpoint_blocked", f"setpoint ({sp.east_m:.1f}, {sp.north_m:.1f}, {sp.up_m:.1f}) is "
+                        "inside a zone margin or outside the domain: not sent")
             self._trajectory_blocked = not sp.hold and self.state is State.FLYING
-            safe = escape_point(self.airspace, sp.xy, self.s.escape_clearance_m)
-            sp = hold_setpoint(t_ns, float(safe[0]), float(safe[1]), sp.up_m, sp.psi)
-            if self.airspace.clearance(sp.xy[None, :])[0] <= 0:
+            safe = self.space.escape_point(self._setpoint_xyz(sp), self.s.escape_clearance_m)
+            up = float(safe[2]) if self.space.dims == 3 else sp.up_m
+            sp = hold_setpoint(t_ns, float(safe[0]), float(safe[1]), up, sp.psi)
+            if self._clearance(self._setpoint_xyz(sp)) <= 0:
                 return []
         if self._stream_start_ns is None:
             self._stream_start_ns = t_ns
@@ -479,14 +529,14 @@ class Companion:
         if self.ekf_origin is not None:
             msg = frames.setpoint_local_ned(
                 (sp.east_m, sp.north_m, sp.up_m), self.origin, self.ekf_origin,
-                velocity_enu=(sp.v_east_mps, sp.v_north_mps, 0.0),
-                acceleration_enu=None if sp.hold else (sp.a_east_mps2, sp.a_north_mps2, 0.0),
+                velocity_enu=(sp.v_east_mps, sp.v_north_mps, sp.v_up_mps),
+                acceleration_enu=None if sp.hold else (sp.a_east_mps2, sp.a_north_mps2, sp.a_up_mps2),
                 psi=sp.psi, time_boot_ms=tb, target_system=ap.system_id, target_component=ap.component_id,
                 ned_model=self._ned_model())
             return msg
         lat, lon, alt = frames.enu_to_global_int(sp.east_m, sp.north_m, sp.up_m, self.origin)
-        vn, ve, vd = frames.enu_to_ned(sp.v_east_mps, sp.v_north_mps, 0.0)
-        an, ae, ad = frames.enu_to_ned(sp.a_east_mps2, sp.a_north_mps2, 0.0)
+        vn, ve, vd = frames.enu_to_ned(sp.v_east_mps, sp.v_north_mps, sp.v_up_mps)
+        an, ae, ad = frames.enu_to_ned(sp.a_east_mps2, sp.a_north_mps2, sp.a_up_mps2)
         return M.SetPositionTargetGlobalInt(
             tb, ap.system_id, ap.component_id, M.MAV_FRAME_GLOBAL_INT, mask, lat, lon, alt,
             float(vn), float(ve), float(vd), float(an), float(ae), float(ad),
@@ -497,12 +547,17 @@ class Companion:
 
         A hold setpoint is sent as it is: the plane circles it at its loiter radius.
         """
-        xy = sp.xy if sp.hold or not self.streamer.active else self.carrot_point()
-        moved = self._carrot_sent is None or np.hypot(*(xy - self._carrot_sent)) >= self.s.carrot_min_step_m
+        if sp.hold or not self.streamer.active:
+            xy, up = sp.xy, sp.up_m
+        else:
+            xy = self.carrot_point()
+            up = self._carrot_up(sp)
+        xyz = np.array([*xy, up])
+        moved = self._carrot_sent is None or np.linalg.norm(xyz - self._carrot_sent) >= self.s.carrot_min_step_m
         if not moved and t_ns - self._carrot_t_ns < 1e9:
             return []
-        self._carrot_sent, self._carrot_t_ns = xy, t_ns
-        lat, lon, alt = frames.enu_to_global_int(float(xy[0]), float(xy[1]), sp.up_m, self.origin)
+        self._carrot_sent, self._carrot_t_ns = xyz, t_ns
+        lat, lon, alt = frames.enu_to_global_int(float(xy[0]), float(xy[1]), up, self.origin)
         return [L.reposition_command(self.autopilot, lat, lon, alt, frame=M.MAV_FRAME_GLOBAL_INT)]
 
     def carrot_point(self) -> np.ndarray:
@@ -541,9 +596,25 @@ class Companion:
         correction = math.radians(CARROT_APPROACH_DEG) * (2.0 / math.pi) * math.atan(cross / l1)
         chi = math.atan2(t_a[0][1], t_a[0][0]) + lead - correction
         xy = pos + dist * np.array([math.cos(chi), math.sin(chi)])
-        if self._clearance(xy) <= 0:
+        if self._clearance(np.array([*xy, self._carrot_up(None)])) <= 0:
             xy = tr.position([min(s_v + dist, tr.length_m)])[0]
         return xy
+
+    def _carrot_up(self, sp: Setpoint | None) -> float:
+        """The carrot's altitude (m); 2-D: the setpoint's (the flight altitude).
+
+        On a 3-D trajectory, as ArduPlane flies a GUIDED point's altitude (Plane::setup_alt_slope):
+        a point below the plane is approached on a glide slope, reached at the point, so the carrot
+        gets the path's altitude one carrot distance ahead of the plane's projection; a point above
+        is climbed to at once with TECS's time constant, so it gets the path's altitude that time
+        ahead (``PLANE_TECS_TIME_CONST_S``, TECS_TIME_CONST)."""
+        if self.streamer.traj3 is None:
+            return sp.up_m if sp is not None else self._up()
+        s_v = self.streamer.nearest_s(self._vehicle_xyz()[:2])
+        ahead = self.streamer.up_at(s_v + self.carrot_distance_m(), self._up())
+        if ahead < self.pose.up_m:
+            return ahead
+        return self.streamer.up_at(s_v + self._l1_terms()[0] * PLANE_TECS_TIME_CONST_S, self._up())
 
     def carrot_distance_m(self) -> float:
         """How far from the plane its carrot goes (m): beyond ArduPlane's L1 capture/circle
@@ -577,15 +648,22 @@ class Companion:
 
     def speed_limits(self) -> SpeedLimits:
         """The speed profile's limits: the settings, and for an ArduCopter within a share of
-        the WPNAV_SPEED / WPNAV_ACCEL its position controller shapes targets with."""
+        the WPNAV_SPEED / WPNAV_ACCEL its position controller shapes targets with (and of
+        WPNAV_SPEED_UP / _DN / WPNAV_ACCEL_Z, its GUIDED vertical limits)."""
         s = self.s
-        lim = SpeedLimits(s.cruise_speed_mps, s.accel_max_mps2, s.lat_accel_max_mps2)
-        speed, accel = self.autopilot_params.get("WPNAV_SPEED"), self.autopilot_params.get("WPNAV_ACCEL")
-        if self._profile() != "copter" or speed is None or accel is None or speed <= 0 or accel <= 0:
+        lim = SpeedLimits(s.cruise_speed_mps, s.accel_max_mps2, s.lat_accel_max_mps2, climb_max_mps=s.climb_max_mps,
+                          descent_max_mps=s.descent_max_mps, vert_accel_max_mps2=s.vert_accel_max_mps2)
+        if self._profile() != "copter":
             return lim
-        return SpeedLimits(min(lim.cruise_mps, COPTER_SPEED_SHARE * speed / 100.0),
-                           min(lim.accel_max_mps2, COPTER_ACCEL_SHARE * accel / 100.0),
-                           min(lim.lat_accel_max_mps2, COPTER_LAT_ACCEL_SHARE * accel / 100.0))
+        ap = {k: v / 100.0 for k, v in self.autopilot_params.items() if k in COPTER_PARAMS}  # m/s, m/s²
+        share = {"WPNAV_SPEED": ("cruise_mps", COPTER_SPEED_SHARE), "WPNAV_SPEED_UP": ("climb_max_mps", COPTER_SPEED_SHARE),
+                 "WPNAV_SPEED_DN": ("descent_max_mps", COPTER_SPEED_SHARE),
+                 "WPNAV_ACCEL_Z": ("vert_accel_max_mps2", COPTER_VERT_ACCEL_SHARE)}
+        kw = {f: min(getattr(lim, f), k * ap[name]) for name, (f, k) in share.items() if name in ap}
+        if "WPNAV_ACCEL" in ap:
+            kw["accel_max_mps2"] = min(lim.accel_max_mps2, COPTER_ACCEL_SHARE * ap["WPNAV_ACCEL"])
+            kw["lat_accel_max_mps2"] = min(lim.lat_accel_max_mps2, COPTER_LAT_ACCEL_SHARE * ap["WPNAV_ACCEL"])
+        return dataclasses.replace(lim, **kw)
 
     def _telemetry_requests(self, t_ns: int) -> list:
         """Ask for the streams the loop reads until they come (see :mod:`companion.telemetry`)."""
@@ -674,7 +752,8 @@ class Companion:
             psi = math.atan2(n - self.pose.north_m, e - self.pose.east_m)
         else:
             psi = self.target.psi
-        self._gcs_request = (env, Pose2D(e, n, psi))
+        # the altitude of the new target (3-D): the vehicle's, as DO_REPOSITION's altitude frame varies
+        self._gcs_request = (env, self.space.pose(e, n, self.pose.up_m if self.pose else self._target_up(), psi))
 
     def _gcs_target(self, t_ns: int) -> tuple[list, bool]:
         """Plan to the ground station's new target: (messages, accepted)."""
@@ -685,9 +764,9 @@ class Companion:
         why = self.planner.goal_reason
         if status is QueryStatus.OK and self.pose is not None:
             p = self.pose
-            res = self.planner.replan(Pose2D(p.east_m, p.north_m, p.psi))
+            res = self.planner.replan(self.space.pose(*self._vehicle_xyz(), p.psi, self._measured_gamma()))
             if not res and self._profile() == "copter":
-                res = self.planner.replan(Pose2D(p.east_m, p.north_m, pose.psi))
+                res = self.planner.replan(self.space.pose(*self._vehicle_xyz(), pose.psi))
             if not res:
                 status, why = res.status, f"no path from the vehicle ({res.reason})"
         if status is not QueryStatus.OK:
@@ -718,11 +797,13 @@ class Companion:
         if self.s.publish_trajectory_s <= 0 or not self.streamer.active:
             return []
         self._published_ns = t_ns
-        traj, pr = self.streamer.traj, self.streamer.profile
+        st = self.streamer
+        traj, pr = (st.traj if st.traj3 is None else st.traj3), st.profile
         ctrl, span = cubic_pieces(traj, BEZIER_TOLERANCE_M)
         ned_origin = self.ekf_origin or self.origin
         e, n = ctrl[..., 0].ravel(), ctrl[..., 1].ravel()
-        x, y, z = frames.enu_to_ekf_ned(e, n, np.full(e.shape, self._up()), self.origin, ned_origin, self._ned_model())
+        u = ctrl[..., 2].ravel() if ctrl.shape[-1] == 3 else np.full(e.shape, self._up())
+        x, y, z = frames.enu_to_ekf_ned(e, n, u, self.origin, ned_origin, self._ned_model())
         ned = np.stack([np.asarray(x), np.asarray(y), np.asarray(z)], axis=-1).reshape(ctrl.shape[0], 4, 3)
         ts = np.interp(span, pr.s, pr.t)  # profile time at the piece ends (the profile starts where streaming did)
         durations = np.where(span[:, 1] > pr.s[0], ts[:, 1] - ts[:, 0], np.nan)
@@ -730,13 +811,60 @@ class Companion:
         return bezier_messages(ned, durations, t_us)
 
     # -- helpers -----------------------------------------------------------------
-    def _clearance(self, xy: np.ndarray) -> float:
-        """Clearance (m) of one ENU point: a certified lower bound from the graph's grid
-        when it proves the point free, else the exact value (its sign is always right)."""
-        lo, _ = self.planner.graph.grid.bounds(xy[None, :])
-        if lo[0] > 0:
-            return float(lo[0])
-        return float(self.airspace.clearance(xy[None, :])[0])
+    def _clearance(self, xyz: np.ndarray) -> float:
+        """Signed clearance (m) of one ENU point (3,) (see :meth:`FlightSpace.clearance`: its sign is
+        always right; 2-D ignores the altitude)."""
+        return float(self.space.clearance(xyz)[0])
+
+    def _vehicle_xyz(self) -> np.ndarray:
+        """The measured position (3,) ENU m; in 2-D at the flight altitude; in 3-D within
+        ``altitude_limit_slack_m`` of an altitude limit, on it (see :meth:`FlightSpace.within_limits`)."""
+        p = self.pose
+        xyz = np.array([p.east_m, p.north_m, p.up_m if self.space.dims == 3 else self._up()])
+        return self.space.within_limits(xyz, self.s.altitude_limit_slack_m)[0]
+
+    def _setpoint_xyz(self, sp: Setpoint) -> np.ndarray:
+        return np.array([sp.east_m, sp.north_m, sp.up_m])
+
+    def _path_vertical(self, xyz: np.ndarray) -> tuple[float, float] | None:
+        """(altitude m, flight-path angle rad) of the 3-D trajectory being flown at the vehicle's
+        projection, when the vehicle is within half a margin of that altitude; else None.
+
+        A replan while tracking starts there, not at the measured altitude: the setpoint leads
+        the vehicle along the path (up to ``MAX_LEAD_M``), so on a climb the vehicle is about
+        lead · tan γ above the path where it is, and a start at the measured altitude would add
+        that offset at every replan (the flown path steepening replan after replan). The
+        autopilot's own altitude loop takes out what is left."""
+        st = self.streamer
+        if self.space.dims == 2 or st.traj3 is None or self.state is not State.FLYING or st.last is None \
+                or st.last.hold:
+            return None
+        s_v = st.nearest_s(xyz[:2])
+        z, tg, _ = st.traj3.vertical([s_v])
+        if abs(xyz[2] - float(z[0])) > self.space.margin_m / 2:
+            return None
+        lim = START_GAMMA_SHARE * math.atan(self.space.max_climb_tan)
+        return float(z[0]), float(min(lim, max(-lim, math.atan(float(tg[0])))))
+
+    def _altitude_problem(self) -> str:
+        """Why the measured altitude cannot be planned from (3-D: beyond the graph's altitude limits by
+        more than ``altitude_limit_slack_m``), '' if it can."""
+        return self.space.altitude_problem(self.pose.up_m, self.s.altitude_limit_slack_m)
+
+    def _measured_gamma(self) -> float:
+        """The measured flight-path angle (rad, up > 0) for a 3-D start pose: atan(v_up / ground
+        speed), within ``START_GAMMA_SHARE`` of the graph's climb limit (the planner refuses
+        steeper starts, and a copter's climb in place says nothing of its path); 0 below the
+        course speed or in 2-D."""
+        p = self.pose
+        if self.space.dims == 2 or p.ground_speed_mps < self.s.min_course_speed_mps:
+            return 0.0
+        lim = START_GAMMA_SHARE * math.atan(self.space.max_climb_tan)
+        return float(min(lim, max(-lim, math.atan2(p.v_up_mps, p.ground_speed_mps))))
+
+    def _target_up(self) -> float:
+        """The target's altitude (m): its own on a 3-D graph, the flight altitude on a 2-D one."""
+        return float(self.target.up_m) if self.space.dims == 3 else self._up()
 
     def _control_mode(self) -> str:
         """The mode the companion flies the vehicle in: OFFBOARD (PX4 multicopter) or GUIDED."""
@@ -762,7 +890,11 @@ class Companion:
         return self._up_m if self._up_m is not None else 0.0
 
     def _distance_to_target(self) -> float:
-        return float(math.hypot(self.pose.east_m - self.target.east_m, self.pose.north_m - self.target.north_m))
+        """Distance (m) from the vehicle to the target: 3-D on a 3-D graph, horizontal on a 2-D one."""
+        d = math.hypot(self.pose.east_m - self.target.east_m, self.pose.north_m - self.target.north_m)
+        if self.space.dims == 3:
+            d = math.hypot(d, self.pose.up_m - self.target.up_m)
+        return float(d)
 
     def _statustext(self, severity: int, text: str) -> M.StatusText:
         return M.StatusText(severity, text[:50])
@@ -777,20 +909,4 @@ class Companion:
         ev = Event(t_ns, kind, text, data or {})
         self.events.append(ev)
         log.info("%s %s", kind, text)
-
-
-def escape_point(airspace: Airspace, xy: np.ndarray, clearance_m: float) -> np.ndarray:
-    """``xy`` if its clearance is at least ``clearance_m``, else the nearest such point found
-    on rings of growing radius (m) around it."""
-    if airspace.clearance(xy[None, :])[0] >= clearance_m:
-        return xy
-    ang = np.linspace(0, 2 * np.pi, 48, endpoint=False)
-    ring = np.stack([np.cos(ang), np.sin(ang)], -1)
-    for r in np.geomspace(0.5, 4 * (airspace.margin_m + clearance_m) + 50, 24):
-        pts = xy + r * ring
-        c = airspace.clearance(pts)
-        ok = c >= clearance_m
-        if ok.any():
-            return pts[ok][np.argmax(c[ok])]
-    return xy
 

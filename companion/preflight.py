@@ -12,7 +12,11 @@
   (dynamic programming over the legs, each leg's length from the stored graph).
 
 Positions are ENU metres about the config origin; headings ψ rad from east, CCW
-(items carry compass degrees).
+(items carry compass degrees). Altitudes (for 3-D graphs) are metres above the
+config origin's altitude: an item's MSL altitude (MAV_FRAME_GLOBAL) minus it, or
+its altitude above home (MAV_FRAME_GLOBAL_RELATIVE_ALT) plus the home's MSL
+altitude (ArduPilot's item 0; a ``.plan``'s plannedHomePosition) minus it.
+Terrain frames are refused on a 3-D graph (no terrain model).
 """
 
 from __future__ import annotations
@@ -30,8 +34,11 @@ from companion import messages as M
 from companion.errors import CompanionError
 from companion.mission import MissionDownload
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.poses import Pose2D, compass_deg_to_psi
+from cpgplan.poses import Pose2D, Pose3D, compass_deg_to_psi
 from cpgplan.query import QueryStatus
+
+MSL_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
+RELATIVE_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 HEARTBEAT_WAIT_S = 30.0
 
@@ -45,6 +52,7 @@ class Waypoint:
     psi: float | None
     seq: int
     label: str
+    up_m: float | None = None  # m above the config origin's altitude (None: the item's frame has none we read)
 
 
 def download(link, mission_type: int, *, target_system: int = 1, target_component: int = 1,
@@ -140,13 +148,30 @@ def waypoints_from_items(items: list, origin: GeoOrigin, *, skip_home: bool = Tr
     """NAV_WAYPOINT items (MISSION_ITEM_INT) in order; item 0 is ArduPilot's home and is left out.
 
     A yaw (param4, compass deg) is honoured when finite and not 0 (Mission Planner writes 0 for none)."""
+    home = next((float(it.z) for it in items if it.seq == 0 and it.frame in MSL_FRAMES), None)
     out = []
     for it in items:
         if it.command != M.MAV_CMD_NAV_WAYPOINT or (skip_home and it.seq == 0):
             continue
         e, n, _ = origin.to_enu(it.x / 1e7, it.y / 1e7, origin.alt_m)
-        out.append(Waypoint(float(e), float(n), _heading(it.param4, True), it.seq, f"item {it.seq}"))
+        out.append(Waypoint(float(e), float(n), _heading(it.param4, True), it.seq, f"item {it.seq}",
+                            _up(it.frame, it.z, home, origin)))
     return out
+
+
+def _up(frame: int, alt_m, home_msl_m: float | None, origin: GeoOrigin) -> float | None:
+    """An item's altitude as m above the origin's altitude (None: a frame without one we can read)."""
+    try:
+        alt = float(alt_m)
+    except (TypeError, ValueError):
+        return None
+    if not math.isfinite(alt):
+        return None
+    if frame in MSL_FRAMES:
+        return alt - origin.alt_m
+    if frame in RELATIVE_FRAMES:
+        return alt + (origin.alt_m if home_msl_m is None else home_msl_m) - origin.alt_m
+    return None
 
 
 def mission_file_waypoints(path, origin: GeoOrigin) -> list[Waypoint]:
@@ -170,6 +195,8 @@ def mission_file_waypoints(path, origin: GeoOrigin) -> list[Waypoint]:
     except (json.JSONDecodeError, KeyError, TypeError):
         raise CompanionError(f"{path}: neither a QGroundControl .plan with mission.items nor a QGC WPL 110 "
                              "mission") from None
+    home = plan["mission"].get("plannedHomePosition") if isinstance(plan["mission"], dict) else None
+    home_msl = float(home[2]) if isinstance(home, list) and len(home) == 3 and isinstance(home[2], (int, float)) else None
     out = []
     for k, it in enumerate(raw):
         if not isinstance(it, dict) or it.get("type") != "SimpleItem" or it.get("command") != M.MAV_CMD_NAV_WAYPOINT:
@@ -181,19 +208,30 @@ def mission_file_waypoints(path, origin: GeoOrigin) -> list[Waypoint]:
             raise CompanionError(f"{path}: mission.items[{k}] has no latitude/longitude in params[4:6]") from None
         e, n, _ = origin.to_enu(lat, lon, origin.alt_m)
         yaw = params[3] if isinstance(params[3], (int, float)) else None
-        out.append(Waypoint(float(e), float(n), _heading(yaw, False), int(seq), f"mission.items[{k}]"))
+        frame = it.get("frame", M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+        alt = params[6] if len(params) > 6 else None
+        out.append(Waypoint(float(e), float(n), _heading(yaw, False), int(seq), f"mission.items[{k}]",
+                            _up(frame if isinstance(frame, int) else -1, alt, home_msl, origin)))
     return out
 
 
 def check_waypoints(planner, waypoints: list[Waypoint], skip_blocked: bool, log=print) -> list[Waypoint]:
-    """Leave out (or refuse, CompanionError) waypoints inside a zone's margin or outside the domain."""
+    """Leave out (or refuse, CompanionError) waypoints inside a zone's margin or outside the domain
+    (3-D graphs: at the waypoint's altitude; a waypoint without one is refused)."""
+    from companion.space import FlightSpace
+
+    space = FlightSpace.of(planner.graph)
     kept = []
     for w in waypoints:
-        c = float(planner.graph.airspace.clearance(np.array([[w.east_m, w.north_m]]))[0])
+        if space.dims == 3 and w.up_m is None:
+            raise CompanionError(f"mission {w.label} has no altitude this 3-D graph can use (terrain frame?): give it "
+                                 "an altitude above home (MAV_FRAME_GLOBAL_RELATIVE_ALT) or above sea level")
+        c = float(space.clearance(np.array([w.east_m, w.north_m, w.up_m or 0.0]))[0])
         if c > 0:
             kept.append(w)
             continue
-        msg = f"mission {w.label} at E {w.east_m:.0f} m, N {w.north_m:.0f} m is inside a zone's margin or outside the domain"
+        where = f"E {w.east_m:.0f} m, N {w.north_m:.0f} m" + (f", U {w.up_m:.0f} m" if space.dims == 3 else "")
+        msg = f"mission {w.label} at {where} is inside a zone's margin or outside the domain"
         if not skip_blocked:
             raise CompanionError(f"{msg}: move it, or pass --skip-blocked-items to fly the others")
         log(f"warning: {msg}: skipped")
@@ -207,10 +245,12 @@ def route(planner, start: Pose2D | None, waypoints: list[Waypoint], directions: 
     equally spaced ones so that the total route length is least (from ``start``, or from the first
     waypoint when the vehicle's pose is not known yet; each leg's length from the graph; a
     candidate that cannot be planned to is left out: its cost is infinite)."""
+    three_d = getattr(planner.graph, "dims", 2) == 3
     cands = []
     for w in waypoints:
         psis = [w.psi] if w.psi is not None else list(np.arange(directions) * 2 * np.pi / directions)
-        cands.append([Pose2D(w.east_m, w.north_m, float(p)) for p in psis])
+        cands.append([Pose3D(w.east_m, w.north_m, float(w.up_m), float(p)) if three_d else
+                      Pose2D(w.east_m, w.north_m, float(p)) for p in psis])
     # cost[i][b]: least length to candidate b of waypoint i (inf: not plannable); back[i][b]: its predecessor.
     # Each candidate's goal search is done once, in the loop over its incoming leg.
     cost, back = [], []

@@ -8,6 +8,17 @@ its own acceleration and jerk limits does not lag tens of metres behind:
 * |dv/dt| = |v dv/ds| ≤ ``accel_max`` (forward pass from the start speed,
   backward pass into the end speed: 0 when the path ends at the target).
 
+On a 3-D trajectory (:class:`cpgplan.graph3d.Trajectory3D`) ``s`` and ``v``
+are horizontal (the arcs are parametrised by horizontal arc length) and
+three more caps hold, with tan γ = dz/ds the path's climb slope:
+
+* v·√(1 + tan²γ) ≤ cruise speed (the 3-D speed);
+* v·tan γ ≤ ``climb_max`` when climbing, −v·tan γ ≤ ``descent_max`` when
+  descending (vertical speed);
+* v²·|d tan γ/ds| ≤ ``vert_accel_max`` (the vertical acceleration of
+  following the profile's bends at speed v; the along-path term a·tan γ
+  adds at most ``accel_max``·tan γ_max, 0.14 m/s² at 2 m/s² and 4°).
+
 Everything is sampled on a uniform grid of arc length (m); pure numpy.
 """
 
@@ -28,6 +39,9 @@ class SpeedLimits:
     accel_max_mps2: float = 2.0
     lat_accel_max_mps2: float = 3.0
     min_speed_mps: float = 0.5  # never plan to stop before the end
+    climb_max_mps: float = np.inf  # 3-D trajectories: vertical speed up, m/s
+    descent_max_mps: float = np.inf  # and down, m/s (> 0)
+    vert_accel_max_mps2: float = np.inf  # vertical acceleration, m/s²
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,13 +75,18 @@ def speed_profile(traj: Trajectory, limits: SpeedLimits, v_start: float, v_end: 
 
     ``v_end`` is the speed at the end of the trajectory (None: no constraint).
     """
-    n = max(2, int(np.ceil((traj.length_m - s_start) / ds)) + 1)
-    s = np.linspace(s_start, traj.length_m, n)
+    horizontal = getattr(traj, "horizontal", traj)  # a Trajectory3D's plan view
+    n = max(2, int(np.ceil((horizontal.length_m - s_start) / ds)) + 1)
+    s = np.linspace(s_start, horizontal.length_m, n)
     h = s[1] - s[0]
-    kappa = np.abs(traj.curvature(s))
-    with np.errstate(divide="ignore"):
-        v_curve = np.where(kappa > 1e-9, np.sqrt(limits.lat_accel_max_mps2 / np.maximum(kappa, 1e-12)), np.inf)
-    cap = np.minimum(limits.cruise_mps, v_curve)
+    kappa = np.abs(horizontal.curvature(s))
+    cap = np.minimum(limits.cruise_mps, _bend_cap(kappa, limits.lat_accel_max_mps2))
+    if horizontal is not traj:
+        _, tg, dtg = traj.vertical(s)
+        with np.errstate(divide="ignore"):
+            vz = np.where(tg >= 0, limits.climb_max_mps, limits.descent_max_mps) / np.abs(tg)
+        cap = np.minimum.reduce([cap, limits.cruise_mps / np.sqrt(1 + tg**2), vz,
+                                 _bend_cap(np.abs(dtg), limits.vert_accel_max_mps2)])
     cap = np.maximum(cap, limits.min_speed_mps)
     v = cap.copy()
     v[0] = min(max(v_start, 0.0), cap[0])
@@ -85,3 +104,9 @@ def speed_profile(traj: Trajectory, limits: SpeedLimits, v_start: float, v_end: 
     # at the very end of the trajectory (s_start = its length) the grid is one point twice: no slope
     a = v * np.gradient(v, s) if h > 0 else np.zeros_like(v)
     return SpeedProfile(s, v, t, a)
+
+
+def _bend_cap(rate: np.ndarray, accel_max: float) -> np.ndarray:
+    """The speed (n,) m/s at which v²·rate = ``accel_max`` (rate: |κ| or |d tan γ/ds|, 1/m); inf where flat."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(rate > 1e-9, np.sqrt(accel_max / np.maximum(rate, 1e-12)), np.inf)

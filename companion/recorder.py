@@ -76,7 +76,7 @@ class TopicPublisher:
     decides what goes on which channel, so a file and a live view cannot differ."""
 
     def __init__(self, airspace=None, settings=None, altitude_m: float | None = None) -> None:
-        self._airspace = airspace
+        self._airspace = getattr(airspace, "base", airspace)  # a 3-D airspace is drawn by its footprints
         self._origin = airspace.origin if airspace is not None else None
         self._alt = altitude_m if altitude_m is not None else (getattr(settings, "altitude_m", None) or 0.0)
         self._received = 0
@@ -155,7 +155,7 @@ class TopicPublisher:
         path = d.get("path") or []
         if not path:
             return
-        pts = [(float(p[0]), float(p[1])) for p in path]
+        pts = [tuple(float(v) for v in p[:3]) for p in path]  # (E, N) or, from a 3-D graph, (E, N, U)
         self._json(T.PATH_SCENE_T, ev.t_ns, {"deletions": [], "entities": [
             _entity(ev.t_ns, "path", [_line(pts, self._alt, (0.1, 0.4, 1.0, 1.0), loop=False)])]})
         if self._origin is not None:
@@ -260,8 +260,9 @@ class McapRecorder(TopicPublisher):
     @staticmethod
     def _metadata(airspace, target, settings, source: str) -> dict:
         md = {"format": T.FORMAT, "source": source}
-        if target is not None:
-            md["target"] = json.dumps([float(target.east_m), float(target.north_m), float(target.psi)])
+        if target is not None:  # [E, N, ψ] m, m, rad; a 3-D target adds [U m, γ rad]
+            extra = [float(target.up_m), float(target.gamma)] if hasattr(target, "up_m") else []
+            md["target"] = json.dumps([float(target.east_m), float(target.north_m), float(target.psi), *extra])
         if settings is not None:
             md["settings"] = json.dumps(dataclasses.asdict(settings))
         if airspace is not None:
@@ -318,12 +319,13 @@ class McapRecorder(TopicPublisher):
         self.close()
 
 def _line(xy, z: float, rgba, loop: bool = True) -> dict:
+    """A LinePrimitive through points (E, N) at altitude ``z`` m, or (E, N, U) at their own."""
     r, g, b, a = rgba
     return {"type": 1 if loop else 0,
             "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
                      "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
             "thickness": 2.0, "scale_invariant": True,
-            "points": [{"x": float(p[0]), "y": float(p[1]), "z": float(z)} for p in xy],
+            "points": [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2] if len(p) > 2 else z)} for p in xy],
             "color": {"r": r, "g": g, "b": b, "a": a}}
 
 

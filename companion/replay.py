@@ -38,8 +38,8 @@ from companion.core import Companion
 from companion.errors import RecordingError
 from companion.runner import Observers, RunStats, loop_turn
 from companion.settings import CompanionSettings
-from cpgplan.poses import Pose2D
-from cpgplan.query import Planner
+from cpgplan.poses import Pose2D, Pose3D
+from cpgplan.query3d import planner_for
 
 IDLE_TURN_NS = 20_000_000  # live loop: wait_readable(min(period, 0.02 s))
 HEARTBEAT_ID = 0
@@ -64,9 +64,12 @@ class Recording:
     problem: str = ""
 
     @property
-    def target(self) -> Pose2D | None:
+    def target(self) -> Pose2D | Pose3D | None:
         t = self.metadata.get("target")
-        return Pose2D(*json.loads(t)) if t else None
+        if not t:
+            return None
+        e, n, psi, *up_gamma = json.loads(t)
+        return Pose3D(e, n, up_gamma[0], psi, up_gamma[1]) if up_gamma else Pose2D(e, n, psi)
 
     @property
     def settings(self) -> CompanionSettings | None:
@@ -411,7 +414,7 @@ def replay(path, graph, *, target: Pose2D | None = None, settings: CompanionSett
         from companion.recorder import open_recorder
 
         observer = open_recorder(out, airspace=graph.airspace, target=target, settings=settings, source="replay")
-    companion = Companion(Planner(graph), target, settings)
+    companion = Companion(planner_for(graph), target, settings)
     link = ReplayLink(envelopes, source_system=settings.system_id)
     t0 = time.perf_counter()
     stats = run_replay(companion, link, turns, Observers(observer, extra))  # extra: e.g. a live view

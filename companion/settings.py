@@ -21,6 +21,14 @@ class CompanionSettings:
     cruise_speed_mps: float = 10.0
     accel_max_mps2: float = 2.0
     lat_accel_max_mps2: float = 3.0
+    # 3-D graphs: the speed profile's vertical limits (an ArduCopter's WPNAV_SPEED_UP / _DN / ACCEL_Z
+    # lower them further; see companion.core.Companion.speed_limits)
+    climb_max_mps: float = 2.0
+    descent_max_mps: float = 1.0
+    vert_accel_max_mps2: float = 0.8
+    # 3-D graphs: a measured altitude this far beyond the graph's altitude limits is taken as tracking
+    # error at the limit (a path along the ceiling), not as a vehicle out of Δ (setpoints stay within), m
+    altitude_limit_slack_m: float = 2.0
     replan_distance_m: float = 50.0  # the paper's feedback period (Sec. V.B)
     setpoint_rate_hz: float = 10.0
     planning_latency_s: float = 0.05  # the measured pose is predicted forward by this much
@@ -96,7 +104,8 @@ class CompanionSettings:
                     raise ConfigError(source, field, f"must be a string (a file name), got {value!r}")
             kw[key] = value
         for key in ("cruise_speed_mps", "setpoint_rate_hz", "replan_distance_m", "accel_max_mps2",
-                    "lat_accel_max_mps2", "stale_telemetry_s", "telemetry_rate_hz", "telemetry_timeout_s"):
+                    "lat_accel_max_mps2", "climb_max_mps", "descent_max_mps", "vert_accel_max_mps2",
+                    "stale_telemetry_s", "telemetry_rate_hz", "telemetry_timeout_s"):
             if key in kw and kw[key] <= 0:
                 raise ConfigError(source, f"companion.{key}", f"must be > 0, got {kw[key]}")
         return cls(**kw)

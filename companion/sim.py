@@ -43,6 +43,10 @@ Vehicle models
   ArduCopter does. Hold modes (LOITER, POSHOLD, BRAKE, ALT_HOLD, AUTO, ...) hold
   the position where the mode was entered; RTL flies home at its altitude; LAND
   descends at 1 m/s and disarms on the ground.
+* copter, vertical: as ArduCopter's GUIDED position controller is set up (ModeGuided,
+  AC_WPNav defaults): climb ≤ ``max_climb_mps`` (WPNAV_SPEED_UP 250 cm/s), descent ≤
+  ``max_descent_mps`` (WPNAV_SPEED_DN 150 cm/s), vertical acceleration ≤ ``max_accel_z_mps2``
+  (WPNAV_ACCEL_Z 100 cm/s²); velocity command = z feed-forward + ``pos_gain`` · z error.
 * plane: constant airspeed, coordinated turn with bank ≤ ``max_bank_deg`` and
   roll rate ≤ ``roll_rate_dps``, navigated by ArduPlane's L1 loiter law
   (AP_L1_Control::update_loiter, from its definition): GUIDED flies to the
@@ -51,6 +55,12 @@ Vehicle models
   param3 of the command) — as the real one does, it does not fly through it.
   LOITER/CIRCLE/AUTO circle the entry point, RTL circles home, other modes fly
   straight. SET_POSITION_TARGET_* horizontal targets are ignored, as ArduPlane does.
+* plane, vertical (TECS, as ArduPlane's defaults set it): climb rate = ``alt_gain`` · altitude
+  error (1 / TECS_TIME_CONST) within ``climb_rate_mps`` (TECS_CLMB_MAX) and ``sink_rate_mps``
+  (TECS_SINK_MAX); the airspeed stays the cruise airspeed, so the horizontal air speed is
+  √(V² − climb²). A GUIDED reposition point *below* the plane is approached on a glide slope
+  (Plane::setup_alt_slope): the altitude goal falls in proportion to the distance flown from
+  where the point was given towards it; one above is climbed to at once.
 
 Wind
 ----
@@ -63,9 +73,11 @@ Wind
 * ``constant_enu_mps``: a steady wind (east, north) m/s. The plane drifts with
   it fully (ground = air + wind); the copter's velocity loop rejects it with an
   integrator of time constant ``wind_comp_time_s`` (a transient displacement).
-* gusts: ``gust_sigma_mps`` per axis, a sum of 6 sinusoids per axis (0.02-0.5 Hz)
-  with phases from ``numpy.random.default_rng(gust_seed)``: a function of the
-  simulated time only, so any step sequence yields the same gusts.
+* gusts: ``gust_sigma_mps`` per horizontal axis and ``gust_up_sigma_mps`` vertically, a sum
+  of 6 sinusoids per axis (0.02-0.5 Hz) with phases from
+  ``numpy.random.default_rng(gust_seed)``: a function of the simulated time only, so any step
+  sequence yields the same gusts. The plane moves with the vertical gust (its TECS corrects the
+  altitude error it makes); the copter's climb-rate loop rejects it as it does the horizontal wind.
 * ``push(east_m, north_m, at_s)``: a one-off displacement of the truth position.
 
 Time
@@ -128,6 +140,7 @@ class WindConfig:
     constant_enu_mps: tuple[float, float] = (0.0, 0.0)
     gust_sigma_mps: float = 0.0
     gust_seed: int = 0
+    gust_up_sigma_mps: float = 0.0
 
     @classmethod
     def paper(cls) -> "WindConfig":
@@ -138,8 +151,9 @@ class WindConfig:
 @dataclass(frozen=True, slots=True)
 class CopterParams:
     max_speed_mps: float = 10.0
-    max_climb_mps: float = 2.5
-    max_descent_mps: float = 1.5
+    max_climb_mps: float = 2.5  # WPNAV_SPEED_UP
+    max_descent_mps: float = 1.5  # WPNAV_SPEED_DN
+    max_accel_z_mps2: float = 1.0  # WPNAV_ACCEL_Z
     # ArduCopter shapes the GUIDED target into a kinematic path with these (AC_PosControl), then
     # tracks that path with its position and velocity loops, which may lean further
     max_accel_mps2: float = 2.5  # WPNAV_ACCEL, the shaped target's acceleration limit
@@ -169,8 +183,9 @@ class PlaneParams:
     loiter_radius_m: float = 80.0  # WP_LOITER_RAD; loiter clockwise
     l1_period_s: float = 15.0  # NAVL1_PERIOD
     l1_damping: float = 0.75  # NAVL1_DAMPING
-    climb_rate_mps: float = 3.0
-    alt_gain: float = 0.3  # 1/s
+    climb_rate_mps: float = 5.0  # TECS_CLMB_MAX
+    sink_rate_mps: float = 5.0  # TECS_SINK_MAX
+    alt_gain: float = 0.2  # 1/s, 1 / TECS_TIME_CONST
 
 
 @dataclass(frozen=True, slots=True)
@@ -245,18 +260,19 @@ def _stream_period_us(rate_hz: float) -> int:
 class _Gusts:
     """Deterministic gusts: per axis Σ a·sin(2πft+φ), seeded; a function of t only."""
 
-    def __init__(self, sigma: float, seed: int, n: int = 6) -> None:
+    def __init__(self, sigma: float, seed: int, n: int = 6, sigma_up: float = 0.0) -> None:
         rng = np.random.default_rng(seed)
         self.f = np.geomspace(0.02, 0.5, n)
-        self.phase = rng.uniform(0.0, 2.0 * np.pi, size=(2, n))
-        self.amp = sigma * math.sqrt(2.0 / n)
-        self.on = sigma > 0.0
+        self.phase = np.vstack([rng.uniform(0.0, 2.0 * np.pi, size=(2, n)), rng.uniform(0.0, 2.0 * np.pi, size=(1, n))])
+        self.amp = np.array([sigma, sigma, sigma_up])[:, None] * math.sqrt(2.0 / n)
+        self.on = sigma > 0.0 or sigma_up > 0.0
 
-    def at(self, t_s: float) -> tuple[float, float]:
+    def at(self, t_s: float) -> tuple[float, float, float]:
+        """(east, north, up) gust m/s at simulated time ``t_s``."""
         if not self.on:
-            return 0.0, 0.0
-        s = np.sin(2.0 * np.pi * self.f * t_s + self.phase).sum(axis=1) * self.amp
-        return float(s[0]), float(s[1])
+            return 0.0, 0.0, 0.0
+        s = (np.sin(2.0 * np.pi * self.f * t_s + self.phase) * self.amp).sum(axis=1)
+        return float(s[0]), float(s[1]), float(s[2])
 
 
 # ------------------------------------------------------------------ the simulator
@@ -295,14 +311,16 @@ class Simulator:
         self.bank = 0.0
         self.yaw_rate = 0.0
         self.flown_m = 0.0
-        self._wind_comp = [0.0, 0.0]
+        self._wind_comp = [0.0, 0.0, 0.0]
         self._shaped = ([e, n], list(self.vel[:2]), [0.0, 0.0])  # the shaped target: pos, vel, acc (E, N)
-        self._gusts = _Gusts(config.wind.gust_sigma_mps, config.wind.gust_seed)
-        self._pushes: list[tuple[int, float, float]] = []
+        self._gusts = _Gusts(config.wind.gust_sigma_mps, config.wind.gust_seed,
+                             sigma_up=config.wind.gust_up_sigma_mps)
+        self._pushes: list[tuple[int, float, float, float]] = []
         self._pauses: list[tuple[int, int, bool]] = []
         self.target = self._hold_here()
         self.centre = (self.pos[0], self.pos[1])  # plane loiter centre / carrot
         self.centre_alt = self.pos[2]
+        self._glide: tuple | None = None  # (east, north, up) where a lower GUIDED point was given
         self.radius = config.plane.loiter_radius_m
         if config.streams not in STREAM_POLICIES:
             raise SimError(f"unknown streams {config.streams!r}; use one of {', '.join(STREAM_POLICIES)}")
@@ -373,10 +391,10 @@ class Simulator:
         self._snapshot = VehicleState(self.t_s, p[0], p[1], p[2], v[0], v[1], v[2], self.psi, self.bank,
                                       self.mode, self.armed, self.flown_m)
 
-    def push(self, east_m: float, north_m: float, at_s: float | None = None) -> None:
-        """Displace the truth position by (east, north) m once, at sim time ``at_s`` (None = now)."""
+    def push(self, east_m: float, north_m: float, at_s: float | None = None, up_m: float = 0.0) -> None:
+        """Displace the truth position by (east, north, up) m once, at sim time ``at_s`` (None = now)."""
         at_us = self._t_us if at_s is None else int(round(at_s * 1e6))
-        self._pushes.append((at_us, float(east_m), float(north_m)))
+        self._pushes.append((at_us, float(east_m), float(north_m), float(up_m)))
         self._pushes.sort()
 
     def telemetry_pause(self, start_s: float, duration_s: float, *, heartbeat: bool = True) -> None:
@@ -516,6 +534,7 @@ class Simulator:
             self.target = self._hold_here()
             self._shaped = (list(self.pos[:2]), list(self.vel[:2]), [0.0, 0.0])
             self.centre, self.centre_alt = (self.pos[0], self.pos[1]), self.pos[2]
+            self._glide = None
             self.radius = self.cfg.plane.loiter_radius_m
             if name == "RTL":
                 self.centre = self.home[:2]
@@ -585,6 +604,8 @@ class Simulator:
         if point is None:
             return M.MAV_RESULT_UNSUPPORTED
         if self.cfg.vehicle == "plane":
+            # below the plane: a glide slope from here (ArduPlane GUIDED); above: climb at once
+            self._glide = tuple(self.pos[:3]) if point[2] < self.pos[2] else None
             self.centre, self.centre_alt = (point[0], point[1]), point[2]
             if c.param3 > 0:
                 self.radius = float(c.param3)
@@ -670,10 +691,11 @@ class Simulator:
     def _hold_here(self) -> _Target:
         return _Target("hold", list(self.pos), t_us=self._t_us)
 
-    def _wind(self) -> tuple[float, float]:
+    def _wind(self) -> tuple[float, float, float]:
+        """Wind (east, north, up) m/s: the constant part and the gusts."""
         w = self.cfg.wind
-        ge, gn = self._gusts.at(self.t_s)
-        return w.constant_enu_mps[0] + ge, w.constant_enu_mps[1] + gn
+        ge, gn, gu = self._gusts.at(self.t_s)
+        return w.constant_enu_mps[0] + ge, w.constant_enu_mps[1] + gn, gu
 
     def _integrate(self, dt: float) -> None:
         on_ground = self.pos[2] <= 0.0 and not self.armed
@@ -766,7 +788,7 @@ class Simulator:
         self._shaped = (sp, sv, want)
         return self._shaped
 
-    def _copter(self, dt: float, wind: tuple[float, float]) -> list[float]:
+    def _copter(self, dt: float, wind: tuple[float, float, float]) -> list[float]:
         p = self.cfg.copter
         cmd, ff_acc = self._copter_command(dt)
         if cmd is None:
@@ -780,7 +802,7 @@ class Simulator:
         ah = math.hypot(a[0], a[1])
         if ah > p.lean_accel_mps2:
             a[0], a[1] = a[0] * p.lean_accel_mps2 / ah, a[1] * p.lean_accel_mps2 / ah
-        a[2] = min(max(a[2], -p.max_accel_mps2), p.max_accel_mps2)
+        a[2] = min(max(a[2], -p.max_accel_z_mps2), p.max_accel_z_mps2)
         for i in range(3):
             self.vel[i] += a[i] * dt
         vh = math.hypot(self.vel[0], self.vel[1])
@@ -788,10 +810,10 @@ class Simulator:
             self.vel[0], self.vel[1] = self.vel[0] * p.max_speed_mps / vh, self.vel[1] * p.max_speed_mps / vh
         self.acc = a
         self._copter_yaw(dt, self.vel if cmd is None else cmd)
-        resid = [wind[0] - self._wind_comp[0], wind[1] - self._wind_comp[1]]
-        for i in range(2):
+        resid = [wind[i] - self._wind_comp[i] for i in range(3)]
+        for i in range(3):
             self._wind_comp[i] += resid[i] * dt / p.wind_comp_time_s
-        return [self.vel[0] + resid[0], self.vel[1] + resid[1], self.vel[2]]
+        return [self.vel[0] + resid[0], self.vel[1] + resid[1], self.vel[2] + resid[2]]
 
     def _copter_yaw(self, dt: float, cmd: list[float]) -> None:
         rate_max = math.radians(self.cfg.copter.yaw_rate_dps)
@@ -809,7 +831,7 @@ class Simulator:
 
     # -- plane
 
-    def _plane_lateral_accel(self, wind: tuple[float, float]) -> float | None:
+    def _plane_lateral_accel(self, wind: tuple[float, float, float]) -> float | None:
         """ArduPlane's L1 loiter (AP_L1_Control::update_loiter) about ``self.centre``: the lateral
         acceleration demand, m/s², positive to the right (clockwise); None when flying straight.
 
@@ -853,7 +875,7 @@ class Simulator:
             return acc_cap
         return acc_circ
 
-    def _plane(self, dt: float, wind: tuple[float, float]) -> list[float]:
+    def _plane(self, dt: float, wind: tuple[float, float, float]) -> list[float]:
         p = self.cfg.plane
         va = p.airspeed_mps
         lat_acc = self._plane_lateral_accel(wind)
@@ -863,10 +885,24 @@ class Simulator:
         self.bank += max(-dbank, min(dbank, bank_goal - self.bank))  # MAVLink roll: + right wing down
         self.yaw_rate = -G * math.tan(self.bank) / va  # coordinated turn; psi is counter-clockwise
         self.psi = wrap_angle(self.psi + self.yaw_rate * dt)
-        alt_goal = self.centre_alt if lat_acc is not None else self.pos[2]
-        climb = max(-p.climb_rate_mps, min(p.climb_rate_mps, p.alt_gain * (alt_goal - self.pos[2])))
-        self.vel = [va * math.cos(self.psi), va * math.sin(self.psi), climb]
-        return [self.vel[0] + wind[0], self.vel[1] + wind[1], climb]
+        alt_goal = self._plane_alt_goal() if lat_acc is not None else self.pos[2]
+        climb = max(-p.sink_rate_mps, min(p.climb_rate_mps, p.alt_gain * (alt_goal - self.pos[2])))
+        vh = math.sqrt(max(va * va - climb * climb, 0.0))
+        self.vel = [vh * math.cos(self.psi), vh * math.sin(self.psi), climb]
+        return [self.vel[0] + wind[0], self.vel[1] + wind[1], climb + wind[2]]
+
+    def _plane_alt_goal(self) -> float:
+        """The altitude TECS flies to: the loiter centre's, on a glide slope from where a lower
+        GUIDED point was given (Plane::setup_alt_slope, set_target_altitude_proportion)."""
+        slope = self._glide
+        if slope is None or self.mode != "GUIDED":
+            return self.centre_alt
+        (e0, n0, z0), (e1, n1) = slope, self.centre
+        leg = math.hypot(e1 - e0, n1 - n0)
+        if leg < 1.0:
+            return self.centre_alt
+        done = ((self.pos[0] - e0) * (e1 - e0) + (self.pos[1] - n0) * (n1 - n0)) / (leg * leg)
+        return self.centre_alt + (z0 - self.centre_alt) * (1.0 - min(1.0, max(0.0, done)))
 
     # ---------------------------------------------------------------- pushes
 
@@ -875,9 +911,10 @@ class Simulator:
 
     def _apply_pushes(self) -> None:
         while self._pushes and self._pushes[0][0] <= self._t_us:
-            _, de, dn = self._pushes.pop(0)
+            _, de, dn, du = self._pushes.pop(0)
             self.pos[0] += de
             self.pos[1] += dn
+            self.pos[2] = max(0.0, self.pos[2] + du)
 
     # ---------------------------------------------------------------- outbound
 
@@ -977,7 +1014,8 @@ def _default_params(cfg: SimConfig) -> dict:
                 "AIRSPEED_CRUISE": p.airspeed_mps, "ROLL_LIMIT_DEG": p.max_bank_deg}
     c = cfg.copter
     return {"WPNAV_SPEED": c.max_speed_mps * 100.0, "WPNAV_ACCEL": c.max_accel_mps2 * 100.0,
-            "GUID_TIMEOUT": c.guided_timeout_s}
+            "WPNAV_SPEED_UP": c.max_climb_mps * 100.0, "WPNAV_SPEED_DN": c.max_descent_mps * 100.0,
+            "WPNAV_ACCEL_Z": c.max_accel_z_mps2 * 100.0, "GUID_TIMEOUT": c.guided_timeout_s}
 
 
 def _e7(lat_deg: float, lon_deg: float) -> tuple[int, int]:

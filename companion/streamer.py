@@ -31,9 +31,11 @@ class Setpoint:
     a_east_mps2: float
     a_north_mps2: float
     psi: float
-    s_m: float  # arc length along the current trajectory
-    speed_mps: float
+    s_m: float  # (horizontal) arc length along the current trajectory
+    speed_mps: float  # horizontal
     hold: bool = False
+    v_up_mps: float = 0.0
+    a_up_mps2: float = 0.0
 
     @property
     def xy(self) -> np.ndarray:
@@ -45,24 +47,34 @@ def hold_setpoint(t_ns: int, east_m: float, north_m: float, up_m: float, psi: fl
 
 
 class Streamer:
-    """Samples one trajectory at a time; ``up_m`` is the constant flight altitude (2-D plan)."""
+    """Samples one trajectory at a time.
+
+    A 2-D trajectory is flown at the altitude given to :meth:`sample`; a 3-D one
+    (:class:`cpgplan.graph3d.Trajectory3D`) at its own: the setpoint gets z(s), the
+    climb rate v·tan γ and the vertical acceleration a·tan γ + v²·d tan γ/ds. Either
+    way ``traj`` is the plan view (horizontal arc length s, m) and ``traj3`` the
+    3-D trajectory or None.
+    """
 
     def __init__(self, limits: SpeedLimits):
         self.limits = limits
         self.traj: Trajectory | None = None
+        self.traj3 = None
         self.profile: SpeedProfile | None = None
         self._t_ns = 0
         self._s = 0.0
         self.last: Setpoint | None = None
 
-    def set_trajectory(self, traj: Trajectory, t_ns: int, vehicle_xy: np.ndarray | None = None,
+    def set_trajectory(self, traj, t_ns: int, vehicle_xy: np.ndarray | None = None,
                        v_start: float | None = None) -> float:
-        """Take over ``traj`` (which starts at the vehicle) at loop time ``t_ns``.
+        """Take over ``traj`` (a 2-D or 3-D trajectory that starts at the vehicle) at loop time ``t_ns``.
 
         No jump: the new setpoint keeps the along-track lead the last one had over
         the vehicle (at most ``MAX_LEAD_M``) and its speed; the cross-track error
         is what the replan removes. Returns the arc length where streaming starts (m).
         """
+        traj3 = traj if hasattr(traj, "horizontal") else None
+        traj = getattr(traj, "horizontal", traj)
         s0 = 0.0
         if self.last is not None and not self.last.hold and self.traj is not None:
             if vehicle_xy is not None:
@@ -70,14 +82,14 @@ class Streamer:
                 s0 = float(np.clip(lead, 0.0, min(MAX_LEAD_M, traj.length_m)))
             v_start = self.last.speed_mps if v_start is None else v_start
         v_start = 0.0 if v_start is None else v_start
-        self.traj = traj
-        self.profile = speed_profile(traj, self.limits, v_start, 0.0, s_start=s0)
+        self.traj, self.traj3 = traj, traj3
+        self.profile = speed_profile(traj if traj3 is None else traj3, self.limits, v_start, 0.0, s_start=s0)
         self._t_ns = t_ns
         self._s = s0
         return s0
 
     def clear(self) -> None:
-        self.traj = self.profile = None
+        self.traj = self.traj3 = self.profile = None
 
     @property
     def active(self) -> bool:
@@ -88,14 +100,25 @@ class Streamer:
             return 0.0
         return self.traj.length_m - self.last.s_m
 
-    def sample(self, t_ns: int, up_m: float, vehicle_xy: np.ndarray | None = None) -> Setpoint:
+    def sample(self, t_ns: int, up_m: float, vehicle_xy: np.ndarray | None = None,
+               vehicle_v: np.ndarray | None = None) -> Setpoint:
         """Setpoint at loop time ``t_ns``: advanced by the profile speed, never more than
-        ``MAX_LEAD_M`` ahead of the vehicle's projection on the trajectory."""
+        ``MAX_LEAD_M`` ahead of the vehicle's projection on the trajectory; at ``up_m`` (m) on a
+        2-D trajectory, at the trajectory's altitude on a 3-D one.
+
+        3-D: the climb rate is tan γ times the horizontal speed the vehicle makes along the path
+        (``vehicle_v``, ENU m/s), and the setpoint is never behind the vehicle's projection: wind
+        that slows the vehicle over the ground would otherwise steepen the flown path beyond the
+        planned angle while the setpoint waits for it, and wind that pushes it along would leave
+        its altitude behind (distance flown without the climb planned for it)."""
         tr, pr = self.traj, self.profile
         dt = max(0.0, (t_ns - self._t_ns) * 1e-9)
         s = float(pr.s_at(np.interp(self._s, pr.s, pr.t) + dt))  # the profile's own s(t)
         if vehicle_xy is not None:
-            s = max(self._s, min(s, self.nearest_s(np.asarray(vehicle_xy, float)) + MAX_LEAD_M))
+            s_v = self.nearest_s(np.asarray(vehicle_xy, float))
+            s = max(self._s, min(s, s_v + MAX_LEAD_M))
+            if self.traj3 is not None:
+                s = max(s, s_v)
         self._s, self._t_ns = s, t_ns
         pos, tan, kap = tr.evaluate([s])
         p, t, kappa = pos[0], tan[0], float(kap[0])
@@ -103,10 +126,22 @@ class Streamer:
         a_long = float(pr.accel(s))
         normal = np.array([-t[1], t[0]])
         a = a_long * t + v * v * kappa * normal
+        v_up = a_up = 0.0
+        if self.traj3 is not None:
+            z, tg, dtg = (float(q[0]) for q in self.traj3.vertical([s]))
+            v_along = v if vehicle_v is None else max(0.0, float(np.asarray(vehicle_v, float)[:2] @ t))
+            v_along = min(v_along, self.limits.climb_max_mps / max(tg, 1e-9), self.limits.descent_max_mps / max(-tg, 1e-9))
+            up_m, v_up, a_up = z, v_along * tg, a_long * tg + v_along * v_along * dtg
         sp = Setpoint(t_ns, float(p[0]), float(p[1]), up_m, v * t[0], v * t[1], float(a[0]), float(a[1]),
-                      float(np.arctan2(t[1], t[0])), s, v)
+                      float(np.arctan2(t[1], t[0])), s, v, v_up_mps=v_up, a_up_mps2=a_up)
         self.last = sp
         return sp
+
+    def up_at(self, s_m: float, default: float) -> float:
+        """Altitude (m) of the trajectory at arc length ``s_m``: its own for a 3-D one, else ``default``."""
+        if self.traj3 is None:
+            return default
+        return float(self.traj3.up([min(max(s_m, 0.0), self.traj.length_m)])[0])
 
     def point_ahead(self, s_m: float) -> np.ndarray:
         """ENU point (2,) at arc length ``s_m`` (clipped to the trajectory)."""

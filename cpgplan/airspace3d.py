@@ -28,6 +28,7 @@ import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 
 from cpgplan.admissibility import admissible
 from cpgplan.airspace import Airspace, canonical_json
@@ -138,6 +139,71 @@ class Airspace3D:
             sel = inside & (masks == key).all(axis=1)
             out[sel] = self.layer(key)[0].clearance(xyz[sel, :2])
         return out
+
+    def signed_distance(self, xyz: np.ndarray, reach_m: float = np.inf) -> np.ndarray:
+        """Signed 3-D clearance (n,) m of points ``xyz`` (n, 3) ENU: positive, the distance to the
+        nearest forbidden point; zero or negative, minus the distance to the nearest free one.
+
+        Forbidden: within the margin of a zone's footprint *and* of its band (the inflated prism,
+        as everywhere in this module), within the margin of the domain's edge or outside it, or
+        beyond the altitude limits. Unlike :meth:`clearance_3d` it sees zones above and below: a
+        point 10 m under a ceiling's margin is 10 m clear, one 10 m into it is −10 m deep (leave
+        downwards) however far it is from the footprint's edge.
+
+        Exact (to the zones' distances) below ``reach_m``; a larger value is a lower bound of at
+        least ``reach_m``: zones whose bounding box is farther are not measured.
+        """
+        xyz = np.asarray(xyz, float).reshape(-1, 3)
+        x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+        out = np.minimum(self.layer(np.zeros(self.n_zones, bool))[0].clearance(xyz[:, :2]),
+                         np.minimum(z - self.floor_m, self.ceiling_m - z) + LIMIT_TOL_M)
+        if self.n_zones == 0 or len(xyz) == 0:
+            return out
+        shapes, boxes = self._zone_geometry()
+        m = self.base.margin_m
+        # lower bounds from the bounding boxes, (n, zones): horizontal and vertical
+        gx = np.maximum(np.maximum(boxes[None, :, 0] - x[:, None], x[:, None] - boxes[None, :, 2]), 0.0)
+        gy = np.maximum(np.maximum(boxes[None, :, 1] - y[:, None], y[:, None] - boxes[None, :, 3]), 0.0)
+        dv = np.maximum(self._lo[None] - z[:, None], z[:, None] - self._hi[None])  # < 0 inside the band
+        lower = np.hypot(np.hypot(gx, gy) - m, np.maximum(dv, 0.0))
+        lower = np.where(np.hypot(gx, gy) <= m, np.maximum(dv, 0.0), lower)
+        i, j = np.nonzero(lower < np.minimum(reach_m, out[:, None]))
+        d = lower.copy()
+        if len(i):
+            px, py = x[i], y[i]
+            geo = shapes[j]
+            is_circle = np.array([g is None for g in geo], bool)
+            dh = np.empty(len(i))
+            ci = np.nonzero(is_circle)[0]
+            circ = self._circle_rows()[j[ci] - len(self.base.polygons)]
+            dh[ci] = np.hypot(px[ci] - circ[:, 0], py[ci] - circ[:, 1]) - circ[:, 2]
+            pi = np.nonzero(~is_circle)[0]
+            if len(pi):
+                polys = geo[pi]
+                pts = shapely.points(px[pi], py[pi])
+                inside = shapely.contains_xy(polys, px[pi], py[pi])
+                dh[pi] = np.where(inside, -shapely.distance(shapely.boundary(polys), pts), shapely.distance(polys, pts))
+            dh -= m
+            v = dv[i, j]
+            d[i, j] = np.where((dh <= 0) & (v <= 0), np.maximum(dh, v),
+                               np.hypot(np.maximum(dh, 0.0), np.maximum(v, 0.0)))
+        return np.minimum(out, d.min(axis=1))
+
+    def _zone_geometry(self) -> tuple[np.ndarray, np.ndarray]:
+        """(shapely polygons, None for circles) (zones,) and bounding boxes (zones, 4), cached."""
+        got = self._cache.get("geometry")
+        if got is None:
+            polys = [z.polygon for z in self.base.polygons]
+            shapely.prepare(polys)
+            shapes = np.array(polys + [None] * len(self.base.circles), dtype=object)
+            boxes = np.array([p.bounds for p in polys]
+                             + [(c.east_m - c.radius_m, c.north_m - c.radius_m, c.east_m + c.radius_m,
+                                 c.north_m + c.radius_m) for c in self.base.circles], float).reshape(-1, 4)
+            got = self._cache["geometry"] = (shapes, boxes)
+        return got
+
+    def _circle_rows(self) -> np.ndarray:
+        return np.array([[c.east_m, c.north_m, c.radius_m] for c in self.base.circles], float).reshape(-1, 3)
 
     # -- storage ---------------------------------------------------------------------
     def to_dict(self) -> dict:

@@ -269,21 +269,36 @@ def cached_graph(cfg, path, progress: bool = True, log=print) -> CoreGraph:
 
     from cpgplan.errors import CpgError
 
+    from cpgplan.graph3d import load_graph
+
     path = Path(path)
+    three_d = cfg.dims == 3
+    airspace = cfg.airspace3d if three_d else cfg.airspace
     if path.exists():
         try:
-            graph = CoreGraph.load(path)
-            graph.check_airspace(cfg.airspace, source=str(cfg.path))
-            want = canonical_json(build_settings(cfg.nodes, cfg.sigma, cfg.arcs))
-            have = canonical_json({k: graph.settings.get(k) for k in ("nodes", "sigma", "arcs")})
-            if want == have:
+            graph = load_graph(path)
+            if getattr(graph, "dims", 2) != cfg.dims:
+                raise CpgError(f"it is a {getattr(graph, 'dims', 2)}-D graph and the config is {cfg.dims}-D")
+            graph.check_airspace(airspace, source=str(cfg.path))
+            want = build_settings(cfg.nodes, cfg.sigma, cfg.arcs)
+            have = {k: graph.settings.get(k) for k in ("nodes", "sigma", "arcs")}
+            if three_d:
+                want["vertical"], have["vertical"] = cfg.vertical.as_dict(), graph.vertical.as_dict()
+            if canonical_json(want) == canonical_json(have):
                 return graph
-            log(f"rebuilding {path}: the config's node, Σ or arc settings changed")
+            log(f"rebuilding {path}: the config's node, Σ, arc or vertical settings changed")
         except CpgError as e:
             log(f"rebuilding {path}: {e}")
     t = time.perf_counter()
-    graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=progress)
+    if three_d:
+        from cpgplan.build3d import build_graph3d
+
+        graph, rep = build_graph3d(airspace, cfg.nodes, cfg.sigma, cfg.arcs, cfg.vertical)
+        counts = f"{rep.n_nodes} 3-D nodes, {rep.n_arcs} 3-D arcs"
+    else:
+        graph, rep = build_graph(airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=progress)
+        counts = f"{rep.n_nodes} nodes, {rep.n_admissible} arcs"
     path.parent.mkdir(parents=True, exist_ok=True)
     graph.save(path)
-    log(f"built {path}: {rep.n_nodes} nodes, {rep.n_admissible} arcs in {time.perf_counter() - t:.1f} s")
+    log(f"built {path}: {counts} in {time.perf_counter() - t:.1f} s")
     return graph

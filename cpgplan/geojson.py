@@ -19,7 +19,10 @@ Convention for features:
 * ``name`` names the zone; ``floor_m`` / ``ceiling_m`` (numbers, floor <
   ceiling; metres above the origin's altitude, the local ENU up axis) are
   kept as an :class:`AltitudeBand` per zone: 3-D graphs use them
-  (:mod:`cpgplan.airspace3d`), 2-D graphs ignore them. Other properties are ignored.
+  (:mod:`cpgplan.airspace3d`), 2-D graphs ignore them. Without them, OpenStreetMap's
+  ``height`` / ``min_height`` (m above the ground; numbers or strings like ``"12 m"``) give
+  the band [min_height or 0, height], read as metres above the origin's altitude, which
+  assumes flat ground at the origin. Other properties are ignored.
 
 Any other geometry, or a malformed file, raises :class:`ConfigError` naming the
 file and the JSON path of the fault, e.g. ``features[3].geometry.coordinates[0]``.
@@ -373,6 +376,15 @@ class _Reader:
 
     def band(self, props: dict, pat: str) -> AltitudeBand | None:
         floor, ceiling = props.get("floor_m"), props.get("ceiling_m")
+        if floor is None and ceiling is None and props.get("height") is not None:
+            # OpenStreetMap buildings: height (and min_height) in m above the ground, read as above the
+            # origin's altitude (flat ground at the origin); OSM writes numbers or strings ("12", "12 m")
+            ceiling = self.osm_metres(props["height"], _join(pat, "height"))
+            floor = self.osm_metres(props.get("min_height", 0.0), _join(pat, "min_height"))
+            pat_c = _join(pat, "height")
+            if not floor < ceiling:
+                self.fail(pat_c, f"must be greater than min_height = {floor:g}, got {ceiling:g}")
+            return AltitudeBand(floor, ceiling)
         if floor is None and ceiling is None:
             return None
         if floor is not None:
@@ -382,6 +394,17 @@ class _Reader:
         if floor is not None and ceiling is not None and not floor < ceiling:
             self.fail(_join(pat, "ceiling_m"), f"must be greater than floor_m = {floor:g}, got {ceiling:g}")
         return AltitudeBand(floor, ceiling)
+
+
+    def osm_metres(self, value, pat: str) -> float:
+        """An OSM length tag: a number, or a string of one with an optional " m" ("12", "12.5 m")."""
+        if isinstance(value, str):
+            text = value.strip().removesuffix("m").strip()
+            try:
+                value = float(text)
+            except ValueError:
+                self.fail(pat, f"must be a length in metres (a number, or e.g. \"12 m\"), got {value!r}")
+        return self.number(value, pat)
 
 
 # -- writing --------------------------------------------------------------------------

@@ -271,6 +271,22 @@ class Trajectory3D:
         yu = polyval(polyder(h.coef[i]), u[:, None])[:, 0]
         return zu / np.hypot(h.chord[i], yu)
 
+    def vertical(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Altitude z (n,) m, tan γ = dz/ds_h (n,) and d(tan γ)/ds_h (n,) 1/m at ``s``, one lookup.
+
+        With σ(u) = hypot(chord, y'(u)) = ds_h/du: tan γ = z'/σ and
+        d(tan γ)/ds_h = (z''·σ − z'·y'·y''/σ) / σ³ (primes: d/du).
+        """
+        h = self.horizontal
+        i, u = h.locate(s)
+        uu = u[:, None]
+        zc, yc = self.zcoef[i], h.coef[i]
+        z = polyval(zc, uu)[:, 0]
+        z1, z2 = polyval(polyder(zc), uu)[:, 0], polyval(polyder(zc, 2), uu)[:, 0]
+        y1, y2 = polyval(polyder(yc), uu)[:, 0], polyval(polyder(yc, 2), uu)[:, 0]
+        sig = np.hypot(h.chord[i], y1)
+        return z, z1 / sig, (z2 * sig - z1 * y1 * y2 / sig) / sig**3
+
     def psi(self, s) -> np.ndarray:
         return self.horizontal.psi(s)
 

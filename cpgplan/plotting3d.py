@@ -26,22 +26,42 @@ def _zone_solids(graph: CoreGraph3D):
     return out
 
 
+def draw_zones_3d(ax, graph: CoreGraph3D, scale: float = 1.0, alpha: float = 0.25) -> None:
+    """Zones as translucent cylinders / prisms over their bands (grey: every altitude; brown: a band),
+    coordinates times ``scale`` (1e-3: km)."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    for ring, lo, hi, name in _zone_solids(graph):
+        r = ring * scale
+        walls = [[(r[i, 0], r[i, 1], lo * scale), (r[i + 1, 0], r[i + 1, 1], lo * scale),
+                  (r[i + 1, 0], r[i + 1, 1], hi * scale), (r[i, 0], r[i, 1], hi * scale)] for i in range(len(r) - 1)]
+        caps = [[(x, y, z * scale) for x, y in r] for z in (lo, hi)]
+        color = "0.6" if (lo, hi) == (graph.airspace.floor_m, graph.airspace.ceiling_m) else "tab:brown"
+        ax.add_collection3d(Poly3DCollection(walls + caps, facecolor=color, edgecolor="none", alpha=alpha))
+
+
+def frame_3d(ax, graph: CoreGraph3D, scale: float = 1.0, unit: str = "m") -> None:
+    """The domain's extent and altitude limits as the axes' limits (times ``scale``), labels, view."""
+    a3 = graph.airspace
+    xmin, ymin, xmax, ymax = a3.base.bounds
+    ax.set_xlim(xmin * scale, xmax * scale)
+    ax.set_ylim(ymin * scale, ymax * scale)
+    ax.set_zlim(a3.floor_m * scale, a3.ceiling_m * scale)
+    ax.set_box_aspect((xmax - xmin, ymax - ymin, 0.35 * max(xmax - xmin, ymax - ymin)))
+    ax.set_xlabel(f"east [{unit}]")
+    ax.set_ylabel(f"north [{unit}]")
+    ax.set_zlabel(f"up [{unit}]")
+    ax.view_init(elev=28, azim=-115)
+
+
 def plot_3d(graph: CoreGraph3D, out, paths: list[tuple[str, Trajectory3D]] = (), waypoints=(),
             title: str = "") -> Path:
     """3-D view: zones as cylinders / prisms over their bands, node positions on the bottom layer, paths."""
     plt = _plt()
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
     km = 1e-3
     fig = plt.figure(figsize=(9, 7))
     ax = fig.add_subplot(projection="3d")
-    for ring, lo, hi, name in _zone_solids(graph):
-        r = ring * km
-        walls = [[(r[i, 0], r[i, 1], lo * km), (r[i + 1, 0], r[i + 1, 1], lo * km),
-                  (r[i + 1, 0], r[i + 1, 1], hi * km), (r[i, 0], r[i, 1], hi * km)] for i in range(len(r) - 1)]
-        caps = [[(x, y, z * km) for x, y in r] for z in (lo, hi)]
-        color = "0.6" if (lo, hi) == (graph.airspace.floor_m, graph.airspace.ceiling_m) else "tab:brown"
-        ax.add_collection3d(Poly3DCollection(walls + caps, facecolor=color, edgecolor="none", alpha=0.25))
+    draw_zones_3d(ax, graph, km)
     pos = graph.nodes.positions * km
     ax.scatter(pos[:, 0], pos[:, 1], np.full(len(pos), graph.layers[0] * km), s=3, c="tab:red", alpha=0.4,
                label=f"{len(pos)} positions × {graph.n_layers} layers")
@@ -51,15 +71,7 @@ def plot_3d(graph: CoreGraph3D, out, paths: list[tuple[str, Trajectory3D]] = (),
         ax.plot(p[:, 0], p[:, 1], np.full(len(p), graph.airspace.floor_m * km), lw=0.8, color="0.3", ls=":")
     for w in waypoints:
         ax.scatter([w.east_m * km], [w.north_m * km], [w.up_m * km], color="k", s=25)
-    xmin, ymin, xmax, ymax = graph.airspace.base.bounds
-    ax.set_xlim(xmin * km, xmax * km)
-    ax.set_ylim(ymin * km, ymax * km)
-    ax.set_zlim(graph.airspace.floor_m * km, graph.airspace.ceiling_m * km)
-    ax.set_box_aspect((xmax - xmin, ymax - ymin, 0.35 * max(xmax - xmin, ymax - ymin)))
-    ax.set_xlabel("east [km]")
-    ax.set_ylabel("north [km]")
-    ax.set_zlabel("up [km]")
-    ax.view_init(elev=28, azim=-115)
+    frame_3d(ax, graph, km, "km")
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title(title or f"3-D CPG: {int(graph.node_ok.sum())} nodes, {graph.n_arcs} arcs")
     fig.tight_layout()

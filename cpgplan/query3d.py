@@ -212,6 +212,11 @@ class Planner3D:
         self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
         return status
 
+    @property
+    def goal_reason(self) -> str:
+        """Why the cached goal cannot be planned to ('' when it can or none is set)."""
+        return self._goal.reason if self._goal is not None else ""
+
     def replan(self, start) -> QueryResult:
         t0 = time.perf_counter()
         start = _as_3d(start, "start")
@@ -259,3 +264,12 @@ class Planner3D:
             nodes += list(r.nodes)
         traj = Trajectory3D.concat(legs)
         return QueryResult(QueryStatus.OK, traj, tuple(nodes), "", (time.perf_counter() - t0) * 1e3)
+
+
+def planner_for(graph):
+    """The planner of a stored graph: :class:`Planner3D` for a 3-D graph, else :class:`cpgplan.query.Planner`."""
+    if isinstance(graph, CoreGraph3D):
+        return Planner3D(graph)
+    from cpgplan.query import Planner
+
+    return Planner(graph)

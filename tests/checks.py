@@ -56,3 +56,72 @@ def joint_errors(traj) -> tuple[float, float]:
     ang = traj.theta[:, None] + np.arctan2(d, traj.chord[:, None])
     jump = np.abs(np.angle(np.exp(1j * (ang[1:, 0] - ang[:-1, 1])))) if traj.n_arcs > 1 else np.zeros(1)
     return float(gap.max()), float(jump.max())
+
+
+# -- 3-D airspace straight from the files (issue 12) ------------------------------------
+
+
+class Zones3D:
+    """The zones of a 3-D config read here with tomllib, json, pymap3d and shapely: each zone's
+    footprint (ENU m, no margin) and band (m above the origin's altitude; the whole altitude
+    range when none), the domain, its altitude limits and the margin. GeoJSON zones files
+    are read with their ``floor_m``/``ceiling_m`` or OSM ``height``/``min_height``."""
+
+    def __init__(self, config_path):
+        import json
+        import tomllib
+        from pathlib import Path
+
+        import pymap3d
+        from shapely.geometry import Point, Polygon
+
+        path = Path(config_path)
+        cfg = tomllib.loads(path.read_text())
+        o, a, v = cfg["origin"], cfg["airspace"], cfg["vertical"]
+        lat0, lon0, alt0 = float(o["lat_deg"]), float(o["lon_deg"]), float(o.get("alt_m", 0.0))
+        self.lo_alt, self.hi_alt = float(v["min_alt_m"]), float(v["max_alt_m"])
+        self.margin = float(a.get("margin_m", 0.0))
+        self.domain = Polygon(a["domain"])
+        shapes, bands = [], []
+        for p in a.get("polygon", []):
+            shapes.append(Polygon(p["exterior"], p.get("holes", [])))
+            bands.append((p.get("floor_m", -np.inf), p.get("ceiling_m", np.inf)))
+        for c in a.get("circle", []):
+            shapes.append(Point(*c["center"]).buffer(c["radius_m"], 512))
+            bands.append((c.get("floor_m", -np.inf), c.get("ceiling_m", np.inf)))
+        for name in a.get("zones_files", []):
+            for f in json.loads((path.parent / name).read_text())["features"]:
+                ring = np.array(f["geometry"]["coordinates"][0], float)
+                e, n, _ = pymap3d.geodetic2enu(ring[:, 1], ring[:, 0], np.full(len(ring), alt0), lat0, lon0, alt0)
+                shapes.append(Polygon(np.column_stack([e, n])))
+                pr = f["properties"]
+                if "height" in pr:
+                    bands.append((float(pr.get("min_height", 0.0)), float(pr["height"])))
+                else:
+                    bands.append((pr.get("floor_m", -np.inf), pr.get("ceiling_m", np.inf)))
+        self.shapes = shapes
+        self.bands = np.array(bands, float).reshape(-1, 2)
+
+    def _near(self, xyz, pad: float) -> np.ndarray:
+        """(n,) bool: within ``pad`` m of a zone, horizontally and of its band, vertically."""
+        xyz = np.asarray(xyz, float).reshape(-1, 3)
+        pts = shapely.points(xyz[:, :2])
+        out = np.zeros(len(xyz), bool)
+        for shp, (lo, hi) in zip(self.shapes, self.bands):
+            flat = shapely.distance(shp, pts) <= pad if pad > 0 else shapely.intersects(shp, pts)
+            out |= flat & (xyz[:, 2] >= lo - pad) & (xyz[:, 2] <= hi + pad)
+        return out
+
+    def inside(self, xyz) -> np.ndarray:
+        """(n,) bool: inside a zone (its footprint at an altitude of its band), or outside the domain."""
+        xyz = np.asarray(xyz, float).reshape(-1, 3)
+        return self._near(xyz, 0.0) | ~shapely.contains(self.domain, shapely.points(xyz[:, :2]))
+
+    def in_margin(self, xyz, tol: float = 1e-6) -> np.ndarray:
+        """(n,) bool: within the margin of a zone (horizontally and of its band), within the margin
+        of the domain's edge, or beyond the altitude limits (by more than ``tol`` m)."""
+        xyz = np.asarray(xyz, float).reshape(-1, 3)
+        pts = shapely.points(xyz[:, :2])
+        edge = ~shapely.contains(self.domain, pts) | (shapely.distance(self.domain.exterior, pts) < self.margin - tol)
+        limits = (xyz[:, 2] < self.lo_alt - tol) | (xyz[:, 2] > self.hi_alt + tol)
+        return self._near(xyz, self.margin - tol) | edge | limits

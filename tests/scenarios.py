@@ -65,18 +65,19 @@ FLIGHT_S = 25.0  # simulated seconds: enough for several replans, ~1 s of CPU
 
 
 def fly_lockstep(graph, airspace, *, observer=None, duration_s: float = FLIGHT_S, settings=None, target=None,
-                 companion_kw=None, on_step=None, until_arrived=True, sim_kw=None):
+                 companion_kw=None, on_step=None, until_arrived=True, sim_kw=None, setup=None):
     """A copter simulator and a Companion in lock step over loopback UDP; returns (companion, stats).
 
     ``companion_kw``: more Companion arguments (waypoints, ...); ``on_step(sim, link, t_s)`` runs after
-    every step (a ground station's moves); ``sim_kw``: SimConfig fields."""
+    every step (a ground station's moves); ``sim_kw``: SimConfig fields; ``setup(companion)`` runs
+    once the companion exists, before the flight."""
     from companion import link as L
     from companion import sim as S
     from companion.core import Companion
     from companion.runner import run_lockstep
     from companion.settings import CompanionSettings
     from cpgplan.poses import Pose2D
-    from cpgplan.query import Planner
+    from cpgplan.query3d import planner_for
 
     settings = settings or CompanionSettings(cruise_speed_mps=15.0)
     target = target or Pose2D.from_compass(900.0, 700.0, 45.0)
@@ -93,7 +94,9 @@ def fly_lockstep(graph, airspace, *, observer=None, duration_s: float = FLIGHT_S
 
     sim.step = stepped
     try:
-        companion = Companion(Planner(graph), target, settings, **(companion_kw or {}))
+        companion = Companion(planner_for(graph), target, settings, **(companion_kw or {}))
+        if setup is not None:
+            setup(companion)
         hook = (lambda t: on_step(sim, link, t)) if on_step is not None else None
         stats = run_lockstep(companion, link, sim, dt_s=0.02, duration_s=duration_s, observer=observer,
                              on_step=hook, until_arrived=until_arrived)
@@ -101,3 +104,92 @@ def fly_lockstep(graph, airspace, *, observer=None, duration_s: float = FLIGHT_S
         sim.close()
         link.close()
     return companion, stats
+
+
+# -- a 3-D city block from real footprints with heights (issue 12) ----------------------
+
+BUILDINGS = SHARED_DATA / "geojson" / "osm_buildings_bucaramanga_heights.geojson"
+BLOCK_ORIGIN = (7.1192932, -73.1226577, 960.0)  # lat, lon deg, alt m: the south-west corner of a block in Bucaramanga
+BLOCK_SIZE = (200.0, 140.0)  # domain east x north, m: an 11 m building (with 8 m wings) in the middle
+# an airspace volume whose floor is 40 m (say, a heliport's approach) east of the building, E x N m
+CEILING_ZONE = ((125.0, 30.0), (165.0, 30.0), (165.0, 105.0), (125.0, 105.0))
+CEILING_FLOOR_M = 40.0
+
+BLOCK_CONFIG = """
+[origin]
+lat_deg = {lat}
+lon_deg = {lon}
+alt_m = {alt}
+
+[airspace]
+margin_m = 5.0
+domain = [[0.0, 0.0], [{w}, 0.0], [{w}, {h}], [0.0, {h}]]
+zones_files = ["{zones}"]
+
+[vertical]
+layers_m = [15.0, 25.0, 35.0, 45.0]
+min_alt_m = 5.0
+max_alt_m = 60.0
+max_climb_deg = 12.0
+
+[nodes]
+directions = 12
+grid_spacing_m = 30.0
+contour_offset_m = 6.0
+contour_spacing_m = 30.0
+min_separation_m = 12.0
+compat_distance_m = 3.0
+
+[sigma]
+max_chord_m = 110.0
+max_turn_deg = 70.0
+tangent_margin_deg = 10.0
+
+[companion]
+cruise_speed_mps = 6.0
+target_tolerance_m = 3.0
+"""
+
+
+def block_features() -> list[dict]:
+    """The OSM buildings (as in the file: ``height`` in m, WGS84) whose footprint meets the block."""
+    import json
+
+    import shapely
+
+    from cpgplan.geodesy import GeoOrigin
+
+    lat, lon, alt = BLOCK_ORIGIN
+    o = GeoOrigin(lat, lon, alt)
+    area = box(0.0, 0.0, *BLOCK_SIZE)
+    out = []
+    for f in json.loads(BUILDINGS.read_text())["features"]:
+        if f["geometry"]["type"] != "Polygon":
+            continue
+        ring = f["geometry"]["coordinates"][0]
+        e, n, _ = o.to_enu([p[1] for p in ring], [p[0] for p in ring], alt)
+        if shapely.Polygon(list(zip(e, n))).intersects(area):
+            out.append(f)
+    return out
+
+
+def block_config(folder: Path, ceiling_zone: bool = True) -> Path:
+    """A 3-D config of the block: its buildings (band 0..height) and, optionally, the ceiling zone
+    (band from CEILING_FLOOR_M up). Files are written to ``folder``."""
+    import json
+
+    from cpgplan.geodesy import GeoOrigin
+    from cpgplan.geojson import local_to_lonlat
+
+    lat, lon, alt = BLOCK_ORIGIN
+    feats = block_features()
+    if ceiling_zone:
+        ll = local_to_lonlat(GeoOrigin(lat, lon, alt), *zip(*CEILING_ZONE)).tolist()
+        feats.append({"type": "Feature", "properties": {"name": "approach volume", "floor_m": CEILING_FLOOR_M,
+                                                        "ceiling_m": 300.0},
+                      "geometry": {"type": "Polygon", "coordinates": [ll + ll[:1]]}})
+    zones = folder / "block_zones.geojson"
+    zones.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    cfg = folder / "block.toml"
+    cfg.write_text(BLOCK_CONFIG.format(lat=lat, lon=lon, alt=alt, w=BLOCK_SIZE[0], h=BLOCK_SIZE[1], zones=zones.name))
+    return cfg

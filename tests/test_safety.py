@@ -126,11 +126,16 @@ def test_a_trajectory_through_a_zone_never_reaches_the_vehicle(graph, replanning
     assert len(sps) > 200
     assert not not_free(sps).any()
     assert not not_free([(ap.e, ap.n)]).any()
-    assert sum(e.kind == "setpoint_blocked" for e in comp.events) == 1  # refused once, then it held
-    assert "CPG: trajectory leads into a zone margin: holding"[:50] in [m.text for m in ap.sent if isinstance(m, M.StatusText)]
-    if comp.replanning:  # it replanned from the hold and flew on to the target
+    blocked = sum(e.kind == "setpoint_blocked" for e in comp.events)
+    texts = [m.text for m in ap.sent if isinstance(m, M.StatusText)]
+    if comp.replanning:
+        # the replan due as it nears the margin ("margin ahead") turns it onto an admissible path, or the
+        # gate refuses the setpoint once and it holds and replans from there; either way it flies on
+        assert blocked <= 1
         assert comp.state is State.ARRIVED
     else:
+        assert blocked == 1  # refused once, then it held
+        assert "CPG: trajectory leads into a zone margin: holding"[:50] in texts
         assert comp.state is State.HOLD
 
 
