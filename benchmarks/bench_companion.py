@@ -1,6 +1,7 @@
 """Benchmark of the companion loop (issue 3): replan latency, setpoint jitter, CPU use.
 
 Run:  python -m benchmarks.bench_companion [--seconds 30] [--live none|reading|stalled]
+      python -m benchmarks.bench_companion --config configs/paper_3d.toml   (3-D: the Fig. 10 mission)
 
 ``--live reading`` serves the flight to a Foxglove live view with a client that
 reads everything; ``--live stalled`` with a client that subscribes to every
@@ -8,7 +9,8 @@ channel and then never reads (a frozen viewer): the setpoint timing must not cha
 
 The simulator runs as a separate process (real time, paper wind) and the
 companion loop in this process on the wall clock, over UDP on 127.0.0.1, so the
-CPU time measured here is the loop's own. Writes benchmarks/results/companion.json.
+CPU time measured here is the loop's own. Writes benchmarks/results/companion.json
+(companion_3d.json for a 3-D config, whose graph is built into out/ once).
 """
 
 from __future__ import annotations
@@ -26,9 +28,9 @@ import numpy as np
 from companion.core import Companion
 from companion.link import open_link
 from companion.runner import run_live
-from cpgplan.build import build_graph
+from cpgplan.build import build_graph, cached_graph
 from cpgplan.config import load_config
-from cpgplan.query import Planner
+from cpgplan.query3d import planner_for
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,22 +43,27 @@ def main(argv=None) -> int:
     ap.add_argument("--live", choices=("none", "reading", "stalled"), default="none",
                     help="serve the flight live with a reading or a stalled WebSocket client (needs .[live])")
     a = ap.parse_args(argv)
-    a.out = a.out or str(ROOT / "benchmarks" / "results" / ("companion.json" if a.live == "none"
-                                                            else f"companion_live_{a.live}.json"))
     cfg = load_config(a.config)
-    graph, _ = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs)
+    name = "companion" + ("_3d" if cfg.dims == 3 else "")
+    a.out = a.out or str(ROOT / "benchmarks" / "results" / (f"{name}.json" if a.live == "none"
+                                                            else f"{name}_live_{a.live}.json"))
+    if cfg.dims == 3:
+        graph = cached_graph(cfg, ROOT / "out" / f"{Path(a.config).stem}.cpg.npz")
+    else:
+        graph, _ = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs)
     q = cfg.queries[0]
     link = open_link("udpin:127.0.0.1:0")
     o = graph.airspace.origin
+    alt = max(q.start.up_m, 10.0) if cfg.dims == 3 else 50.0
     sim = subprocess.Popen([sys.executable, "-m", "companion.cli", "sim", "--connect",
                             f"udpout:127.0.0.1:{link.local_address[1]}", "--origin", f"{o.lat_deg},{o.lon_deg},{o.alt_m}",
-                            "--start", f"{q.start.east_m},{q.start.north_m},{q.start.heading_deg}", "--wind", "paper",
-                            "--rate", "50", "--duration", str(a.seconds + 10)], cwd=ROOT)
+                            "--start", f"{q.start.east_m},{q.start.north_m},{q.start.heading_deg}", "--alt", str(alt),
+                            "--wind", "paper", "--rate", "50", "--duration", str(a.seconds + 10)], cwd=ROOT)
     view, client = None, None
     try:
         if a.live != "none":
             view, client = _live_view(graph, a.live)
-        comp = Companion(Planner(graph), q.goal)
+        comp = Companion(planner_for(graph), q.goal, waypoints=tuple(q.via))
         cpu0, wall0 = time.process_time(), time.perf_counter()
         stats = run_live(comp, link, clock="wall", duration_s=a.seconds, observer=view)
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0

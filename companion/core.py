@@ -170,6 +170,7 @@ class Companion:
                                            settings.telemetry_timeout_s)
         self._gcs_request = None  # (envelope, pose) of a new target from the ground station, for tick
         self._near_target = 0  # consecutive positions within target_tolerance_m of the target
+        self._home_alt_m: float | None = None  # HOME_POSITION altitude, m MSL (ground-station targets above home)
         self._published_ns: int | None = None
         for pose in reversed(self.legs):  # every leg end must be plannable; the first one is left the goal
             if planner.set_goal(pose) is not QueryStatus.OK:
@@ -216,6 +217,9 @@ class Companion:
                 self._event(env.t_ns, "status", f"EKF origin {new.lat_deg:.7f}, {new.lon_deg:.7f}, {new.alt_m:.1f} m")
         elif isinstance(msg, M.Attitude):
             self._attitude = msg
+        elif isinstance(msg, M.HomePosition):
+            if -1000.0 <= msg.altitude * 1e-3 <= 10000.0:  # MSL m; a corrupt one is left out
+                self._home_alt_m = msg.altitude * 1e-3
         elif isinstance(msg, M.ParamValue) and (msg.param_id in PLANE_PARAMS or msg.param_id in COPTER_PARAMS):
             lo, hi = PARAM_RANGES[msg.param_id]
             if not lo <= msg.param_value <= hi:  # NaN and ±inf fail too
@@ -734,14 +738,16 @@ class Companion:
             return
         try:
             if isinstance(msg, M.CommandInt):
-                lat_e7, lon_e7, yaw_deg = int(msg.x), int(msg.y), msg.param4
-            elif isinstance(msg, M.CommandLong):
+                lat_e7, lon_e7, yaw_deg, alt, frame = int(msg.x), int(msg.y), msg.param4, msg.z, msg.frame
+            elif isinstance(msg, M.CommandLong):  # DO_REPOSITION as COMMAND_LONG: param7 above sea level
                 lat_e7, lon_e7, yaw_deg = int(round(msg.param5 * 1e7)), int(round(msg.param6 * 1e7)), msg.param4
+                alt, frame = msg.param7, M.MAV_FRAME_GLOBAL
             else:
-                lat_e7, lon_e7 = int(msg.lat_int), int(msg.lon_int)
+                lat_e7, lon_e7, alt, frame = int(msg.lat_int), int(msg.lon_int), msg.alt, msg.coordinate_frame
                 yaw_deg = math.nan if msg.type_mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else math.degrees(msg.yaw)
             frames.check_geodetic("the target", lat_e7, lon_e7, 0, (0.0, 0.0))
             e, n, _ = (float(v) for v in frames.global_position_to_enu(lat_e7, lon_e7, 0, self.origin))
+            up = self._gcs_target_up(alt, frame)
         except (ValueError, OverflowError, TypeError, FrameError) as err:
             self._event(env.t_ns, "status", f"ground station request denied: target not understood ({err})")
             self._pending_out += self._deny(env, "CPG: target not understood")
@@ -752,8 +758,22 @@ class Companion:
             psi = math.atan2(n - self.pose.north_m, e - self.pose.east_m)
         else:
             psi = self.target.psi
-        # the altitude of the new target (3-D): the vehicle's, as DO_REPOSITION's altitude frame varies
-        self._gcs_request = (env, self.space.pose(e, n, self.pose.up_m if self.pose else self._target_up(), psi))
+        self._gcs_request = (env, self.space.pose(e, n, up, psi))
+
+    def _gcs_target_up(self, alt, frame: int) -> float:
+        """A ground-station target's altitude (m above the origin) on a 3-D graph: its altitude
+        above sea level (MAV_FRAME_GLOBAL*) or above home (*_RELATIVE_ALT*, with HOME_POSITION's);
+        none given (NaN), or a 2-D graph: the vehicle's (the target's). ValueError when it cannot be read."""
+        keep = self.pose.up_m if self.pose is not None else self._target_up()
+        if self.space.dims == 2 or alt is None or not math.isfinite(float(alt)):
+            return keep
+        if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+            return float(alt) - self.origin.alt_m
+        if frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            if self._home_alt_m is None:
+                raise ValueError("an altitude above home, and the home altitude (HOME_POSITION) is not known yet")
+            return float(alt) + self._home_alt_m - self.origin.alt_m
+        raise ValueError(f"altitude frame {frame} (terrain?) cannot be read on a 3-D graph; use MAV_FRAME_GLOBAL_INT")
 
     def _gcs_target(self, t_ns: int) -> tuple[list, bool]:
         """Plan to the ground station's new target: (messages, accepted)."""

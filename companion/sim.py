@@ -1121,6 +1121,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="paper (-0.1 m per m flown on E and N) | none | E,N constant wind in m/s (ENU)")
     p.add_argument("--gust-seed", type=int, default=None, help="enable seeded gusts with this seed (deterministic)")
     p.add_argument("--gust-sigma", type=float, default=1.0, help="gust RMS per axis in m/s (with --gust-seed)")
+    p.add_argument("--gust-up-sigma", type=float, default=0.0,
+                   help="vertical gust RMS in m/s (with --gust-seed; default 0: horizontal gusts only)")
     p.add_argument("--rate", type=float, default=20.0, help="GLOBAL_POSITION_INT and ATTITUDE rate, Hz (>= 10)")
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="simulated seconds per real second (> 1 runs faster than real time)")
@@ -1143,7 +1145,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     e, n, hdg = _floats(args.start, 3, "--start")
     wind = _wind_arg(args.wind)
     if args.gust_seed is not None:
-        wind = replace(wind, gust_sigma_mps=args.gust_sigma, gust_seed=args.gust_seed)
+        wind = replace(wind, gust_sigma_mps=args.gust_sigma, gust_seed=args.gust_seed, gust_up_sigma_mps=args.gust_up_sigma)
     return SimConfig(vehicle=args.vehicle, origin=origin, ekf_origin=ekf, start_east_m=e, start_north_m=n,
                      start_heading_deg=hdg, start_alt_m=args.alt, armed=not args.disarmed, mode=args.mode.upper(),
                      position_rate_hz=args.rate, wind=wind, streams=args.streams,

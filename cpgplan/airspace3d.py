@@ -32,12 +32,14 @@ import shapely
 
 from cpgplan.admissibility import admissible
 from cpgplan.airspace import Airspace, canonical_json
-from cpgplan.clearance import ClearanceGrid
+from cpgplan.clearance import DEFAULT_MAX_NODES, ClearanceGrid
 from cpgplan.errors import CpgError
 from cpgplan.vertical import poly_range, shift_scale
 
 Band = tuple  # (floor_m | None, ceiling_m | None)
 LIMIT_TOL_M = 1e-6
+QUERY_GRID_BUDGET = 2_400_000  # grid nodes warm_all spends in all (6 build-size grids), split among the subsets
+QUERY_GRID_MIN_NODES = 100_000  # and at least this many per grid (coarser grids slow the queries down)
 
 
 @dataclass(frozen=True)
@@ -93,6 +95,37 @@ class Airspace3D:
                                              np.ones((1, self.n_zones), bool), self.always[None]]), axis=0):
             self.layer(key)
 
+    def interval_masks(self) -> np.ndarray:
+        """(k, n_zones) bool: every distinct :meth:`zones_meeting` row of an altitude interval within the
+        altitude limits (each query's zone subset is one of these). The mask of [a, b] changes only
+        where a or b crosses a band's end, so the ends, the points between them and the limits
+        (with their rounding allowance) represent every interval."""
+        ends = np.concatenate([self._lo, self._hi])
+        ends = ends[np.isfinite(ends) & (ends > self.floor_m - LIMIT_TOL_M) & (ends < self.ceiling_m + LIMIT_TOL_M)]
+        pts = np.unique(np.concatenate([ends, [self.floor_m - LIMIT_TOL_M, self.floor_m, self.ceiling_m,
+                                               self.ceiling_m + LIMIT_TOL_M]]))
+        reps = np.unique(np.concatenate([pts, (pts[1:] + pts[:-1]) / 2]))
+        a, b = np.triu_indices(len(reps))
+        return np.unique(self.zones_meeting(reps[a], reps[b]), axis=0)
+
+    def warm_all(self, seed: ClearanceGrid | None = None) -> int:
+        """Build now the zone-subset airspaces and grids of every altitude interval (see
+        :meth:`interval_masks`), of the zones over every altitude (``seed``: the graph's stored grid
+        of them, used as it is) and of the domain alone, so that no query builds one mid-flight (a
+        grid costs up to a second). The grids share ``QUERY_GRID_BUDGET`` nodes (a build's size
+        each when few, coarser when many). Returns how many were built."""
+        if seed is not None:
+            key = bytes(np.packbits(self.always))
+            if key not in self._cache:
+                self._cache[key] = (self.layer_airspace(self.always), seed)
+        masks = np.unique(np.vstack([self.interval_masks(), np.zeros((1, self.n_zones), bool), self.always[None]]),
+                          axis=0)
+        todo = [m for m in masks if bytes(np.packbits(m)) not in self._cache]
+        nodes = int(min(DEFAULT_MAX_NODES, max(QUERY_GRID_MIN_NODES, QUERY_GRID_BUDGET // max(1, len(todo)))))
+        for m in todo:
+            self.layer(m, nodes)
+        return len(todo)
+
     def band_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """Inflated bands (lo, hi) (n_zones,) m; ±inf where unbounded."""
         return self._lo, self._hi
@@ -107,20 +140,25 @@ class Airspace3D:
         zlo, zhi = np.atleast_1d(zlo)[:, None], np.atleast_1d(zhi)[:, None]
         return (self._lo[None] <= zlo) & (zhi <= self._hi[None])
 
-    def layer(self, mask) -> tuple[Airspace, ClearanceGrid]:
-        """The 2-D airspace of the zones in ``mask`` (n_zones,) bool and its clearance grid (cached)."""
+    def layer(self, mask, max_nodes: int = DEFAULT_MAX_NODES) -> tuple[Airspace, ClearanceGrid]:
+        """The 2-D airspace of the zones in ``mask`` (n_zones,) bool and its clearance grid (cached;
+        ``max_nodes`` applies when it is built here)."""
         key = bytes(np.packbits(np.asarray(mask, bool)))
         got = self._cache.get(key)
         if got is None:
-            np_ = len(self.base.polygons)
-            m = np.asarray(mask, bool)
-            sub = Airspace(origin=self.base.origin, domain=self.base.domain,
-                           polygons=tuple(z for z, k in zip(self.base.polygons, m[:np_]) if k),
-                           circles=tuple(c for c, k in zip(self.base.circles, m[np_:]) if k),
-                           margin_m=self.base.margin_m)
-            got = (sub, ClearanceGrid.build(sub))
+            sub = self.layer_airspace(mask)
+            got = (sub, ClearanceGrid.build(sub, max_nodes=max_nodes))
             self._cache[key] = got
         return got
+
+    def layer_airspace(self, mask) -> Airspace:
+        """The 2-D airspace of the zones in ``mask`` (n_zones,) bool (not cached)."""
+        np_ = len(self.base.polygons)
+        m = np.asarray(mask, bool)
+        return Airspace(origin=self.base.origin, domain=self.base.domain,
+                        polygons=tuple(z for z, k in zip(self.base.polygons, m[:np_]) if k),
+                        circles=tuple(c for c, k in zip(self.base.circles, m[np_:]) if k),
+                        margin_m=self.base.margin_m)
 
     def at_altitude(self, z: float) -> tuple[Airspace, ClearanceGrid]:
         """The 2-D airspace (and grid) of the zones that block at altitude ``z`` m."""
@@ -201,6 +239,11 @@ class Airspace3D:
                                  c.north_m + c.radius_m) for c in self.base.circles], float).reshape(-1, 4)
             got = self._cache["geometry"] = (shapes, boxes)
         return got
+
+    @property
+    def zone_boxes(self) -> np.ndarray:
+        """(n_zones, 4) exact footprint bounding boxes (min E, min N, max E, max N) m, zones' order."""
+        return self._zone_geometry()[1]
 
     def _circle_rows(self) -> np.ndarray:
         return np.array([[c.east_m, c.north_m, c.radius_m] for c in self.base.circles], float).reshape(-1, 3)

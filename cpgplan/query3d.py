@@ -24,6 +24,7 @@ from cpgplan.connect import connect
 from cpgplan.errors import CpgError
 from cpgplan.graph3d import CoreGraph3D, Trajectory3D
 from cpgplan.nodes import segment_clear
+from cpgplan.polynomials import abs_bound
 from cpgplan.poses import Pose2D, Pose3D
 from cpgplan.query import GoalSearch, QueryResult, QueryStatus, choose_route, nodes_within
 from cpgplan.sides import SideZones
@@ -84,9 +85,11 @@ class Planner3D:
         self.arc_settings = ArcSettings(**s["arcs"])
         self.vertical = graph.vertical
         a3 = graph.airspace
-        a3.warm(np.concatenate([graph.layers, [a3.floor_m, a3.ceiling_m]]))
+        a3.warm_all(seed=graph.grid)  # every zone subset a query can meet: none is built mid-flight
         self._always = a3.layer(a3.always)
         self._banded = bool((~a3.always).any())
+        m = a3.base.margin_m + 1e-3  # footprint boxes of the banded zones, grown by the margin (+1 mm of rounding)
+        self._band_boxes = a3.zone_boxes[~a3.always] + np.array([-m, -m, m, m])
         self._zones = SideZones.from_airspace(self._always[0], self.arc_settings.side_pad_m)
         self.compat_distance_m = float(s["nodes"].get("compat_distance_m", 0.0))
         self._tree = cKDTree(graph.nodes.positions)
@@ -136,12 +139,30 @@ class Planner3D:
             ok[k] = a3.within_limits(zmin, zmax)
             k = np.nonzero(ok)[0]
         if len(k) and self._banded:
+            k = k[self._near_banded(x0[k], y0[k], theta[k], chord[k], coef[k])]  # the others are clear of every band
+        if len(k) and self._banded:
             free = admissible(a3.base, a3.layer(np.ones(a3.n_zones, bool))[1],
                               x0[k], y0[k], theta[k], chord[k], coef[k])
             kk = k[~free]
             if len(kk):
                 ok[kk] = admissible_3d(a3, x0[kk], y0[kk], theta[kk], chord[kk], coef[kk], zc[kk])
         return ok, zc
+
+    def _near_banded(self, x0, y0, theta, chord, coef) -> np.ndarray:
+        """(n,) bool: the arc's bounding box (its chord-frame box [0, L] × [−max|y|, max|y|], rotated)
+        meets a banded zone's footprint box grown by the margin (the others cannot meet a band)."""
+        if len(self._band_boxes) == 0:
+            return np.zeros(len(chord), bool)
+        n = len(chord)
+        ymax = abs_bound(coef, np.zeros(n), np.ones(n))
+        c, s = np.cos(theta), np.sin(theta)
+        xs = x0[:, None] + np.array([0.0, 1.0, 1.0, 0.0])[None] * (chord * c)[:, None] \
+            - np.array([-1.0, -1.0, 1.0, 1.0])[None] * (ymax * s)[:, None]
+        ys = y0[:, None] + np.array([0.0, 1.0, 1.0, 0.0])[None] * (chord * s)[:, None] \
+            + np.array([-1.0, -1.0, 1.0, 1.0])[None] * (ymax * c)[:, None]
+        b = self._band_boxes
+        return ((xs.min(1)[:, None] <= b[None, :, 2]) & (xs.max(1)[:, None] >= b[None, :, 0])
+                & (ys.min(1)[:, None] <= b[None, :, 3]) & (ys.max(1)[:, None] >= b[None, :, 1])).any(axis=1)
 
     def _arcs(self, nodes2: np.ndarray, pose: Pose3D, outgoing: bool) -> _Arcs3:
         g = self.graph

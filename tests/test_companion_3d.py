@@ -68,12 +68,16 @@ class Wire:
         elif isinstance(msg, M.SetPositionTargetGlobalInt):
             e, n, u = pymap3d.geodetic2enu(msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt, lat0, lon0, alt0)
             self.setpoints.append((float(e), float(n), float(u)))
+        elif isinstance(msg, M.CommandInt) and msg.command == M.MAV_CMD_DO_REPOSITION:  # a plane's carrot
+            assert msg.frame == M.MAV_FRAME_GLOBAL_INT  # altitude above sea level
+            e, n, u = pymap3d.geodetic2enu(msg.x * 1e-7, msg.y * 1e-7, msg.z, lat0, lon0, alt0)
+            self.setpoints.append((float(e), float(n), float(u)))
         elif isinstance(msg, M.StatusText):
             self.texts.append(msg.text)
 
 
 def fly(graph, target, origin, *, start, duration_s, wind=S.WindConfig(), settings=None, waypoints=(), setup=None,
-        replanning=True):
+        replanning=True, vehicle="copter"):
     """A lock-step flight from ``start`` (E, N, U m, compass deg); returns (companion, track, wire).
 
     ``track`` (n, 6): t s, E, N, U m, horizontal and vertical speed m/s, every 0.5 s of sim time."""
@@ -89,7 +93,8 @@ def fly(graph, target, origin, *, start, duration_s, wind=S.WindConfig(), settin
     comp, _ = fly_lockstep(graph, graph.airspace, observer=wire, duration_s=duration_s, target=target,
                            settings=settings or CompanionSettings(cruise_speed_mps=15.0),
                            companion_kw=dict(waypoints=tuple(waypoints), replanning=replanning), on_step=on_step, setup=setup,
-                           sim_kw=dict(start_east_m=e, start_north_m=n, start_heading_deg=hdg, start_alt_m=u, wind=wind))
+                           sim_kw=dict(start_east_m=e, start_north_m=n, start_heading_deg=hdg, start_alt_m=u, wind=wind,
+                                       vehicle=vehicle))
     return comp, np.array(track), wire
 
 
@@ -126,6 +131,26 @@ def test_fig10_mission_with_the_papers_disturbance(paper3d):
     assert not zones.in_margin(sps, tol=0.01).any()  # 1 cm: float32 on the wire
     print(f"\nfig10: arrived in {track[-1, 0]:.0f} s, {comp.replans} replans, max |climb| {np.abs(gam).max():.2f} deg "
           f"(limit {limit:g}), {len(sps)} setpoints")
+
+
+def test_a_plane_climbs_the_first_fig10_leg_on_its_carrots(paper3d):
+    """ArduPlane's model (L1 towards the DO_REPOSITION point, TECS climb, glide slope down) on the
+    first Fig. 10 leg from 100 m to the 300 m waypoint: it arrives (150 m, a plane's tolerance), the
+    flown climb within the limit, every carrot outside the margins, nothing in a zone."""
+    cfg, graph = paper3d
+    q = cfg.queries[0]
+    zones = Zones3D(PAPER_3D)
+    settings = CompanionSettings(cruise_speed_mps=22.0, target_tolerance_m=150.0)
+    comp, track, wire = fly(graph, q.via[0], (cfg.origin.lat_deg, cfg.origin.lon_deg, cfg.origin.alt_m),
+                            start=(q.start.east_m, q.start.north_m, 100.0, q.start.heading_deg), duration_s=900.0,
+                            settings=settings, vehicle="plane")
+    assert comp.state is State.ARRIVED
+    assert abs(track[-1, 3] - q.via[0].up_m) < 5.0
+    assert np.abs(climb_deg(track)).max() <= graph.vertical.max_climb_deg + CLIMB_TOLERANCE_DEG
+    assert not zones.inside(track[:, 1:4]).any()
+    carrots = np.array(wire.setpoints)
+    assert len(carrots) > 50 and carrots[:, 2].max() > 250.0  # carrots climb with the path
+    assert not zones.in_margin(carrots, tol=0.01).any()
 
 
 def test_a_vehicle_above_the_altitude_limits_holds_and_says_why(paper3d):
@@ -273,3 +298,205 @@ def test_the_gate_refuses_a_setpoint_in_a_band_and_sends_one_outside(paper3d):
     sent = np.array(wire.setpoints)
     assert not zones.in_margin(sent, tol=0.01).any()
     assert np.linalg.norm(sent[0] - bad) < 120.0  # the nearest free point, not somewhere else
+
+
+def test_a_recorded_3d_flight_replays_bit_exactly(block, tmp_path):
+    """The recorder keeps the 3-D target (E, N, ψ, U, γ) and replay plans on the 3-D graph again."""
+    from companion.recorder import open_recorder
+    from companion.replay import read_recording, replay
+
+    path, cfg, graph = block
+    goal = Pose3D.from_compass(190.0, 65.0, 25.0, 90.0)
+    settings = CompanionSettings(cruise_speed_mps=6.0, target_tolerance_m=3.0)
+    mcap = tmp_path / "flight3d.mcap"
+    rec = open_recorder(mcap, airspace=graph.airspace, target=goal, settings=settings, source="lockstep")
+    comp, stats = fly_lockstep(graph, graph.airspace, observer=rec, settings=settings, target=goal, duration_s=20.0,
+                               sim_kw=dict(start_east_m=10.0, start_north_m=65.0, start_heading_deg=90.0, start_alt_m=25.0))
+    assert rec.close()
+    assert read_recording(mcap).target == goal
+    res = replay(mcap, graph)
+    assert res.identical and len(res.replans) == comp.replans >= 2
+    assert not res.airspace_changed
+
+
+# -- the pieces -------------------------------------------------------------------------------------
+
+def _climb_traj(length_m: float, dz_m: float):
+    """A straight arc east of length ``length_m`` climbing ``dz_m`` on a smooth-step z(u) = dz·(3u² − 2u³)."""
+    from cpgplan.graph3d import Trajectory3D
+
+    return Trajectory3D([0.0], [0.0], [0.0], [length_m], np.zeros((1, 4)), np.array([[20.0, 0.0, 3 * dz_m, -2 * dz_m]]))
+
+
+def test_speed_profile_keeps_the_vertical_limits():
+    """On a straight climb, with the slope and its rate from numpy.polynomial: v·tanγ within the climb
+    rate, v²·|d tanγ/ds| within the vertical acceleration, and the horizontal speed at cruise where flat."""
+    from numpy.polynomial import polynomial as P
+
+    from companion.profile import SpeedLimits, speed_profile
+
+    L, dz = 300.0, 40.0
+    traj = _climb_traj(L, dz)
+    lim = SpeedLimits(cruise_mps=10.0, accel_max_mps2=2.0, lat_accel_max_mps2=3.0, climb_max_mps=1.5,
+                      descent_max_mps=1.0, vert_accel_max_mps2=0.05)
+    pr = speed_profile(traj, lim, 10.0, None)
+    zc = np.array([20.0, 0.0, 3 * dz, -2 * dz])
+    u = pr.s / L
+    tan = P.polyval(u, P.polyder(zc)) / L
+    dtan = P.polyval(u, P.polyder(zc, 2)) / L**2
+    assert (pr.v * tan <= lim.climb_max_mps + 1e-6).all()
+    assert (pr.v**2 * np.abs(dtan) <= lim.vert_accel_max_mps2 + 1e-6).all()
+    assert (pr.v * np.sqrt(1 + tan**2) <= lim.cruise_mps + 1e-6).all()
+    assert pr.v.min() < 0.8 * lim.cruise_mps  # the climb limit bites in the middle
+    down = speed_profile(_climb_traj(L, -dz), lim, 10.0, None)
+    tan_d = -P.polyval(down.s / L, P.polyder(zc)) / L
+    assert (-down.v * tan_d <= lim.descent_max_mps + 1e-6).all()
+
+
+def test_streamer_setpoints_follow_the_trajectorys_altitude_and_climb():
+    """3-D setpoints: z on the trajectory (numpy.polynomial at the setpoint's u), v_up = tanγ times the
+    vehicle's speed along the path, and z never behind the vehicle's projection."""
+    from numpy.polynomial import polynomial as P
+
+    from companion.profile import SpeedLimits
+    from companion.streamer import Streamer
+
+    L, dz = 300.0, 40.0
+    traj = _climb_traj(L, dz)
+    zc = np.array([20.0, 0.0, 3 * dz, -2 * dz])
+    st = Streamer(SpeedLimits(cruise_mps=8.0, climb_max_mps=5.0))
+    st.set_trajectory(traj, 0, np.array([0.0, 0.0]), 8.0)
+    x = 0.0
+    for k in range(1, 200):
+        t_ns = k * 100_000_000
+        v_along = 6.0  # the vehicle makes 6 m/s over the ground, the profile says 8
+        x += v_along * 0.1
+        sp = st.sample(t_ns, 0.0, np.array([x, 0.0]), np.array([v_along, 0.0]))
+        u = sp.east_m / L
+        assert sp.up_m == pytest.approx(P.polyval(u, zc), abs=1e-6)
+        tan = P.polyval(u, P.polyder(zc)) / L
+        assert sp.v_up_mps == pytest.approx(tan * v_along, abs=1e-9)
+        assert sp.east_m >= x - 1e-6 and sp.east_m <= x + 10.0 + 1e-6
+        if sp.east_m >= L - 1.0:
+            break
+
+
+def test_signed_distance_agrees_with_the_config_read_by_shapely():
+    """Airspace3D.signed_distance against the zones read straight from configs/paper_3d.toml: its sign
+    is "not in a margin", and a ball of that radius around a free point holds no point in a margin."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    a3 = load_config(PAPER_3D).airspace3d
+    zones = Zones3D(PAPER_3D)
+    rng = np.random.default_rng(3)
+    dirs = rng.normal(size=(64, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+
+    @settings(max_examples=150, deadline=None)
+    @given(st.floats(-4000, 5000), st.floats(-3000, 5000), st.floats(-20, 520))
+    def check(e, n, u):
+        p = np.array([e, n, u])
+        d = float(a3.signed_distance(p[None])[0])
+        assert (d > 1e-6) == (not zones.in_margin(p[None], tol=-1e-6)[0]) or abs(d) < 1e-3
+        if d > 0.5:
+            assert not zones.in_margin(p + 0.98 * d * dirs, tol=1e-6).any()
+
+    check()
+    # around the ridge R (band 0..100 m, margin 50): 10 m over its top margin, 10 m into it
+    assert a3.signed_distance(np.array([[-3000.0, 3000.0, 160.0], [-3000.0, 3000.0, 140.0]])) == \
+        pytest.approx([10.0, -10.0], abs=1e-6)
+
+
+def test_osm_heights_become_bands_and_bad_ones_are_named(tmp_path):
+    """OSM ``height`` / ``min_height`` (numbers or "12 m") give a zone's band; a height that is not a
+    length is refused with the JSON path of the fault."""
+    import json
+
+    from cpgplan.errors import ConfigError
+    from cpgplan.geodesy import GeoOrigin
+    from cpgplan.geojson import read_geojson
+    from scenarios import block_features
+
+    feats = block_features()
+    assert len(feats) >= 5
+    path = tmp_path / "b.geojson"
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    z = read_geojson(path, GeoOrigin(*BLOCK_ORIGIN))
+    assert [b.ceiling_m for b in z.polygon_bands] == [float(f["properties"]["height"]) for f in feats]
+    assert all(b.floor_m == 0.0 for b in z.polygon_bands)
+    feats[1] = dict(feats[1], properties={"height": "12 m", "min_height": "3"})
+    feats[2] = dict(feats[2], properties={"height": "tall"})
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": feats[:2]}))
+    b = read_geojson(path, GeoOrigin(*BLOCK_ORIGIN)).polygon_bands[1]
+    assert (b.floor_m, b.ceiling_m) == (3.0, 12.0)
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": feats[:3]}))
+    with pytest.raises(ConfigError, match=r"features\[2\]\.properties\.height.*metres"):
+        read_geojson(path, GeoOrigin(*BLOCK_ORIGIN))
+
+
+def test_a_missions_altitudes_become_3d_legs(paper3d, shared_data):
+    """A QGroundControl .plan flown on a 3-D graph: items at 50 m above home become poses 50 m above
+    the home's altitude over the origin's; on a 3-D graph a waypoint without one is refused."""
+    import json
+
+    from companion import preflight as P
+    from companion.errors import CompanionError
+    from cpgplan.geodesy import GeoOrigin
+
+    plan = shared_data / "plan" / "mission_only_no_fence.plan"
+    home = json.loads(plan.read_text())["mission"]["plannedHomePosition"]
+    origin = GeoOrigin(home[0], home[1], 400.0)
+    wps = P.mission_file_waypoints(plan, origin)
+    assert len(wps) >= 2
+    assert all(w.up_m == pytest.approx(50.0 + home[2] - 400.0) for w in wps)
+    cfg, graph = paper3d
+    from cpgplan.query3d import Planner3D
+
+    planner = Planner3D(graph)
+    bad = [P.Waypoint(0.0, -2500.0, None, 1, "item 1", None)]
+    with pytest.raises(CompanionError, match="no altitude"):
+        P.check_waypoints(planner, bad, False)
+    legs = P.route(planner, None, [P.Waypoint(-1000.0, -2000.0, None, 1, "a", 100.0),
+                                   P.Waypoint(1000.0, -2000.0, None, 2, "b", 150.0)], 8)
+    assert [type(p).__name__ for p in legs] == ["Pose3D", "Pose3D"] and legs[1].up_m == 150.0
+
+
+def test_a_ground_station_target_keeps_its_altitude_above_home(block):
+    """DO_REPOSITION (COMMAND_INT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, z = 40 m above home) on the block's
+    3-D graph: accepted, and flown to at 40 m (home is the start, at the origin's altitude); one with
+    a terrain frame is denied with the reason."""
+    from pymavlink import mavutil
+
+    path, cfg, graph = block
+    settings = CompanionSettings(cruise_speed_mps=6.0, target_tolerance_m=3.0)
+    lat0, lon0, alt0 = BLOCK_ORIGIN
+    gs, wire = {}, Wire(*BLOCK_ORIGIN)
+
+    def send(m, link, e, n, frame, z):
+        lat, lon, _ = pymap3d.enu2geodetic(e, n, 0.0, lat0, lon0, alt0)
+        m.mav.command_int_send(1, 191, frame, M.MAV_CMD_DO_REPOSITION, 0, 0, -1.0, 0, 0, math.nan,
+                               int(round(lat * 1e7)), int(round(lon * 1e7)), z)
+
+    def ground_station(sim, link, t):
+        if "m" not in gs:
+            gs["m"] = mavutil.mavlink_connection(f"udpout:127.0.0.1:{link.local_address[1]}", source_system=255,
+                                                 source_component=190, dialect="ardupilotmega")
+        if abs(t - 3.0) < 0.011:
+            send(gs["m"], link, 180.0, 20.0, 10, 40.0)  # MAV_FRAME_GLOBAL_TERRAIN_ALT: no terrain model
+        if abs(t - 5.0) < 0.011:
+            send(gs["m"], link, 180.0, 20.0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 40.0)
+
+    try:
+        comp, _ = fly_lockstep(graph, graph.airspace, observer=wire, duration_s=150.0, settings=settings,
+                               target=Pose3D.from_compass(190.0, 65.0, 25.0, 90.0), on_step=ground_station,
+                               sim_kw=dict(start_east_m=10.0, start_north_m=65.0, start_heading_deg=90.0,
+                                           start_alt_m=25.0))
+    finally:
+        if "m" in gs:
+            gs["m"].close()
+    assert comp.state is State.ARRIVED
+    assert comp.target.up_m == pytest.approx(40.0, abs=0.01)
+    assert comp.pose.up_m == pytest.approx(40.0, abs=comp.s.target_tolerance_m)
+    assert "CPG: target not understood" in wire.texts and "CPG: new target accepted" in wire.texts
+    assert not Zones3D(path).in_margin(np.array(wire.setpoints), tol=0.01).any()
