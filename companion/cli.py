@@ -84,7 +84,13 @@ def _target(args, graph):
 
     origin, dims = graph.airspace.origin, getattr(graph, "dims", 2)
     if args.target_geo:
-        pose = parse_pose_nd(args.target_geo, dims, True, origin)
+        try:
+            pose = parse_pose_nd(args.target_geo, dims, True, origin)
+        except CpgError:
+            if dims == 2:
+                raise
+            raise CompanionError(f"--target-geo {args.target_geo!r}: this is a 3-D graph: give LAT,LON,ALT,HEADING "
+                                 "(degrees, ALT m above sea level, compass degrees)") from None
         if dims == 3:
             pose = Pose3D(pose.east_m, pose.north_m, pose.up_m - origin.alt_m, pose.psi)
         return pose

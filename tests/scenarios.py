@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from shapely.geometry import Polygon, box
@@ -12,7 +13,8 @@ from cpgplan.nodes import NodeRules
 from cpgplan.sigma import Sigma
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = ROOT.parent / "shared" / "data"
+# the workplace's real-world files (../shared/data beside the repository; CPG_SHARED_DATA elsewhere)
+SHARED_DATA = Path(os.environ.get("CPG_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
 
 def small_airspace(margin_m: float = 10.0) -> Airspace:
@@ -173,16 +175,23 @@ def block_features() -> list[dict]:
     return out
 
 
-def block_config(folder: Path, ceiling_zone: bool = True) -> Path:
+def block_config(folder: Path, ceiling_zone: bool = True, origin: tuple | None = None) -> Path:
     """A 3-D config of the block: its buildings (band 0..height) and, optionally, the ceiling zone
-    (band from CEILING_FLOOR_M up). Files are written to ``folder``."""
+    (band from CEILING_FLOOR_M up). Files are written to ``folder``. ``origin`` (lat, lon, alt) moves
+    the whole block there, local metres unchanged (a SITL whose home cannot be chosen)."""
     import json
 
     from cpgplan.geodesy import GeoOrigin
     from cpgplan.geojson import local_to_lonlat
 
-    lat, lon, alt = BLOCK_ORIGIN
+    lat, lon, alt = origin or BLOCK_ORIGIN
     feats = block_features()
+    if origin is not None:  # each vertex: its ENU about the block's own origin, as lon/lat about the new one
+        src = GeoOrigin(*BLOCK_ORIGIN)
+        for f in feats:
+            ring = f["geometry"]["coordinates"][0]
+            e, n, _ = src.to_enu([p[1] for p in ring], [p[0] for p in ring], BLOCK_ORIGIN[2])
+            f["geometry"] = {"type": "Polygon", "coordinates": [local_to_lonlat(GeoOrigin(lat, lon, alt), e, n).tolist()]}
     if ceiling_zone:
         ll = local_to_lonlat(GeoOrigin(lat, lon, alt), *zip(*CEILING_ZONE)).tolist()
         feats.append({"type": "Feature", "properties": {"name": "approach volume", "floor_m": CEILING_FLOOR_M,

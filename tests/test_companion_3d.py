@@ -32,13 +32,26 @@ CLIMB_TOLERANCE_DEG = 1.0  # flown flight-path angle over the graph's limit allo
 
 
 @pytest.fixture(scope="module")
-def paper3d(tmp_path_factory):
-    cfg = load_config(PAPER_3D)
-    return cfg, cached_graph(cfg, tmp_path_factory.mktemp("g3") / "paper_3d.cpg.npz", progress=False)
+def paper3d_file(tmp_path_factory):
+    """configs/paper_3d.toml's graph, built once into a file."""
+    path = tmp_path_factory.mktemp("g3") / "paper_3d.cpg.npz"
+    cached_graph(load_config(PAPER_3D), path, progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def paper3d(paper3d_file):
+    from cpgplan.graph3d import CoreGraph3D
+
+    return load_config(PAPER_3D), CoreGraph3D.load(paper3d_file)
 
 
 @pytest.fixture(scope="module")
 def block(tmp_path_factory):
+    from scenarios import BUILDINGS
+
+    if not BUILDINGS.is_file():
+        pytest.skip(f"real-world data file {BUILDINGS} is not present")
     path = block_config(tmp_path_factory.mktemp("block"))
     cfg = load_config(path)
     return path, cfg, cached_graph(cfg, path.parent / "block.cpg.npz", progress=False)
@@ -408,7 +421,7 @@ def test_signed_distance_agrees_with_the_config_read_by_shapely():
         pytest.approx([10.0, -10.0], abs=1e-6)
 
 
-def test_osm_heights_become_bands_and_bad_ones_are_named(tmp_path):
+def test_osm_heights_become_bands_and_bad_ones_are_named(tmp_path, shared_data):
     """OSM ``height`` / ``min_height`` (numbers or "12 m") give a zone's band; a height that is not a
     length is refused with the JSON path of the fault."""
     import json
@@ -500,3 +513,20 @@ def test_a_ground_station_target_keeps_its_altitude_above_home(block):
     assert comp.pose.up_m == pytest.approx(40.0, abs=comp.s.target_tolerance_m)
     assert "CPG: target not understood" in wire.texts and "CPG: new target accepted" in wire.texts
     assert not Zones3D(path).in_margin(np.array(wire.setpoints), tol=0.01).any()
+
+
+def test_companion_run_wants_poses_of_the_graphs_dimension(paper3d_file, capsys):
+    """`companion run` on a 3-D graph: a 2-D target, a 2-D graph for a 3-D config and the reverse are
+    refused with the form expected (exit 2, before anything is flown)."""
+    from companion.cli import main
+
+    base = ["run", "--config", str(PAPER_3D), "--graph", str(paper3d_file), "--connect", "udpin:127.0.0.1:0",
+            "--duration", "0.1", "--no-record"]
+    assert main(base + ["--target", "1000,2000,90"]) == 2
+    assert "this is a 3-D graph: expected EAST,NORTH,UP,HEADING" in capsys.readouterr().err
+    assert main(base + ["--target-geo", "44.5,11.35,90"]) == 2
+    assert "give LAT,LON,ALT,HEADING (degrees, ALT m above sea level" in capsys.readouterr().err
+    urban = ROOT / "configs" / "urban.toml"
+    assert main(["run", "--config", str(urban), "--graph", str(paper3d_file), "--connect", "udpin:127.0.0.1:0",
+                 "--target", "600,400,45", "--no-record"]) == 2
+    assert "describes a 2-D airspace but" in capsys.readouterr().err

@@ -166,7 +166,9 @@ def apply(copy: Path, mutant: Mutant) -> str | None:
 
 def run_tests(copy: Path, tests: tuple[str, ...], timeout_s: float) -> tuple[int, float, str]:
     """(pytest exit status, seconds, last lines of output) for ``tests`` in ``copy``."""
-    env = dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1")
+    # the copy is not beside ../shared: point the tests at the real-world data where it is
+    env = dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1",
+               CPG_SHARED_DATA=str(ROOT.parent / "shared" / "data"))
     env.pop("ARDUPILOT_SITL_BIN", None)  # the SITL tests are not what kills these mutants
     env.pop("PX4_SITL_BUILD", None)
     t0 = time.perf_counter()
