@@ -395,10 +395,10 @@ class Companion:
             start = self.space.pose(*xyz, p.psi, 0.0)
             res = self.planner.replan(start)
         hovering = p.ground_speed_mps < self.s.min_course_speed_mps
-        if self._profile() == "copter" and (hovering or not res):
+        if self._profile() == "copter" and (hovering or (not res and not self._can_keep(from_escape))):
             # a hovering copter may leave in any direction: take the best of a few departure headings;
             # a moving one without a start arc along its course (drifted to a margin, heading into
-            # it) turns a little rather than stop
+            # it) that cannot keep its trajectory turns a little rather than stop
             headings = np.linspace(-np.pi, np.pi, HOVER_DEPARTURES, endpoint=False) if hovering else \
                 p.psi + np.radians(COPTER_TURN_DEPARTURES_DEG)
             g0 = getattr(start, "gamma", 0.0)
@@ -424,8 +424,7 @@ class Companion:
             if self.state is not State.FLYING:
                 self._set_state(t_ns, State.FLYING, "path found: flying")
             return self._publish_trajectory(t_ns)
-        if self.state is State.FLYING and not from_escape and self.streamer.active \
-                and self.streamer.remaining_m() > KEEP_TRAJECTORY_MIN_M and self._on_trajectory():
+        if self._can_keep(from_escape):
             # the trajectory being flown is still admissible, the vehicle is on it and outside every
             # margin: keep flying it, and try again at the next replan (a plane a few metres from
             # a margin, heading slightly into it, has no admissible start arc but is on its path)
@@ -473,6 +472,11 @@ class Companion:
             return [self._statustext(M.MAV_SEVERITY_NOTICE, "CPG: target reached, holding")] \
                 + self._item_reached() + self._emit(t_ns, self._hold)
         return self._emit(t_ns, self._hold)
+
+    def _can_keep(self, from_escape: bool) -> bool:
+        """After a failed replan, whether the trajectory being flown may be kept (see :meth:`_replan`)."""
+        return self.state is State.FLYING and not from_escape and self.streamer.active \
+            and self.streamer.remaining_m() > KEEP_TRAJECTORY_MIN_M and self._on_trajectory()
 
     def _on_trajectory(self) -> bool:
         """The vehicle tracks the trajectory being flown: within half a margin of it (a vehicle
