@@ -71,6 +71,7 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
                                  f"{dims}-D graph; build the graph from this config with `cpgplan build`")
     try:
         graph.check_airspace(cfg.airspace3d if dims == 3 else cfg.airspace, str(config))
+        graph.check_cost(cfg.cost, str(config))
     except AirspaceMismatchError as e:
         raise GraphMismatchError(f"refusing to fly: {e}") from None
     return cfg, settings, graph

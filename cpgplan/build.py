@@ -25,6 +25,7 @@ from cpgplan.airspace import Airspace, canonical_json
 from cpgplan.arcs import ArcSettings
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.connect import ArcStats, connect
+from cpgplan.cost import CostSettings, arc_costs
 from cpgplan.graph import CoreGraph
 from cpgplan.nodes import NodeRules, Nodes, direction_set, make_nodes
 from cpgplan.poses import wrap_angle
@@ -124,8 +125,12 @@ def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int):
 
 def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings: ArcSettings = ArcSettings(),
                 progress: bool = False, extra_settings: dict | None = None,
-                workers: int | None = None, chunk_arcs: int = CHUNK_ARCS) -> tuple[CoreGraph, BuildReport]:
+                workers: int | None = None, chunk_arcs: int = CHUNK_ARCS,
+                cost: CostSettings | None = None) -> tuple[CoreGraph, BuildReport]:
     """Build the CPG for ``airspace``; returns the graph and a report.
+
+    ``cost``: the eq. (5) terms besides length (:mod:`cpgplan.cost`); when they change the weights,
+    the graph stores each arc's cost beside its length and records the settings.
 
     ``workers``: processes for the arc stage (default ``os.cpu_count()``; 1 =
     in this process). The result does not depend on it. With workers > 1 the
@@ -156,8 +161,10 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     xy = nodes.xy
     bounds = source_chunks(src, chunk_arcs)
     jobs = [(xy[src[a:b], 0], xy[src[a:b], 1], theta[a:b], chord[a:b], m0[a:b], m1[a:b]) for a, b in bounds]
-    ctx = (_context_key(airspace, grid, arc_settings),
-           (airspace.to_dict(), (grid.x0, grid.y0, grid.cell_m, grid.values), arc_settings))
+    costing = cost is not None and cost.active  # the workers weigh their own arcs (eq. 5) as they make them
+    ctx = (_context_key(airspace, grid, arc_settings) + ((canonical_json(cost.as_dict()),) if costing else ()),
+           (airspace.to_dict(), (grid.x0, grid.y0, grid.cell_m, grid.values), arc_settings,
+            cost.as_dict() if costing else None))
     bar = _progress(rep.n_candidates, progress)
     results = []
     # A pool only pays for its interpreters (~0.5 s each) when there are several chunks.
@@ -198,12 +205,13 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     rep.n_solved = rep.n_candidates - rep.arcs.unsolved
     src, dst, theta, chord = src[keep], dst[keep], theta[keep], chord[keep]
     rep.n_admissible = len(src)
-    settings = {**build_settings(rules, sigma, arc_settings), **(extra_settings or {})}
+    settings = {**build_settings(rules, sigma, arc_settings, cost), **(extra_settings or {})}
+    weights = np.concatenate([r[4] for r in results]) if costing and results else None
     graph = CoreGraph(
         airspace=airspace, nodes=nodes,
         src=src.astype(np.int32), dst=dst.astype(np.int32),
         theta=theta, chord=chord, length=length, coef=np.ascontiguousarray(coef),
-        grid=grid, settings=settings,
+        grid=grid, settings=settings, cost=weights,
     )
     lap("graph")
     return graph, rep
@@ -233,12 +241,13 @@ def _context_key(airspace: Airspace, grid: ClearanceGrid, arc_settings: ArcSetti
 
 def _context(ctx: tuple) -> dict:
     """Per process and build: the airspace (prepared geometries), the grid and the side zones, once."""
-    key, (airspace_dict, grid_args, arc_settings) = ctx
+    key, (airspace_dict, grid_args, arc_settings, *cost) = ctx
     if _CTX.get("key") != key:
         airspace = Airspace.from_dict(airspace_dict)
         _CTX.clear()
         _CTX.update(key=key, airspace=airspace, grid=ClearanceGrid(*grid_args), settings=arc_settings,
-                    zones=SideZones.from_airspace(airspace, arc_settings.side_pad_m))
+                    zones=SideZones.from_airspace(airspace, arc_settings.side_pad_m),
+                    cost=CostSettings.from_dict(cost[0]) if cost and cost[0] else None)
     return _CTX
 
 
@@ -246,7 +255,11 @@ def _run_chunk(ctx: tuple, job: tuple):
     x0, y0, theta, chord, m0, m1 = job
     c = _context(ctx)
     r = connect(c["airspace"], c["grid"], c["zones"], c["settings"], x0, y0, theta, chord, m0, m1)
-    return r.ok, r.coef, r.length, r.stats
+    weights = None
+    if c["cost"] is not None:  # the arcs' eq. (5) costs, here in the worker (the build's costliest extra)
+        k = r.ok
+        weights = arc_costs(c["cost"], c["grid"], x0[k], y0[k], theta[k], chord[k], r.coef, r.length)
+    return r.ok, r.coef, r.length, r.stats, weights
 
 
 def _progress(total: int, enabled: bool):
@@ -257,9 +270,13 @@ def _progress(total: int, enabled: bool):
     return tqdm(total=total, unit="arc", unit_scale=True, desc="arcs", leave=False)
 
 
-def build_settings(rules: NodeRules, sigma: Sigma, arc_settings: ArcSettings) -> dict:
-    """The settings a graph records (and hashes) for these rules."""
-    return {"nodes": rules.as_dict(), "sigma": sigma.as_dict(), "arcs": arc_settings.as_dict()}
+def build_settings(rules: NodeRules, sigma: Sigma, arc_settings: ArcSettings, cost: CostSettings | None = None) -> dict:
+    """The settings a graph records (and hashes) for these rules (and its cost terms, when they
+    change the weights)."""
+    out = {"nodes": rules.as_dict(), "sigma": sigma.as_dict(), "arcs": arc_settings.as_dict()}
+    if cost is not None and cost.active:
+        out["cost"] = cost.as_dict()
+    return out
 
 
 def cached_graph(cfg, path, progress: bool = True, log=print) -> CoreGraph:
@@ -280,23 +297,23 @@ def cached_graph(cfg, path, progress: bool = True, log=print) -> CoreGraph:
             if getattr(graph, "dims", 2) != cfg.dims:
                 raise CpgError(f"it is a {getattr(graph, 'dims', 2)}-D graph and the config is {cfg.dims}-D")
             graph.check_airspace(airspace, source=str(cfg.path))
-            want = build_settings(cfg.nodes, cfg.sigma, cfg.arcs)
-            have = {k: graph.settings.get(k) for k in ("nodes", "sigma", "arcs")}
+            want = build_settings(cfg.nodes, cfg.sigma, cfg.arcs, cfg.cost)
+            have = {k: graph.settings.get(k) for k in ("nodes", "sigma", "arcs", "cost") if k in graph.settings}
             if three_d:
                 want["vertical"], have["vertical"] = cfg.vertical.as_dict(), graph.vertical.as_dict()
             if canonical_json(want) == canonical_json(have):
                 return graph
-            log(f"rebuilding {path}: the config's node, Σ, arc or vertical settings changed")
+            log(f"rebuilding {path}: the config's node, Σ, arc, cost or vertical settings changed")
         except CpgError as e:
             log(f"rebuilding {path}: {e}")
     t = time.perf_counter()
     if three_d:
         from cpgplan.build3d import build_graph3d
 
-        graph, rep = build_graph3d(airspace, cfg.nodes, cfg.sigma, cfg.arcs, cfg.vertical)
+        graph, rep = build_graph3d(airspace, cfg.nodes, cfg.sigma, cfg.arcs, cfg.vertical, cost=cfg.cost)
         counts = f"{rep.n_nodes} 3-D nodes, {rep.n_arcs} 3-D arcs"
     else:
-        graph, rep = build_graph(airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=progress)
+        graph, rep = build_graph(airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=progress, cost=cfg.cost)
         counts = f"{rep.n_nodes} nodes, {rep.n_admissible} arcs"
     path.parent.mkdir(parents=True, exist_ok=True)
     graph.save(path)

@@ -21,15 +21,16 @@ import multiprocessing as mp
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from cpgplan.admissibility import admissible
 from cpgplan.airspace3d import Airspace3D, admissible_3d
 from cpgplan.arcs import ArcSettings
-from cpgplan.build import CHUNK_ARCS, _context_key, _run_chunk, candidate_arcs, source_chunks
+from cpgplan.build import CHUNK_ARCS, _context_key, _run_chunk, build_settings, candidate_arcs, source_chunks
 from cpgplan.connect import ArcStats
+from cpgplan.cost import CostSettings, arc_costs, cost_3d
 from cpgplan.graph3d import CoreGraph3D
 from cpgplan.nodes import NodeRules, Nodes, contour_positions, direction_set, grid_positions, merge_close, segment_clear
 from cpgplan.polynomials import arc_length
@@ -87,8 +88,9 @@ def node_positions_3d(a3: Airspace3D, rules: NodeRules) -> np.ndarray:
 
 def build_graph3d(a3: Airspace3D, rules: NodeRules, sigma: Sigma, arc_settings: ArcSettings,
                   vertical: VerticalSettings, workers: int | None = None, extra_settings: dict | None = None,
-                  chunk_arcs: int = CHUNK_ARCS) -> tuple[CoreGraph3D, BuildReport3D]:
-    """Build the 3-D CPG; returns the graph and a report (see the module docstring)."""
+                  chunk_arcs: int = CHUNK_ARCS, cost: CostSettings | None = None) -> tuple[CoreGraph3D, BuildReport3D]:
+    """Build the 3-D CPG; returns the graph and a report (see the module docstring). ``cost``: the
+    eq. (5) terms besides length (cpgplan.cost), stored as each arc's cost when they change the weights."""
     workers = max(1, int(workers or os.cpu_count() or 1))
     rep = BuildReport3D(workers=workers)
     t = time.perf_counter()
@@ -210,12 +212,19 @@ def build_graph3d(a3: Airspace3D, rules: NodeRules, sigma: Sigma, arc_settings: 
     rep.n_arcs = len(o)
     lap("layer arcs")
 
-    settings = {"nodes": rules.as_dict(), "sigma": sigma.as_dict(), "arcs": arc_settings.as_dict(),
-                **(extra_settings or {})}
+    settings = {**build_settings(rules, sigma, arc_settings, cost), **(extra_settings or {})}
+    weights = None
+    if cost is not None and cost.active:
+        s3, d3, h3, l3 = s3[o], d3[o], h3[o], l3[o]
+        o = np.arange(len(s3))
+        h_extra = arc_costs(replace(cost, length_per_m=0.0), always_grid, hx, hy, h_theta, h_chord, h_coef, h_len)
+        za, zb = layers[s3 // N2], layers[d3 // N2]
+        weights = cost_3d(cost, l3, h_extra[h3], h_len[h3], za, zb, profile_coef(vertical.profile, za, zb))
+        lap("costs")
     graph = CoreGraph3D(
         airspace=a3, vertical=vertical, nodes=nodes, node_ok=node_ok,
         h_src=h_src, h_dst=h_dst, h_theta=h_theta, h_chord=h_chord, h_length=h_len, h_coef=h_coef,
         src=s3[o].astype(np.int32), dst=d3[o].astype(np.int32), harc=h3[o].astype(np.int32), length=l3[o],
-        grid=always_grid, settings=settings)
+        grid=always_grid, settings=settings, cost=weights)
     lap("graph")
     return graph, rep

@@ -88,7 +88,7 @@ def cmd_build(args) -> int:
     if cfg.dims == 3:
         return _build_3d(cfg, args)
     graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=not args.no_progress,
-                             **_build_kwargs(args))
+                             cost=cfg.cost, **_build_kwargs(args))
     out = graph.save(args.output)
     print(f"nodes: {rep.n_nodes} ({rep.n_positions} positions x {cfg.nodes.directions} directions, "
           f"Δ-compatible only)")
@@ -107,6 +107,11 @@ def cmd_build(args) -> int:
         print(f"  OSQP: {len(it)} solves, median {np.median(it):.0f} iterations, "
               f"{np.median(rep.arcs.secs()) * 1e6:.0f} us per solve")
     print(f"admissible arcs: {rep.n_admissible}")
+    if cfg.cost.active:
+        c = cfg.cost
+        print(f"cost (eq. 5): {c.length_per_m:g}/m of length, {len(c.soft_zones)} soft zones, proximity "
+              f"{c.proximity_per_m:g}/m within {c.proximity_m:g} m; weights/lengths median "
+              f"{np.median(graph.cost / graph.length):.3f}, max {np.max(graph.cost / graph.length):.3f}")
     print(f"time: {rep.total_s:.2f} s (" + ", ".join(f"{k} {v:.2f} s" for k, v in rep.seconds.items()) + ")")
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
     return 0
@@ -118,7 +123,7 @@ def _build_3d(cfg, args) -> int:
     v = cfg.vertical
     print(f"3-D: {len(v.layers_m)} layers {v.layers_m[0]:g}..{v.layers_m[-1]:g} m, altitude limits "
           f"[{v.floor_m:g}, {v.ceiling_m:g}] m, climb/descent within ±{v.max_climb_deg:g}°, {v.profile} profile")
-    graph, rep = build_graph3d(cfg.airspace3d, cfg.nodes, cfg.sigma, cfg.arcs, v, **_build_kwargs(args))
+    graph, rep = build_graph3d(cfg.airspace3d, cfg.nodes, cfg.sigma, cfg.arcs, v, cost=cfg.cost, **_build_kwargs(args))
     out = graph.save(args.output)
     print(rep.summary())
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
@@ -169,6 +174,7 @@ def _plan(args):
         if cfg.dims != dims:
             raise CpgError(f"{args.config} describes a {cfg.dims}-D airspace but {args.graph} is a {dims}-D graph")
         graph.check_airspace(cfg.airspace3d if dims == 3 else cfg.airspace, source=str(args.config))
+        graph.check_cost(cfg.cost, source=str(args.config))
     origin = graph.airspace.origin
     start = parse_pose_nd(args.from_, dims, args.geo, origin)
     goal = parse_pose_nd(args.to, dims, args.geo, origin)
@@ -189,14 +195,15 @@ def _query(graph, poses):
     if len(poses) == 2:
         return planner.plan(*poses)
     t0 = time.perf_counter()
-    legs = []
+    legs, cost = [], 0.0
     for i, (a, b) in enumerate(zip(poses[:-1], poses[1:])):
         r = planner.plan(a, b)
         if not r:
             return QueryResult(r.status, reason=f"leg {i + 1} ({a} -> {b}): {r.reason}",
                                query_ms=(time.perf_counter() - t0) * 1e3)
         legs.append(r.trajectory)
-    return QueryResult(QueryStatus.OK, Trajectory.concat(legs), query_ms=(time.perf_counter() - t0) * 1e3)
+        cost += r.cost
+    return QueryResult(QueryStatus.OK, Trajectory.concat(legs), query_ms=(time.perf_counter() - t0) * 1e3, cost=cost)
 
 
 def _pose_json(p) -> dict:
@@ -218,6 +225,7 @@ def cmd_plan(args) -> int:
         out = {
             "status": res.status.value,
             "length_m": round(res.length_m, 3) if res else None,
+            "cost": round(res.cost, 3) if res and np.isfinite(res.cost) else None,
             "query_ms": round(res.query_ms, 3),
             "origin": origin.as_list(),
             "from": _pose_json(start),
@@ -243,6 +251,8 @@ def cmd_plan(args) -> int:
         print(f"status: {res.status.value}")
         if res:
             print(f"length: {res.length_m:.1f} m ({res.trajectory.n_arcs} arcs)")
+            if np.isfinite(res.cost) and abs(res.cost - res.length_m) > 1e-6 * max(1.0, res.length_m):
+                print(f"cost: {res.cost:.1f} (eq. 5: length plus the [cost] terms)")
         else:
             print(f"reason: {res.reason}")
         print(f"query: {res.query_ms:.1f} ms")

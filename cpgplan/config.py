@@ -38,6 +38,7 @@ except ModuleNotFoundError:  # Python 3.10
 from cpgplan.airspace import Airspace, CircleZone, PolygonZone
 from cpgplan.airspace3d import Airspace3D
 from cpgplan.arcs import ArcSettings
+from cpgplan.cost import CostSettings, SoftZone, circle_zone
 from cpgplan.errors import ConfigError, CpgError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.geojson import GeoZones, read_zones
@@ -78,6 +79,7 @@ class PlannerConfig:
     companion: dict = field(default_factory=dict)  # [companion], passed through unvalidated
     vertical: VerticalSettings | None = None  # [vertical]: a 3-D graph
     bands: tuple = ()  # (floor_m, ceiling_m) or None per zone, aligned with polygons + circles
+    cost: CostSettings = field(default_factory=CostSettings)  # [cost]: the weights besides length
 
     @property
     def origin(self) -> GeoOrigin:
@@ -400,6 +402,28 @@ SECTIONS: dict[str, Key] = {
         "min_alt_m": Key(Num()),
         "max_alt_m": Key(Num()),
     })),
+    # The paper's general cost (eq. 5), cpgplan.cost: the weights besides length (all optional).
+    "cost": Key(Table({
+        "length_per_m": Key(Num(0, lo_open=True), default=1.0),
+        "proximity_m": Key(Num(0), default=0.0),  # penalty where the clearance to hard zones is below this
+        "proximity_per_m": Key(Num(0), default=0.0),  # ... reaching this per metre at zero clearance
+        "climb_per_m": Key(Num(0), default=0.0),  # 3-D: per metre of ascent
+        "preferred_band_m": Key(ListOf(Num(), "[lo, hi]: m above the origin's altitude", min_len=2)),  # 3-D
+        "outside_band_per_m": Key(Num(0), default=0.0),  # 3-D: per metre flown outside preferred_band_m
+        "zones_files": Key(_FILES, default=()),  # GeoJSON soft zones: features with a cost_per_m property
+        "circle": Key(TableArray(Table({
+            "name": Key(Str(), default=""),
+            "center": Key(_XY, required=True),
+            "radius_m": Key(Num(0, lo_open=True), required=True),
+            "cost_per_m": Key(Num(0), required=True),
+        }), "cost.circle"), default=()),
+        "polygon": Key(TableArray(Table({
+            "name": Key(Str(), default=""),
+            "exterior": Key(Ring(), required=True),
+            "holes": Key(ListOf(Ring(), "a list of rings"), default=()),
+            "cost_per_m": Key(Num(0), required=True),
+        }), "cost.polygon"), default=()),
+    })),
     # Defined by the companion package; only its being a table is checked here.
     "companion": Key(AnyTable(), default={}),
 }
@@ -463,7 +487,81 @@ def load_config(path, zones_files=()) -> PlannerConfig:
         companion=d["companion"],
         vertical=vertical,
         bands=bands,
+        cost=_cost(d["cost"], origin, path, ctx) if d["cost"] is not None else CostSettings(),
     )
+
+
+def _cost(c: dict, origin: GeoOrigin, cfg: Path, ctx: _Ctx) -> CostSettings:
+    """The [cost] table: its soft zones from the config and from GeoJSON files (cpgplan.cost)."""
+    zones = [SoftZone(Polygon(p["exterior"], p["holes"]), p["cost_per_m"], p["name"]) for p in c["polygon"]]
+    zones += [circle_zone(*ci["center"], ci["radius_m"], ci["cost_per_m"], ci["name"]) for ci in c["circle"]]
+    for i, name in enumerate(c["zones_files"]):
+        zones += soft_zones_file(cfg.parent / name, origin, f"cost.zones_files[{i}]", ctx)
+    for i, z in enumerate(zones):
+        problem = polygon_problem(z.polygon)
+        if problem:
+            ctx.fail(f"cost soft zone {z.name or i}", problem)
+    if (c["proximity_m"] > 0) != (c["proximity_per_m"] > 0) and c["proximity_per_m"] > 0:
+        ctx.fail("cost.proximity_m", "must be > 0 when cost.proximity_per_m is: the clearance (m) below which it applies")
+    band = c["preferred_band_m"]
+    if band is not None and (len(band) != 2 or not band[0] < band[1]):
+        ctx.fail("cost.preferred_band_m", f"must be [lo, hi] with lo < hi (m above the origin's altitude), got {band}")
+    if c["outside_band_per_m"] > 0 and band is None:
+        ctx.fail("cost.preferred_band_m", "missing: cost.outside_band_per_m needs the band, [lo, hi] m")
+    return CostSettings(c["length_per_m"], tuple(zones), c["proximity_m"], c["proximity_per_m"], c["climb_per_m"],
+                        None if band is None else (float(band[0]), float(band[1])), c["outside_band_per_m"])
+
+
+def soft_zones_file(path: Path, origin: GeoOrigin, at: str, ctx: _Ctx) -> list:
+    """Soft zones of a GeoJSON file: Polygon / MultiPolygon features (a Point with radius_m: a circle)
+    with a numeric ``cost_per_m`` >= 0 in their properties; a feature with a ``role`` is refused
+    (a soft zone is neither a domain nor a no-fly zone)."""
+    from cpgplan.geojson import load_json
+
+    if not path.is_file():
+        ctx.fail(at, f"no such file {path}")
+    doc = load_json(path)
+    feats = doc.get("features") if isinstance(doc, dict) and doc.get("type") == "FeatureCollection" else \
+        [doc] if isinstance(doc, dict) and doc.get("type") == "Feature" else None
+    if feats is None:
+        ctx.fail(at, f"{path}: expected a GeoJSON Feature or FeatureCollection")
+    out = []
+    for k, f in enumerate(feats):
+        fp = f"{path}: features[{k}]"
+        props = f.get("properties") or {} if isinstance(f, dict) else {}
+        geom = f.get("geometry") if isinstance(f, dict) else None
+        if "role" in props:
+            ctx.fail(f"{fp}.properties.role", "a soft zone has a cost_per_m and no role (roles are for no-fly zones "
+                                               "and the domain, in [airspace] files)")
+        cost = props.get("cost_per_m")
+        if not _is_number(cost) or not math.isfinite(float(cost)) or float(cost) < 0:
+            ctx.fail(f"{fp}.properties.cost_per_m", f"must be a number >= 0, got {_show(cost)}")
+        if not isinstance(geom, dict):
+            ctx.fail(f"{fp}.geometry", "missing")
+        name = str(props.get("name", ""))
+        kind, coords = geom.get("type"), geom.get("coordinates")
+
+        def ring(r, where):
+            try:
+                a = np.asarray(r, float)[:, :2]
+            except (TypeError, ValueError):
+                ctx.fail(where, "must be a list of [lon, lat] positions")
+            e, n, _ = origin.to_enu(a[:, 1], a[:, 0])
+            return np.column_stack([e, n])
+
+        if kind == "Polygon":
+            out.append(SoftZone(Polygon(ring(coords[0], f"{fp}.geometry"), [ring(h, f"{fp}.geometry") for h in coords[1:]]),
+                                float(cost), name))
+        elif kind == "MultiPolygon":
+            out += [SoftZone(Polygon(ring(p[0], f"{fp}.geometry"), [ring(h, f"{fp}.geometry") for h in p[1:]]),
+                             float(cost), name) for p in coords]
+        elif kind == "Point" and _is_number(props.get("radius_m")) and float(props["radius_m"]) > 0:
+            e, n = ring([coords], f"{fp}.geometry")[0]
+            out.append(circle_zone(float(e), float(n), float(props["radius_m"]), float(cost), name))
+        else:
+            ctx.fail(f"{fp}.geometry.type", f"a soft zone is a Polygon, a MultiPolygon or a Point with radius_m, "
+                                            f"got {_show(kind)}")
+    return out
 
 
 def _vertical(v: dict, ctx: _Ctx) -> VerticalSettings:

@@ -48,10 +48,11 @@ class CoreGraph:
     coef: np.ndarray  # (n_arcs, l+1) chord-frame polynomial on u ∈ [0, 1], m
     grid: ClearanceGrid
     settings: dict
+    cost: np.ndarray | None = None  # (n_arcs,) eq. (5) cost of each arc (cpgplan.cost); None: the length
 
     def __post_init__(self):
         for a in (self.src, self.dst, self.theta, self.chord, self.length, self.coef,
-                  self.nodes.positions, self.nodes.pos, self.nodes.psi):
+                  self.nodes.positions, self.nodes.pos, self.nodes.psi, *(() if self.cost is None else (self.cost,))):
             a.setflags(write=False)
 
     # -- derived views ---------------------------------------------------------
@@ -68,8 +69,20 @@ class CoreGraph:
         return self.coef.shape[1] - 1
 
     def weights(self) -> sp.csr_matrix:
-        """CSR matrix (N, N): W[i, j] = length of arc i → j; entry k is arc k."""
-        return csr_weights(self.src, self.dst, self.length, self.n_nodes)
+        """CSR matrix (N, N): W[i, j] = cost of arc i → j (its length unless the graph was built with a
+        [cost] table); entry k is arc k."""
+        return csr_weights(self.src, self.dst, self.length if self.cost is None else self.cost, self.n_nodes)
+
+    @property
+    def cost_settings(self):
+        """The :class:`cpgplan.cost.CostSettings` the weights were computed with (defaults: pure length)."""
+        from cpgplan.cost import CostSettings
+
+        return CostSettings.from_dict(self.settings.get("cost"))
+
+    def check_cost(self, cost, source: str = "the configuration") -> None:
+        """Refuse (AirspaceMismatchError) a graph whose weights were computed with other cost settings."""
+        check_cost_settings(self.settings, cost, source)
 
     @cached_property
     def _arc_keys(self) -> np.ndarray:
@@ -101,6 +114,9 @@ class CoreGraph:
             "src": self.src, "dst": self.dst, "theta": self.theta, "chord": self.chord,
             "length": self.length, "coef": self.coef, "grid_values": self.grid.values,
         }
+        names = _ARRAYS
+        if self.cost is not None:
+            arrays["cost"], names = self.cost, _ARRAYS + ("cost",)
         header = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
@@ -109,8 +125,9 @@ class CoreGraph:
             "settings": {k: v for k, v in self.settings.items() if k != "path"},
             "settings_hash": settings_hash({k: v for k, v in self.settings.items() if k != "path"}),
             "grid": {"x0": self.grid.x0, "y0": self.grid.y0, "cell_m": self.grid.cell_m},
+            "has_cost": self.cost is not None,
         }
-        return write_graph_file(path, header, arrays)
+        return write_graph_file(path, header, arrays, names)
 
     @classmethod
     def load(cls, path: str | Path) -> "CoreGraph":
@@ -132,15 +149,16 @@ class CoreGraph:
                 if header.get("dims", 2) != 2:
                     raise GraphFileError(path, "is a 3-D graph: load it with cpgplan.graph3d.load_graph and plan "
                                                "with E,N,U,HDG poses")
-                missing = [k for k in _ARRAYS if k not in names]
+                wanted = _ARRAYS + (("cost",) if header.get("has_cost") else ())
+                missing = [k for k in wanted if k not in names]
                 if missing:
                     raise GraphFileError(path, f"graph file lacks arrays {missing}: truncated or corrupted")
-                arrays = {k: z[k] for k in _ARRAYS}
+                arrays = {k: z[k] for k in wanted}
         except GraphFileError:
             raise
         except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, UnicodeDecodeError) as e:
             raise GraphFileError(path, f"cannot read graph file (truncated or corrupted: {e}); rebuild it") from None
-        if array_checksum(arrays) != header.get("checksum"):
+        if array_checksum(arrays, wanted) != header.get("checksum"):
             raise GraphFileError(path, "checksum mismatch: the graph file is corrupted; rebuild it")
         airspace = Airspace.from_dict(header["airspace"])
         if airspace.fingerprint() != header.get("airspace_hash"):
@@ -153,8 +171,19 @@ class CoreGraph:
             src=arrays["src"], dst=arrays["dst"], theta=arrays["theta"], chord=arrays["chord"],
             length=arrays["length"], coef=arrays["coef"],
             grid=ClearanceGrid(g["x0"], g["y0"], g["cell_m"], arrays["grid_values"]),
-            settings=settings,
+            settings=settings, cost=arrays.get("cost"),
         )
+
+
+def check_cost_settings(settings: dict, cost, source: str) -> None:
+    """AirspaceMismatchError unless the graph ``settings`` record the cost settings ``cost``."""
+    from cpgplan.cost import CostSettings
+
+    mine = canonical_json(CostSettings.from_dict(settings.get("cost")).as_dict())
+    theirs = canonical_json((cost or CostSettings()).as_dict())
+    if mine != theirs:
+        raise AirspaceMismatchError(settings.get("path", "graph"), f"its weights were computed with other [cost] settings "
+                                    f"than {source} gives; rebuild it with `cpgplan build CONFIG -o GRAPH`")
 
 
 def csr_weights(src: np.ndarray, dst: np.ndarray, length: np.ndarray, n: int) -> sp.csr_matrix:

@@ -28,7 +28,8 @@ import scipy.sparse as sp
 from cpgplan.airspace3d import Airspace3D
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
-from cpgplan.graph import FORMAT, FORMAT_VERSION, array_checksum, csr_weights, settings_hash, write_graph_file
+from cpgplan.graph import (FORMAT, FORMAT_VERSION, array_checksum, check_cost_settings, csr_weights, settings_hash,
+                           write_graph_file)
 from cpgplan.nodes import Nodes
 from cpgplan.polynomials import polyder, polyval
 from cpgplan.trajectory import Trajectory
@@ -58,6 +59,7 @@ class CoreGraph3D:
     length: np.ndarray  # (n_arcs,) 3-D arc length (the weight), m
     grid: ClearanceGrid  # clearance grid of the zones that block at every altitude
     settings: dict
+    cost: np.ndarray | None = None  # (n_arcs,) eq. (5) cost of each 3-D arc (cpgplan.cost); None: the length
 
     dims = 3
 
@@ -65,6 +67,8 @@ class CoreGraph3D:
         for name in _ARRAYS[:-1]:
             a = self._array(name)
             a.setflags(write=False)
+        if self.cost is not None:
+            self.cost.setflags(write=False)
 
     def _array(self, name: str) -> np.ndarray:
         if name in ("positions", "pos", "psi"):
@@ -101,7 +105,18 @@ class CoreGraph3D:
         return np.column_stack([xy, self.layers[ids // self.n_nodes_2d]])
 
     def weights(self) -> sp.csr_matrix:
-        return csr_weights(self.src, self.dst, self.length, self.n_nodes)
+        """CSR (N, N) of the arcs' weights: their costs when built with a [cost] table, else 3-D lengths."""
+        return csr_weights(self.src, self.dst, self.length if self.cost is None else self.cost, self.n_nodes)
+
+    @property
+    def cost_settings(self):
+        """The :class:`cpgplan.cost.CostSettings` of the weights (defaults: pure length)."""
+        from cpgplan.cost import CostSettings
+
+        return CostSettings.from_dict(self.settings.get("cost"))
+
+    def check_cost(self, cost, source: str = "the configuration") -> None:
+        check_cost_settings(self.settings, cost, source)
 
     @cached_property
     def _arc_keys(self) -> np.ndarray:
@@ -132,6 +147,9 @@ class CoreGraph3D:
     def save(self, path) -> Path:
         path = Path(path)
         arrays = {k: self._array(k) for k in _ARRAYS}
+        names = _ARRAYS
+        if self.cost is not None:
+            arrays["cost"], names = self.cost, _ARRAYS + ("cost",)
         settings = {k: v for k, v in self.settings.items() if k != "path"}
         header = {
             "format": FORMAT, "version": FORMAT_VERSION, "dims": 3,
@@ -139,8 +157,9 @@ class CoreGraph3D:
             "vertical": self.vertical.as_dict(),
             "settings": settings, "settings_hash": settings_hash(settings),
             "grid": {"x0": self.grid.x0, "y0": self.grid.y0, "cell_m": self.grid.cell_m},
+            "has_cost": self.cost is not None,
         }
-        return write_graph_file(path, header, arrays, _ARRAYS)
+        return write_graph_file(path, header, arrays, names)
 
     @classmethod
     def load(cls, path) -> "CoreGraph3D":
@@ -148,10 +167,11 @@ class CoreGraph3D:
         header, arrays = _read(path)
         if header.get("dims", 2) != 3:
             raise GraphFileError(path, "is a 2-D graph; plan on it with E,N,HDG poses (no altitude)")
-        missing = [k for k in _ARRAYS if k not in arrays]
+        names = _ARRAYS + (("cost",) if header.get("has_cost") else ())
+        missing = [k for k in names if k not in arrays]
         if missing:
             raise GraphFileError(path, f"graph file lacks arrays {missing}: truncated or corrupted")
-        if _checksum(arrays) != header.get("checksum"):
+        if array_checksum(arrays, names) != header.get("checksum"):
             raise GraphFileError(path, "checksum mismatch: the graph file is corrupted; rebuild it")
         a3 = Airspace3D.from_dict(header["airspace"])
         if a3.fingerprint() != header.get("airspace_hash"):
@@ -164,7 +184,7 @@ class CoreGraph3D:
             h_length=arrays["h_length"], h_coef=arrays["h_coef"], src=arrays["src"], dst=arrays["dst"],
             harc=arrays["harc"], length=arrays["length"],
             grid=ClearanceGrid(g["x0"], g["y0"], g["cell_m"], arrays["grid_values"]),
-            settings=dict(header["settings"], path=str(path)))
+            settings=dict(header["settings"], path=str(path)), cost=arrays.get("cost"))
 
 
 def _read(path: Path) -> tuple[dict, dict]:
@@ -210,10 +230,6 @@ def load_graph(path):
     from cpgplan.graph import CoreGraph
 
     return CoreGraph.load(path)
-
-
-def _checksum(arrays: dict) -> str:
-    return array_checksum(arrays, _ARRAYS)
 
 
 # -- 3-D trajectories ------------------------------------------------------------------

@@ -54,6 +54,20 @@ def draw_airspace(ax, airspace: Airspace, km: bool = False) -> None:
     ax.set_ylabel(f"north [{unit}]")
 
 
+def draw_soft_zones(ax, cost, km: bool = False) -> None:
+    """The [cost] soft zones (cpgplan.cost), shaded by cost per metre (darker: dearer), labelled."""
+    zones = [z for z in cost.soft_zones if z.cost_per_m > 0]
+    if not zones:
+        return
+    s = 1e-3 if km else 1.0
+    top = max(z.cost_per_m for z in zones)
+    for z in zones:
+        c = np.asarray(z.polygon.exterior.coords) * s
+        ax.fill(c[:, 0], c[:, 1], color="tab:orange", alpha=0.15 + 0.45 * z.cost_per_m / top, lw=0.8, ec="tab:orange")
+        p = z.polygon.representative_point()
+        ax.annotate(f"{z.name + ': ' if z.name else ''}{z.cost_per_m:g}/m", (p.x * s, p.y * s), fontsize=7, ha="center")
+
+
 def draw_trajectory(ax, traj: Trajectory, km: bool = False, **kw) -> None:
     p = traj.dense_points() * (1e-3 if km else 1.0)
     ax.plot(p[:, 0], p[:, 1], **kw)
@@ -69,6 +83,7 @@ def plot_graph(graph: CoreGraph, out: str | Path, paths: list[tuple[str, Traject
     s = 1e-3 if km else 1.0
     fig, ax = plt.subplots(figsize=(8, 8 * (ymax - ymin) / max(xmax - xmin, 1e-9) + 0.6))
     draw_airspace(ax, a, km)
+    draw_soft_zones(ax, graph.cost_settings, km)
     if show_arcs:
         rng = np.random.default_rng(0)
         ids = rng.choice(graph.n_arcs, size=min(show_arcs, graph.n_arcs), replace=False)

@@ -158,3 +158,16 @@ def curvature_within(chord: np.ndarray, coef: np.ndarray, kappa_max: float, n_in
         a, b = np.concatenate([a, mid]), np.concatenate([mid, b])
     ok[arc] = False  # undecided: refuse, never guess
     return ok
+
+
+def arc_boxes(x0, y0, theta, chord, coef) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned boxes (lo (n, 2), hi (n, 2)) containing each arc: its chord-frame box
+    [0, L] × [−max|y|, max|y|] (a certified bound of |y|) rotated into ENU."""
+    n = len(chord)
+    ymax = abs_bound(coef, np.zeros(n), np.ones(n))
+    c, s = np.cos(theta), np.sin(theta)
+    along = np.array([0.0, 1.0, 1.0, 0.0])[None]
+    side = np.array([-1.0, -1.0, 1.0, 1.0])[None]
+    xs = x0[:, None] + along * (chord * c)[:, None] - side * (ymax * s)[:, None]
+    ys = y0[:, None] + along * (chord * s)[:, None] + side * (ymax * c)[:, None]
+    return np.column_stack([xs.min(1), ys.min(1)]), np.column_stack([xs.max(1), ys.max(1)])

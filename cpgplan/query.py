@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 
 from cpgplan.arcs import ArcSettings
 from cpgplan.connect import connect, connect_best
+from cpgplan.cost import CostSettings, arc_costs
 from cpgplan.errors import CpgError
 from cpgplan.graph import CoreGraph
 from cpgplan.nodes import segment_clear
@@ -51,6 +52,7 @@ class QueryResult:
     nodes: tuple[int, ...] = ()  # CPG nodes visited, in order
     reason: str = ""
     query_ms: float = 0.0
+    cost: float = float("nan")  # the route's weight (eq. 5; its length on a pure-length graph)
 
     def __bool__(self) -> bool:
         return self.status is QueryStatus.OK
@@ -71,10 +73,11 @@ class _Arcs:
     chord: np.ndarray
     coef: np.ndarray
     length: np.ndarray
+    weight: np.ndarray  # eq. (5) cost; the length on a pure-length graph
 
     def select(self, mask: np.ndarray) -> "_Arcs":
         return _Arcs(self.node[mask], self.x0[mask], self.y0[mask], self.theta[mask], self.chord[mask],
-                     self.coef[mask], self.length[mask])
+                     self.coef[mask], self.length[mask], self.weight[mask])
 
     def columns(self, k: int) -> tuple:
         sl = slice(k, k + 1)
@@ -143,10 +146,10 @@ def choose_route(arcs, direct, goal, n_nodes: int, start) -> tuple:
     """
     if len(arcs.node) == 0 and len(direct.node) == 0:
         return QueryStatus.START_BLOCKED, f"no admissible arc leaves the start {start}", None, ()
-    total = arcs.length + goal.dist[arcs.node]
+    total = arcs.weight + goal.dist[arcs.node]
     best = int(np.argmin(total)) if len(total) else -1
     best_cost = total[best] if best >= 0 else np.inf
-    if len(direct.node) and direct.length[0] <= best_cost:
+    if len(direct.node) and direct.weight[0] <= best_cost:
         return QueryStatus.OK, "", -1, ()
     if not np.isfinite(best_cost):
         return QueryStatus.UNREACHABLE, f"the graph joins no arc from {start} to the goal {goal.pose}", None, ()
@@ -172,6 +175,7 @@ class Planner:
         self._psi = graph.nodes.psi
         self._search = GoalSearch(graph.weights())
         self._goal: _Goal | None = None
+        self._cost = graph.cost_settings if graph.cost is not None else CostSettings()
 
     # -- enlargement -----------------------------------------------------------
     def _pose_ok(self, pose: Pose2D) -> tuple[bool, str]:
@@ -208,11 +212,22 @@ class Planner:
         y0 = np.full(len(nodes), py) if outgoing else self._xy[nodes, 1]
         c = self._connect(x0, y0, theta, chord, m0, m1)
         k = c.ok
-        return _Arcs(nodes[k], x0[k], y0[k], theta[k], chord[k], c.coef, c.length)
+        return _Arcs(nodes[k], x0[k], y0[k], theta[k], chord[k], c.coef, c.length,
+                     self._weigh(x0[k], y0[k], theta[k], chord[k], c.coef, c.length))
+
+    def _weigh(self, x0, y0, theta, chord, coef, length) -> np.ndarray:
+        """Enlargement arcs' weights, as the build weighed the stored ones (cpgplan.cost)."""
+        if not self._cost.active:
+            return length
+        return arc_costs(self._cost, self.graph.grid, x0, y0, theta, chord, coef, length)
 
     def _best_start_arc(self, start: Pose2D, g: "_Goal") -> _Arcs | None:
         """The one start arc (to a node, or straight to the goal as node -1) that minimizes
-        arc length + distance on to the goal; admissibility is checked lazily, cheapest first."""
+        arc length + distance on to the goal; admissibility is checked lazily, cheapest first.
+        (On a graph with costs the start arcs' costs are only known once solved: None, so that the
+        full enlargement weighs them all.)"""
+        if self._cost.active:
+            return None
         nodes = np.append(self._near_nodes(start), -1)
         nx = np.append(self._xy[nodes[:-1], 0], g.pose.east_m)
         ny = np.append(self._xy[nodes[:-1], 1], g.pose.north_m)
@@ -228,7 +243,8 @@ class Planner:
             return None
         k, coef, length = best
         sl = slice(k, k + 1)
-        return _Arcs(nodes[sl], x0[sl], y0[sl], theta[sl], chord[sl], coef[None, :], np.array([length]))
+        return _Arcs(nodes[sl], x0[sl], y0[sl], theta[sl], chord[sl], coef[None, :], np.array([length]),
+                     np.array([length]))
 
     def _connect(self, x0, y0, theta, chord, m0, m1):
         """The offline build's arc pipeline (solve, Σ1, admissibility, sides, weights)."""
@@ -253,12 +269,12 @@ class Planner:
         arc_of_node = np.full(N, -1, np.int64)
         status = QueryStatus.OK
         if not ok:
-            status, arcs = QueryStatus.GOAL_BLOCKED, _Arcs(*(np.zeros(0),) * 6, np.zeros(0))
+            status, arcs = QueryStatus.GOAL_BLOCKED, _Arcs(*(np.zeros(0),) * 6, np.zeros(0), np.zeros(0))
         elif len(arcs.node) == 0:
             status, why = QueryStatus.GOAL_BLOCKED, f"no admissible arc reaches the goal {goal}"
         else:
             arc_of_node[arcs.node] = np.arange(len(arcs.node))
-            dist, succ = self._search.distances(arcs.node, arcs.length)
+            dist, succ = self._search.distances(arcs.node, arcs.weight)
         self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
         return status
 
@@ -290,18 +306,19 @@ class Planner:
         if status is not QueryStatus.OK:
             return done(status, reason=reason)
         if best < 0:
-            return done(QueryStatus.OK, trajectory=Trajectory(*direct.columns(0)))
+            return done(QueryStatus.OK, trajectory=Trajectory(*direct.columns(0)), cost=float(direct.weight[0]))
         path_arr = np.asarray(path)
         ids = self.graph.arc_ids(path_arr[:-1], path_arr[1:])
         G, xy = self.graph, self._xy
         mid = (xy[G.src[ids], 0], xy[G.src[ids], 1], G.theta[ids], G.chord[ids], G.coef[ids])
         parts = [arcs.columns(best), mid, g.arcs.columns(int(g.arc_of_node[path[-1]]))]
         traj = Trajectory(*(np.concatenate(col) for col in zip(*parts)))
-        return done(QueryStatus.OK, trajectory=traj, nodes=tuple(path))
+        cost = float(arcs.weight[best] + g.dist[arcs.node[best]])
+        return done(QueryStatus.OK, trajectory=traj, nodes=tuple(path), cost=cost)
 
     def plan(self, start: Pose2D, goal: Pose2D) -> QueryResult:
         """Full query: enlarge with both poses, then the minimum-cost path."""
         t0 = time.perf_counter()
         self.set_goal(goal)
         r = self.replan(start)
-        return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3)
+        return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3, r.cost)

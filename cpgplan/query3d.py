@@ -12,7 +12,7 @@ direction and flight-path angle at each joint, so the path is C1.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -21,10 +21,11 @@ from cpgplan.admissibility import admissible
 from cpgplan.airspace3d import admissible_3d
 from cpgplan.arcs import ArcSettings
 from cpgplan.connect import connect
+from cpgplan.cost import CostSettings, arc_costs, cost_3d
 from cpgplan.errors import CpgError
 from cpgplan.graph3d import CoreGraph3D, Trajectory3D
 from cpgplan.nodes import segment_clear
-from cpgplan.polynomials import abs_bound
+from cpgplan.polynomials import arc_boxes
 from cpgplan.poses import Pose2D, Pose3D
 from cpgplan.query import GoalSearch, QueryResult, QueryStatus, choose_route, nodes_within
 from cpgplan.sides import SideZones
@@ -42,6 +43,7 @@ class _Arcs3:
     coef: np.ndarray
     zcoef: np.ndarray
     length: np.ndarray  # 3-D length, m
+    weight: np.ndarray  # the search's weight: the eq. (5) cost (cpgplan.cost), the 3-D length without one
 
     def columns(self, k: int) -> tuple:
         sl = slice(k, k + 1)
@@ -50,7 +52,7 @@ class _Arcs3:
     @classmethod
     def empty(cls, order: int) -> "_Arcs3":
         z = np.zeros(0)
-        return cls(np.zeros(0, np.int64), z, z, z, z, np.zeros((0, order + 1)), np.zeros((0, 4)), z)
+        return cls(np.zeros(0, np.int64), z, z, z, z, np.zeros((0, order + 1)), np.zeros((0, 4)), z, z)
 
 
 @dataclass(frozen=True)
@@ -99,6 +101,8 @@ class Planner3D:
         self._search = GoalSearch(graph.weights())
         graph._arc_keys  # noqa: B018 (built once here, not in the first query)
         self._goal: _Goal | None = None
+        self._cost = graph.cost_settings if graph.cost is not None else CostSettings()
+        self._extra = replace(self._cost, length_per_m=0.0)  # the terms besides length, per horizontal arc
 
     # -- enlargement -------------------------------------------------------------------
     def _pose_ok(self, pose: Pose3D) -> tuple[bool, str]:
@@ -149,20 +153,14 @@ class Planner3D:
         return ok, zc
 
     def _near_banded(self, x0, y0, theta, chord, coef) -> np.ndarray:
-        """(n,) bool: the arc's bounding box (its chord-frame box [0, L] × [−max|y|, max|y|], rotated)
-        meets a banded zone's footprint box grown by the margin (the others cannot meet a band)."""
+        """(n,) bool: the arc's bounding box meets a banded zone's footprint box grown by the margin
+        (the others cannot meet a band)."""
         if len(self._band_boxes) == 0:
             return np.zeros(len(chord), bool)
-        n = len(chord)
-        ymax = abs_bound(coef, np.zeros(n), np.ones(n))
-        c, s = np.cos(theta), np.sin(theta)
-        xs = x0[:, None] + np.array([0.0, 1.0, 1.0, 0.0])[None] * (chord * c)[:, None] \
-            - np.array([-1.0, -1.0, 1.0, 1.0])[None] * (ymax * s)[:, None]
-        ys = y0[:, None] + np.array([0.0, 1.0, 1.0, 0.0])[None] * (chord * s)[:, None] \
-            + np.array([-1.0, -1.0, 1.0, 1.0])[None] * (ymax * c)[:, None]
+        lo, hi = arc_boxes(x0, y0, theta, chord, coef)
         b = self._band_boxes
-        return ((xs.min(1)[:, None] <= b[None, :, 2]) & (xs.max(1)[:, None] >= b[None, :, 0])
-                & (ys.min(1)[:, None] <= b[None, :, 3]) & (ys.max(1)[:, None] >= b[None, :, 1])).any(axis=1)
+        return ((lo[:, None, 0] <= b[None, :, 2]) & (hi[:, None, 0] >= b[None, :, 0])
+                & (lo[:, None, 1] <= b[None, :, 3]) & (hi[:, None, 1] >= b[None, :, 1])).any(axis=1)
 
     def _arcs(self, nodes2: np.ndarray, pose: Pose3D, outgoing: bool) -> _Arcs3:
         g = self.graph
@@ -192,7 +190,16 @@ class Planner3D:
         li, hi, zc = li[okv], hi[okv], zc[okv]
         length = arc_length_3d(chord[hi], coef[hi], zc)
         node3 = li.astype(np.int64) * g.n_nodes_2d + nodes2[hi]
-        return _Arcs3(node3, x0[hi], y0[hi], theta[hi], chord[hi], coef[hi], zc, length)
+        weight = self._weigh(x0, y0, theta, chord, coef, hlen, hi, length, z0[okv], z1[okv], zc)
+        return _Arcs3(node3, x0[hi], y0[hi], theta[hi], chord[hi], coef[hi], zc, length, weight)
+
+    def _weigh(self, x0, y0, theta, chord, coef, hlen, hi, length, z0, z1, zc) -> np.ndarray:
+        """Weights of 3-D enlargement arcs (horizontal arcs ``hi`` of the given ones, at altitudes
+        z0 → z1, profiles ``zc``), as the build weighed the stored arcs (cpgplan.cost.cost_3d)."""
+        if not self._cost.active:
+            return length
+        extra = arc_costs(self._extra, self.graph.grid, x0, y0, theta, chord, coef, hlen)
+        return cost_3d(self._cost, length, extra[hi], hlen[hi], z0, z1, zc)
 
     def _direct(self, start: Pose3D, goal: Pose3D) -> _Arcs3:
         one = lambda v: np.array([v], float)  # noqa: E731
@@ -208,7 +215,10 @@ class Planner3D:
                                  one(np.tan(start.gamma)), one(np.tan(goal.gamma)))
         if not okv[0]:
             return _Arcs3.empty(self.arc_settings.order)
-        return _Arcs3(np.array([-1]), x0, y0, theta, chord, coef, zc, arc_length_3d(chord, coef, zc))
+        length = arc_length_3d(chord, coef, zc)
+        weight = self._weigh(x0, y0, theta, chord, coef, hlen, np.array([0]), length, one(start.up_m), one(goal.up_m),
+                             zc)
+        return _Arcs3(np.array([-1]), x0, y0, theta, chord, coef, zc, length, weight)
 
     # -- goal, start, waypoints -----------------------------------------------------
     def set_goal(self, goal) -> QueryStatus:
@@ -229,7 +239,7 @@ class Planner3D:
             status, why = QueryStatus.GOAL_BLOCKED, f"no admissible arc reaches the goal {goal}"
         else:
             arc_of_node[arcs.node] = np.arange(len(arcs.node))
-            dist, succ = self._search.distances(arcs.node, arcs.length)
+            dist, succ = self._search.distances(arcs.node, arcs.weight)
         self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
         return status
 
@@ -256,18 +266,19 @@ class Planner3D:
         if status is not QueryStatus.OK:
             return done(status, reason=reason)
         if best < 0:
-            return done(QueryStatus.OK, trajectory=Trajectory3D(*direct.columns(0)))
+            return done(QueryStatus.OK, trajectory=Trajectory3D(*direct.columns(0)), cost=float(direct.weight[0]))
         p = np.asarray(path)
         mid = self.graph.arc_columns(self.graph.arc_ids(p[:-1], p[1:]))
         parts = [arcs.columns(best), mid, g.arcs.columns(int(g.arc_of_node[path[-1]]))]
         traj = Trajectory3D(*(np.concatenate(col) for col in zip(*parts)))
-        return done(QueryStatus.OK, trajectory=traj, nodes=tuple(path))
+        return done(QueryStatus.OK, trajectory=traj, nodes=tuple(path),
+                    cost=float(arcs.weight[best] + g.dist[arcs.node[best]]))
 
     def plan(self, start, goal) -> QueryResult:
         t0 = time.perf_counter()
         self.set_goal(goal)
         r = self.replan(start)
-        return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3)
+        return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3, r.cost)
 
     def plan_via(self, poses) -> QueryResult:
         """A path through ``poses`` (≥ 2 Pose3D) in order: one leg per pair, joined C1 at each waypoint."""
@@ -275,7 +286,7 @@ class Planner3D:
         poses = [_as_3d(p, f"waypoint {i}") for i, p in enumerate(poses)]
         if len(poses) < 2:
             raise CpgError("plan_via needs at least two poses")
-        legs, nodes = [], []
+        legs, nodes, cost = [], [], 0.0
         for i, (a, b) in enumerate(zip(poses[:-1], poses[1:])):
             r = self.plan(a, b)
             if not r:
@@ -283,8 +294,9 @@ class Planner3D:
                 return QueryResult(r.status, reason=why, query_ms=(time.perf_counter() - t0) * 1e3)
             legs.append(r.trajectory)
             nodes += list(r.nodes)
+            cost += r.cost
         traj = Trajectory3D.concat(legs)
-        return QueryResult(QueryStatus.OK, traj, tuple(nodes), "", (time.perf_counter() - t0) * 1e3)
+        return QueryResult(QueryStatus.OK, traj, tuple(nodes), "", (time.perf_counter() - t0) * 1e3, cost)
 
 
 def planner_for(graph):

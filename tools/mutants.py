@@ -136,6 +136,15 @@ MUTANTS = (
            (Edit("companion/core.py", "        return self.space.altitude_problem(self.pose.up_m, self.s.altitude_limit_slack_m)",
                  "        return \"\""),),
            ("tests/test_companion_3d.py::test_a_vehicle_above_the_altitude_limits_holds_and_says_why",)),
+    # issue 15, the general cost
+    Mutant("Q-cost-weights", "the stored costs left out of the search: every weight the arc's length",
+           (Edit("cpgplan/graph.py", "self.length if self.cost is None else self.cost, self.n_nodes)",
+                 "self.length, self.n_nodes)"),),
+           ("tests/test_cost.py",)),
+    Mutant("R-cost-refusal", "a graph built with other [cost] settings accepted",
+           (Edit("cpgplan/graph.py", "    if mine != theirs:\n        raise AirspaceMismatchError(settings.get",
+                 "    if False:\n        raise AirspaceMismatchError(settings.get"),),
+           ("tests/test_cost.py",)),
 )
 
 
