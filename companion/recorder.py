@@ -76,7 +76,8 @@ class TopicPublisher:
     decides what goes on which channel, so a file and a live view cannot differ."""
 
     def __init__(self, airspace=None, settings=None, altitude_m: float | None = None) -> None:
-        self._airspace = getattr(airspace, "base", airspace)  # a 3-D airspace is drawn by its footprints
+        self._airspace = getattr(airspace, "base", airspace)  # the plan view (GeoJSON, rings)
+        self._airspace3d = airspace if hasattr(airspace, "bands") else None  # zones drawn at their bands too
         self._origin = airspace.origin if airspace is not None else None
         self._alt = altitude_m if altitude_m is not None else (getattr(settings, "altitude_m", None) or 0.0)
         self._received = 0
@@ -182,6 +183,8 @@ class TopicPublisher:
         for shape in a.zone_shapes(inflated=True, quad_segs=16):
             for poly in getattr(shape, "geoms", [shape]):
                 lines.append(_line(list(poly.exterior.coords), 0.0, (1.0, 0.6, 0.0, 0.6)))
+        if self._airspace3d is not None:  # 3-D: each zone's footprint again at its band's floor and ceiling
+            lines += _band_rings(self._airspace3d)
         self._json(T.ZONES_SCENE_T, t_ns, {"deletions": [], "entities": [_entity(t_ns, "airspace", lines)]})
 
 
@@ -327,6 +330,21 @@ def _line(xy, z: float, rgba, loop: bool = True) -> dict:
             "thickness": 2.0, "scale_invariant": True,
             "points": [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2] if len(p) > 2 else z)} for p in xy],
             "color": {"r": r, "g": g, "b": b, "a": a}}
+
+
+def _band_rings(a3) -> list:
+    """LinePrimitives of every zone's footprint at the floor and the ceiling of its band (clipped to
+    the altitude limits; a zone over all altitudes at both limits), with uprights at its corners."""
+    from cpgplan.plotting3d import zone_solids
+
+    out = []
+    for ring, lo, hi, _ in zone_solids(a3):
+        pts = [(float(x), float(y)) for x, y in ring]
+        out += [_line(pts, lo, (0.6, 0.3, 0.1, 0.8)), _line(pts, hi, (0.6, 0.3, 0.1, 0.8))]
+        step = max(1, len(pts) // 8)
+        for x, y in pts[::step]:
+            out.append(_line([(x, y, lo), (x, y, hi)], 0.0, (0.6, 0.3, 0.1, 0.4), loop=False))
+    return out
 
 
 def _entity(t_ns: int, ident: str, lines: list) -> dict:

@@ -196,7 +196,8 @@ PATH_SCENE_T = Topic("/planner/path_scene", JSON, "foxglove.SceneUpdate", SCENE_
                      "planned path, local ENU frame (3D panel)")
 ZONES_GEO_T = Topic("/airspace/geojson", JSON, "foxglove.GeoJSON", GEOJSON, "domain and zones at start (Map)")
 ZONES_SCENE_T = Topic("/airspace/scene", JSON, "foxglove.SceneUpdate", SCENE_UPDATE,
-                      "domain, zones and margins at start, local ENU frame (3D panel)")
+                      "domain, zones and margins at start, local ENU frame (3D panel; a 3-D graph's zones also "
+                      "at their band's floor and ceiling, with uprights)")
 
 ALL_TOPICS: tuple[Topic, ...] = (RAW_IN, RAW_OUT, TICK_T, POSITION_T, HEARTBEAT_T, STATUSTEXT_T, SETPOINT_T,
                                  FIX_T, EVENT_T, REPLAN_T, PATH_GEO_T, PATH_SCENE_T, ZONES_GEO_T, ZONES_SCENE_T)

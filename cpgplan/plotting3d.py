@@ -11,9 +11,9 @@ from cpgplan.graph3d import CoreGraph3D, Trajectory3D
 from cpgplan.plotting import _plt
 
 
-def _zone_solids(graph: CoreGraph3D):
-    """(ring (k, 2) m, z0, z1, name) per zone: its footprint (uninflated) and its band clipped to the domain."""
-    a3 = graph.airspace
+def zone_solids(a3):
+    """(ring (k, 2) m, z0, z1, name) per zone of an Airspace3D: its footprint (uninflated) and its
+    band clipped to the altitude limits."""
     base = a3.base
     out = []
     shapes = base.zone_shapes(inflated=False, quad_segs=24)
@@ -31,7 +31,7 @@ def draw_zones_3d(ax, graph: CoreGraph3D, scale: float = 1.0, alpha: float = 0.2
     coordinates times ``scale`` (1e-3: km)."""
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    for ring, lo, hi, name in _zone_solids(graph):
+    for ring, lo, hi, name in zone_solids(graph.airspace):
         r = ring * scale
         walls = [[(r[i, 0], r[i, 1], lo * scale), (r[i + 1, 0], r[i + 1, 1], lo * scale),
                   (r[i + 1, 0], r[i + 1, 1], hi * scale), (r[i, 0], r[i, 1], hi * scale)] for i in range(len(r) - 1)]

@@ -326,7 +326,12 @@ def test_a_recorded_3d_flight_replays_bit_exactly(block, tmp_path):
     comp, stats = fly_lockstep(graph, graph.airspace, observer=rec, settings=settings, target=goal, duration_s=20.0,
                                sim_kw=dict(start_east_m=10.0, start_north_m=65.0, start_heading_deg=90.0, start_alt_m=25.0))
     assert rec.close()
-    assert read_recording(mcap).target == goal
+    recording = read_recording(mcap)
+    assert recording.target == goal
+    # the 3D panel's scene draws each zone at its band: the building's roof at 11.1 m, the volume's floor
+    scene = recording.json["/airspace/scene"][0][1]
+    zs = {round(p["z"], 2) for line in scene["entities"][0]["lines"] for p in line["points"]}
+    assert {11.1, CEILING_FLOOR_M, 60.0} <= zs  # 60 m: the volume's ceiling clipped to max_alt_m
     res = replay(mcap, graph)
     assert res.identical and len(res.replans) == comp.replans >= 2
     assert not res.airspace_changed
