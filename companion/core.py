@@ -46,7 +46,6 @@ from companion.settings import CompanionSettings
 from companion.space import FlightSpace
 from companion.streamer import Setpoint, Streamer, hold_setpoint
 from companion.telemetry import TelemetryRequests
-from cpgplan.airspace import Airspace
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import Pose2D, Pose3D, compass_deg_to_psi
 from cpgplan.query import QueryStatus
@@ -124,8 +123,7 @@ class Companion:
         (empty: none is sent)."""
         self.planner = planner
         self.space = FlightSpace.of(planner.graph)
-        self.airspace: Airspace = self.space.airspace  # the plan view
-        self.origin: GeoOrigin = self.airspace.origin
+        self.origin: GeoOrigin = self.space.origin
         self.legs: list = [*waypoints, target]
         self.leg_seq: list[int] = list(waypoint_seq)
         self.leg = 0  # index of the leg being flown (its end is self.target)
@@ -558,8 +556,8 @@ class Companion:
         if sp.hold or not self.streamer.active:
             xy, up = sp.xy, sp.up_m
         else:
-            xy = self.carrot_point()
-            up = self._carrot_up(sp)
+            s_v = self.streamer.nearest_s(np.array([self.pose.east_m, self.pose.north_m]))  # once per tick
+            xy, up = self.carrot_point(s_v), self._carrot_up(sp, s_v)
         xyz = np.array([*xy, up])
         moved = self._carrot_sent is None or np.linalg.norm(xyz - self._carrot_sent) >= self.s.carrot_min_step_m
         if not moved and t_ns - self._carrot_t_ns < 1e9:
@@ -568,7 +566,7 @@ class Companion:
         lat, lon, alt = frames.enu_to_global_int(float(xy[0]), float(xy[1]), up, self.origin)
         return [L.reposition_command(self.autopilot, lat, lon, alt, frame=M.MAV_FRAME_GLOBAL_INT)]
 
-    def carrot_point(self) -> np.ndarray:
+    def carrot_point(self, s_v: float | None = None) -> np.ndarray:
         """The plane's carrot (ENU, m): a path-following law expressed as a far reposition point.
 
         ArduPlane in GUIDED navigates to the reposition point with its L1 loiter law
@@ -585,11 +583,12 @@ class Companion:
         turn rate in capture (sin ν = κ·L1/K), minus a cross-track correction of at most
         ``CARROT_APPROACH_DEG`` (2/π·atan(e/L1)). Within that distance of the path's end the carrot
         is the end (the target), where the plane then loiters. A bearing point inside a margin is
-        replaced by the point on the path that far ahead (admissible, so clear).
+        replaced by the point on the path that far ahead (admissible, so clear). ``s_v``: the plane's
+        projection on the path (arc length, m), when the caller has it.
         """
         tr = self.streamer.traj
         pos = np.array([self.pose.east_m, self.pose.north_m])
-        s_v = self.streamer.nearest_s(pos)
+        s_v = self.streamer.nearest_s(pos) if s_v is None else s_v
         dist = self.carrot_distance_m()
         if tr.length_m - s_v <= dist:
             return tr.position([tr.length_m])[0]
@@ -604,21 +603,20 @@ class Companion:
         correction = math.radians(CARROT_APPROACH_DEG) * (2.0 / math.pi) * math.atan(cross / l1)
         chi = math.atan2(t_a[0][1], t_a[0][0]) + lead - correction
         xy = pos + dist * np.array([math.cos(chi), math.sin(chi)])
-        if self._clearance(np.array([*xy, self._carrot_up(None)])) <= 0:
+        if self._clearance(np.array([*xy, self._carrot_up(None, s_v)])) <= 0:
             xy = tr.position([min(s_v + dist, tr.length_m)])[0]
         return xy
 
-    def _carrot_up(self, sp: Setpoint | None) -> float:
+    def _carrot_up(self, sp: Setpoint | None, s_v: float) -> float:
         """The carrot's altitude (m); 2-D: the setpoint's (the flight altitude).
 
         On a 3-D trajectory, as ArduPlane flies a GUIDED point's altitude (Plane::setup_alt_slope):
         a point below the plane is approached on a glide slope, reached at the point, so the carrot
         gets the path's altitude one carrot distance ahead of the plane's projection; a point above
         is climbed to at once with TECS's time constant, so it gets the path's altitude that time
-        ahead (``PLANE_TECS_TIME_CONST_S``, TECS_TIME_CONST)."""
+        ahead (``PLANE_TECS_TIME_CONST_S``, TECS_TIME_CONST). ``s_v``: the plane's projection (m)."""
         if self.streamer.traj3 is None:
             return sp.up_m if sp is not None else self._up()
-        s_v = self.streamer.nearest_s(self._vehicle_xyz()[:2])
         ahead = self.streamer.up_at(s_v + self.carrot_distance_m(), self._up())
         if ahead < self.pose.up_m:
             return ahead
@@ -867,8 +865,7 @@ class Companion:
         z, tg, _ = st.traj3.vertical([s_v])
         if abs(xyz[2] - float(z[0])) > self.space.margin_m / 2:
             return None
-        lim = START_GAMMA_SHARE * math.atan(self.space.max_climb_tan)
-        return float(z[0]), float(min(lim, max(-lim, math.atan(float(tg[0])))))
+        return float(z[0]), self._start_gamma(math.atan(float(tg[0])))
 
     def _altitude_problem(self) -> str:
         """Why the measured altitude cannot be planned from (3-D: beyond the graph's altitude limits by
@@ -883,8 +880,12 @@ class Companion:
         p = self.pose
         if self.space.dims == 2 or p.ground_speed_mps < self.s.min_course_speed_mps:
             return 0.0
+        return self._start_gamma(math.atan2(p.v_up_mps, p.ground_speed_mps))
+
+    def _start_gamma(self, gamma: float) -> float:
+        """``gamma`` (rad) within ``START_GAMMA_SHARE`` of the graph's climb limit: a start pose's angle."""
         lim = START_GAMMA_SHARE * math.atan(self.space.max_climb_tan)
-        return float(min(lim, max(-lim, math.atan2(p.v_up_mps, p.ground_speed_mps))))
+        return float(min(lim, max(-lim, gamma)))
 
     def _target_up(self) -> float:
         """The target's altitude (m): its own on a 3-D graph, the flight altitude on a 2-D one."""

@@ -18,7 +18,7 @@ def plot_flight(graph, track: np.ndarray, first_plan: np.ndarray | None, comp, o
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(10, 7.5))
-    draw_airspace(ax, comp.space.airspace)
+    draw_airspace(ax, graph.airspace)
     if first_plan is not None:
         ax.plot(first_plan[:, 0], first_plan[:, 1], "k--", lw=1.2, label="nominal trajectory (first plan)")
     how = f"replanned every {comp.s.replan_distance_m:g} m" if comp.replanning else "no replanning"

@@ -21,6 +21,7 @@ import scipy.sparse as sp
 
 from cpgplan.airspace import Airspace, canonical_json
 from cpgplan.clearance import ClearanceGrid
+from cpgplan.cost import CostSettings
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
 from cpgplan.nodes import Nodes
 
@@ -34,8 +35,31 @@ def settings_hash(settings: dict) -> str:
     return hashlib.sha256(canonical_json(settings).encode()).hexdigest()
 
 
+class Weighted:
+    """The weights of a stored graph (2-D or 3-D): its arcs' eq. (5) costs when it was built with a
+    [cost] table, else their lengths. Needs ``src``, ``dst``, ``length``, ``cost``, ``n_nodes`` and
+    ``settings``."""
+
+    def weights(self) -> sp.csr_matrix:
+        """CSR matrix (N, N): W[i, j] = the weight of arc i → j; entry k is arc k."""
+        return csr_weights(self.src, self.dst, self.length if self.cost is None else self.cost, self.n_nodes)
+
+    @property
+    def cost_settings(self) -> CostSettings:
+        """The cost settings the weights were computed with (defaults: pure length)."""
+        return CostSettings.from_dict(self.settings.get("cost"))
+
+    def check_cost(self, cost: CostSettings | None, source: str = "the configuration") -> None:
+        """Refuse (AirspaceMismatchError) a graph whose weights were computed with other cost settings."""
+        mine = canonical_json(self.cost_settings.as_dict())
+        theirs = canonical_json((cost or CostSettings()).as_dict())
+        if mine != theirs:
+            raise AirspaceMismatchError(self.settings.get("path", "graph"), f"its weights were computed with other "
+                                        f"[cost] settings than {source} gives; rebuild it with `cpgplan build CONFIG -o GRAPH`")
+
+
 @dataclass(frozen=True)
-class CoreGraph:
+class CoreGraph(Weighted):
     """A read-only CPG. Arc arrays are (n_arcs,) unless noted; lengths in metres."""
 
     airspace: Airspace
@@ -67,22 +91,6 @@ class CoreGraph:
     @property
     def order(self) -> int:
         return self.coef.shape[1] - 1
-
-    def weights(self) -> sp.csr_matrix:
-        """CSR matrix (N, N): W[i, j] = cost of arc i → j (its length unless the graph was built with a
-        [cost] table); entry k is arc k."""
-        return csr_weights(self.src, self.dst, self.length if self.cost is None else self.cost, self.n_nodes)
-
-    @property
-    def cost_settings(self):
-        """The :class:`cpgplan.cost.CostSettings` the weights were computed with (defaults: pure length)."""
-        from cpgplan.cost import CostSettings
-
-        return CostSettings.from_dict(self.settings.get("cost"))
-
-    def check_cost(self, cost, source: str = "the configuration") -> None:
-        """Refuse (AirspaceMismatchError) a graph whose weights were computed with other cost settings."""
-        check_cost_settings(self.settings, cost, source)
 
     @cached_property
     def _arc_keys(self) -> np.ndarray:
@@ -173,17 +181,6 @@ class CoreGraph:
             grid=ClearanceGrid(g["x0"], g["y0"], g["cell_m"], arrays["grid_values"]),
             settings=settings, cost=arrays.get("cost"),
         )
-
-
-def check_cost_settings(settings: dict, cost, source: str) -> None:
-    """AirspaceMismatchError unless the graph ``settings`` record the cost settings ``cost``."""
-    from cpgplan.cost import CostSettings
-
-    mine = canonical_json(CostSettings.from_dict(settings.get("cost")).as_dict())
-    theirs = canonical_json((cost or CostSettings()).as_dict())
-    if mine != theirs:
-        raise AirspaceMismatchError(settings.get("path", "graph"), f"its weights were computed with other [cost] settings "
-                                    f"than {source} gives; rebuild it with `cpgplan build CONFIG -o GRAPH`")
 
 
 def csr_weights(src: np.ndarray, dst: np.ndarray, length: np.ndarray, n: int) -> sp.csr_matrix:

@@ -23,13 +23,11 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
 
 from cpgplan.airspace3d import Airspace3D
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
-from cpgplan.graph import (FORMAT, FORMAT_VERSION, array_checksum, check_cost_settings, csr_weights, settings_hash,
-                           write_graph_file)
+from cpgplan.graph import FORMAT, FORMAT_VERSION, Weighted, array_checksum, settings_hash, write_graph_file
 from cpgplan.nodes import Nodes
 from cpgplan.polynomials import polyder, polyval
 from cpgplan.trajectory import Trajectory
@@ -40,7 +38,7 @@ _ARRAYS = ("positions", "pos", "psi", "node_ok", "h_src", "h_dst", "h_theta", "h
 
 
 @dataclass(frozen=True)
-class CoreGraph3D:
+class CoreGraph3D(Weighted):
     """A read-only 3-D CPG; ``nodes`` are the 2-D nodes replicated on ``vertical.layers_m``."""
 
     airspace: Airspace3D
@@ -103,20 +101,6 @@ class CoreGraph3D:
         ids = np.asarray(ids, np.int64)
         xy = self.nodes.xy[ids % self.n_nodes_2d]
         return np.column_stack([xy, self.layers[ids // self.n_nodes_2d]])
-
-    def weights(self) -> sp.csr_matrix:
-        """CSR (N, N) of the arcs' weights: their costs when built with a [cost] table, else 3-D lengths."""
-        return csr_weights(self.src, self.dst, self.length if self.cost is None else self.cost, self.n_nodes)
-
-    @property
-    def cost_settings(self):
-        """The :class:`cpgplan.cost.CostSettings` of the weights (defaults: pure length)."""
-        from cpgplan.cost import CostSettings
-
-        return CostSettings.from_dict(self.settings.get("cost"))
-
-    def check_cost(self, cost, source: str = "the configuration") -> None:
-        check_cost_settings(self.settings, cost, source)
 
     @cached_property
     def _arc_keys(self) -> np.ndarray:

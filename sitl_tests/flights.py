@@ -73,3 +73,44 @@ def figures(name: str, zones, track: list[A.Sample], goal_xy, log: str, **extra)
                header="t_s,east_m,north_m", fmt="%.3f")
     print(json.dumps(out, indent=2))
     return out
+
+
+BLOCK_GOAL = (190.0, 65.0, 25.0, 90.0)  # the Bucaramanga block's east end at 25 m, heading east (E, N, U m, deg)
+
+
+def block_figures(name: str, config: Path, origin, track: list[A.Sample], log: str, **extra) -> dict:
+    """The figures of a flight across the 3-D block (tests/scenarios.block_config) from the autopilot's own
+    track, judged by tests/checks.Zones3D (the zones read from the files): arrival, samples in a zone or
+    a margin, over the 11.1 m building (lowest altitude) and under the approach volume (highest), the
+    steepest climb between samples > 0.5 m apart, replan latencies. Printed and written to out/sitl/NAME.json."""
+    import pymap3d
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from checks import Zones3D
+    from scenarios import CEILING_ZONE
+
+    zones = Zones3D(config)
+    e, n, u = pymap3d.geodetic2enu(np.array([s.lat_deg for s in track]), np.array([s.lon_deg for s in track]),
+                                   np.array([s.alt_m for s in track]), *origin)
+    xyz = np.column_stack([e, n, u])
+    foot = zones.shapes[int(np.argmin(np.abs(zones.bands[:, 1] - 11.1)))]
+    pts = shapely.points(xyz[:, :2])
+    over, under = shapely.contains(foot, pts), shapely.contains(shapely.Polygon(CEILING_ZONE), pts)
+    dh = np.hypot(np.diff(e), np.diff(n))
+    climb = np.degrees(np.arctan2(np.abs(np.diff(u)), dh))[dh > 0.5]
+    lat_ms = replan_latencies_ms(log)
+
+    def r(v, fn):
+        return round(float(fn(v)), 2) if len(v) else None
+
+    f = {"test": name, "samples": len(track), "time_flown_s": round(track[-1].t_s - track[0].t_s, 1),
+         "final_to_target_m": round(float(np.linalg.norm(xyz[-1] - BLOCK_GOAL[:3])), 2),
+         "samples_in_zone": int(zones.inside(xyz).sum()), "samples_in_margin": int(zones.in_margin(xyz, tol=0.01).sum()),
+         "samples_over_building": int(over.sum()), "min_alt_over_building_m": r(u[over], np.min),
+         "samples_under_ceiling": int(under.sum()), "max_alt_under_ceiling_m": r(u[under], np.max),
+         "max_climb_deg": r(climb, np.max), "replans": len(lat_ms), "replan_ms_p50": r(lat_ms, np.median),
+         "replan_ms_p99": r(lat_ms, lambda v: np.percentile(v, 99)), "margin_m": zones.margin, **extra}
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / f"{name}.json").write_text(json.dumps(f, indent=2))
+    print(json.dumps(f, indent=2))
+    return f

@@ -21,7 +21,7 @@ import pytest
 
 import autopilots as A
 import gcs
-from flights import OUT, ROOT, figures, graph_for, replan_latencies_ms, run_companion, wait_exit
+from flights import BLOCK_GOAL, OUT, ROOT, block_figures, figures, graph_for, run_companion, wait_exit
 from oracle import read_zones
 
 SPEEDUP = float(os.environ.get("SITL_SPEEDUP", "4"))
@@ -268,17 +268,14 @@ def test_arducopter_flies_a_3d_graph_over_a_building_and_under_a_ceiling(tmp_pat
     import sys
 
     import pymap3d
-    import shapely
 
     A.ardupilot_bin()
     sys.path.insert(0, str(ROOT / "tests"))
-    from checks import Zones3D
-    from scenarios import BLOCK_ORIGIN, CEILING_FLOOR_M, CEILING_ZONE, block_config
+    from scenarios import BLOCK_ORIGIN, CEILING_FLOOR_M, block_config
 
     config = block_config(tmp_path)
-    zones = Zones3D(config)
     graph = graph_for(config, "block_3d")
-    start, goal = (10.0, 65.0, 90.0), (190.0, 65.0, 25.0, 90.0)
+    start = (10.0, 65.0, 90.0)
     lat, lon, alt = pymap3d.enu2geodetic(start[0], start[1], 0.0, *BLOCK_ORIGIN)
     port = A.free_udp_port()
     with A.ardupilot("copter", (float(lat), float(lon), float(alt), start[2]), speedup=SPEEDUP, companion_port=port,
@@ -286,7 +283,7 @@ def test_arducopter_flies_a_3d_graph_over_a_building_and_under_a_ceiling(tmp_pat
         _copter_guided_takeoff(link, 25.0)
         n0 = len(link.rec.track)
         comp = run_companion(["--config", str(config), "--graph", str(graph), "--connect", f"udpin:127.0.0.1:{port}",
-                              "--target", ",".join(map(str, goal)), "--clock", "autopilot", "--exit-on-arrival",
+                              "--target", ",".join(map(str, BLOCK_GOAL)), "--clock", "autopilot", "--exit-on-arrival",
                               "--duration", "200", "--record", str(tmp_path / "flight.mcap")], tmp_path, "companion.log")
         try:
             wait_exit(comp, 200 / SPEEDUP + 60)
@@ -294,32 +291,10 @@ def test_arducopter_flies_a_3d_graph_over_a_building_and_under_a_ceiling(tmp_pat
             comp.stop()
         track = link.rec.track[n0:]
     log = comp.output()
-    e, n, u = pymap3d.geodetic2enu(np.array([s.lat_deg for s in track]), np.array([s.lon_deg for s in track]),
-                                   np.array([s.alt_m for s in track]), *BLOCK_ORIGIN)
-    xyz = np.column_stack([e, n, u])
-    foot = zones.shapes[int(np.argmin(np.abs(zones.bands[:, 1] - 11.1)))]
-    pts = shapely.points(xyz[:, :2])
-    over, under = shapely.contains(foot, pts), shapely.contains(shapely.Polygon(CEILING_ZONE), pts)
-    dh = np.hypot(np.diff(e), np.diff(n))
-    climb = np.degrees(np.arctan2(np.abs(np.diff(u)), dh))[dh > 0.5]  # between samples > 0.5 m apart
-    lat_ms = replan_latencies_ms(log)
-
-    def r(v, fn):
-        return round(float(fn(v)), 2) if len(v) else None
-
-    f = {"test": "arducopter_block_3d", "samples": len(track), "time_flown_s": round(track[-1].t_s - track[0].t_s, 1),
-         "final_to_target_m": round(float(np.linalg.norm(xyz[-1] - goal[:3])), 2),
-         "samples_in_zone": int(zones.inside(xyz).sum()), "samples_in_margin": int(zones.in_margin(xyz, tol=0.01).sum()),
-         "samples_over_building": int(over.sum()), "min_alt_over_building_m": r(u[over], np.min),
-         "samples_under_ceiling": int(under.sum()), "max_alt_under_ceiling_m": r(u[under], np.max),
-         "max_climb_deg": r(climb, np.max), "replans": len(lat_ms), "replan_ms_p50": r(lat_ms, np.median),
-         "replan_ms_p99": r(lat_ms, lambda v: np.percentile(v, 99)), "speedup": SPEEDUP}
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "arducopter_block_3d.json").write_text(json.dumps(f, indent=2))
-    print(json.dumps(f, indent=2))
+    f = block_figures("arducopter_block_3d", config, BLOCK_ORIGIN, track, log, speedup=SPEEDUP)
     assert "state arrived" in log, log[-2000:]
     assert f["final_to_target_m"] <= 3.0 + 2.0
     assert f["samples_in_zone"] == 0
-    assert over.sum() >= 5 and under.sum() >= 5
-    assert u[over].min() >= 11.1 + zones.margin - 1.0
-    assert u[under].max() <= CEILING_FLOOR_M - zones.margin + 1.0
+    assert f["samples_over_building"] >= 5 and f["samples_under_ceiling"] >= 5
+    assert f["min_alt_over_building_m"] >= 11.1 + f["margin_m"] - 1.0
+    assert f["max_alt_under_ceiling_m"] <= CEILING_FLOOR_M - f["margin_m"] + 1.0

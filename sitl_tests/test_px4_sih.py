@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 import autopilots as A
-from flights import OUT, ROOT, figures, graph_for, run_companion, wait_exit
+from flights import BLOCK_GOAL, OUT, ROOT, block_figures, figures, graph_for, run_companion, wait_exit
 from oracle import read_zones
 
 MAV = A.MAV
@@ -190,23 +190,20 @@ def test_px4_flies_a_3d_graph_over_a_building_and_under_a_ceiling(tmp_path):
     import sys
 
     import pymap3d
-    import shapely
 
     A.px4_build()
     sys.path.insert(0, str(ROOT / "tests"))
-    from checks import Zones3D
-    from scenarios import CEILING_FLOOR_M, CEILING_ZONE, block_config
+    from scenarios import CEILING_FLOOR_M, block_config
 
     lat, lon, alt = pymap3d.enu2geodetic(-10.0, -65.0, 0.0, *SIH_HOME)  # the block's origin, home at (10, 65)
     origin = (float(lat), float(lon), SIH_HOME[2])
     config = block_config(tmp_path, origin=origin)
-    zones = Zones3D(config)
     graph = graph_for(config, "block_3d_sih")
     with A.px4_sih(tmp_path) as (link, _):
         take_off(link, 25.0)
         n0 = len(link.rec.track)
         args = companion_args(config, graph, 200, tmp_path / "flight.mcap")
-        args[args.index("--target") + 1] = "190,65,25,90"
+        args[args.index("--target") + 1] = ",".join(map(str, BLOCK_GOAL))
         comp = run_companion(args, tmp_path, "companion.log")
         try:
             wait_exit(comp, 260)
@@ -214,23 +211,9 @@ def test_px4_flies_a_3d_graph_over_a_building_and_under_a_ceiling(tmp_path):
             comp.stop()
         track = link.rec.track[n0:]
     log = comp.output()
-    e, n, u = pymap3d.geodetic2enu(np.array([s.lat_deg for s in track]), np.array([s.lon_deg for s in track]),
-                                   np.array([s.alt_m for s in track]), *origin)
-    xyz = np.column_stack([e, n, u])
-    foot = zones.shapes[int(np.argmin(np.abs(zones.bands[:, 1] - 11.1)))]
-    pts = shapely.points(xyz[:, :2])
-    over, under = shapely.contains(foot, pts), shapely.contains(shapely.Polygon(CEILING_ZONE), pts)
-    f = {"test": "px4_block_3d", "samples": len(track), "time_flown_s": round(track[-1].t_s - track[0].t_s, 1),
-         "final_to_target_m": round(float(np.linalg.norm(xyz[-1] - [190.0, 65.0, 25.0])), 2),
-         "samples_in_zone": int(zones.inside(xyz).sum()), "samples_in_margin": int(zones.in_margin(xyz, tol=0.01).sum()),
-         "samples_over_building": int(over.sum()), "samples_under_ceiling": int(under.sum()),
-         "min_alt_over_building_m": round(float(u[over].min()), 2) if over.any() else None,
-         "max_alt_under_ceiling_m": round(float(u[under].max()), 2) if under.any() else None}
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "px4_block_3d.json").write_text(json.dumps(f, indent=2))
-    print(json.dumps(f, indent=2))
+    f = block_figures("px4_block_3d", config, origin, track, log)
     assert "state arrived" in log, log[-2000:]
     assert f["samples_in_zone"] == 0
-    assert over.sum() >= 5 and under.sum() >= 5
-    assert u[over].min() >= 11.1 + zones.margin - 1.0
-    assert u[under].max() <= CEILING_FLOOR_M - zones.margin + 1.0
+    assert f["samples_over_building"] >= 5 and f["samples_under_ceiling"] >= 5
+    assert f["min_alt_over_building_m"] >= 11.1 + f["margin_m"] - 1.0
+    assert f["max_alt_under_ceiling_m"] <= CEILING_FLOOR_M - f["margin_m"] + 1.0

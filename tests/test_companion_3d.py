@@ -9,7 +9,6 @@ arithmetic, :mod:`companion.ap_location`, which the companion's own frames do no
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pymap3d
@@ -213,10 +212,6 @@ def test_a_trajectory_through_a_band_never_reaches_the_vehicle(paper3d):
 
 # -- a city block: real footprints with heights ----------------------------------------------------
 
-def block_zones(path: Path) -> Zones3D:
-    return Zones3D(path)
-
-
 def low_building(z: Zones3D):
     """The block's 11.1 m building (footprint, height) as the oracle read it."""
     k = int(np.argmin(np.abs(z.bands[:, 1] - 11.1)))
@@ -228,7 +223,7 @@ def test_flies_over_a_low_building_and_under_a_ceiling(block):
     zones block at every altitude, must go round it), under the approach volume whose floor is
     40 m; no sample in a zone, no setpoint in a margin, the climb within 12°."""
     path, cfg, graph = block
-    zones = block_zones(path)
+    zones = Zones3D(path)
     foot, height = low_building(zones)
     ceiling = shapely.Polygon(CEILING_ZONE)
     start, goal = (10.0, 65.0, 25.0, 90.0), Pose3D.from_compass(190.0, 65.0, 25.0, 90.0)
@@ -252,7 +247,7 @@ def test_blown_up_into_the_ceilings_margin_it_rejoins_below(block):
     it replans from below the margin (or holds there), is never sent a setpoint in the margin, and
     arrives."""
     path, cfg, graph = block
-    zones = block_zones(path)
+    zones = Zones3D(path)
     start, goal = (10.0, 65.0, 25.0, 90.0), Pose3D.from_compass(190.0, 65.0, 25.0, 90.0)
     settings = CompanionSettings(cruise_speed_mps=6.0, target_tolerance_m=3.0)
     pushed = {}

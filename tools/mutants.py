@@ -78,8 +78,8 @@ MUTANTS = (
                  "np.hypot(x - cx, y - cy) - r)")),
            ("tests/test_clearance.py", "tests/test_admissibility.py")),
     Mutant("D1-airspace-hash", "a graph built for other zones accepted (Graph.check_airspace skipped)",
-           (Edit("cpgplan/graph.py", "        if mine != theirs:\n            raise AirspaceMismatchError",
-                 "        if False:\n            raise AirspaceMismatchError"),),
+           (Edit("cpgplan/graph.py", "        if mine != theirs:\n            raise AirspaceMismatchError(\n",
+                 "        if False:\n            raise AirspaceMismatchError(\n"),),
            ("tests/test_graph.py", "sitl_tests/test_closed_loop.py")),
     Mutant("D2-graph-header-hash", "a graph file whose stored airspace does not match its hash loaded",
            (Edit("cpgplan/graph.py", "if airspace.fingerprint() != header.get(\"airspace_hash\"):",
@@ -142,8 +142,8 @@ MUTANTS = (
                  "self.length, self.n_nodes)"),),
            ("tests/test_cost.py",)),
     Mutant("R-cost-refusal", "a graph built with other [cost] settings accepted",
-           (Edit("cpgplan/graph.py", "    if mine != theirs:\n        raise AirspaceMismatchError(settings.get",
-                 "    if False:\n        raise AirspaceMismatchError(settings.get"),),
+           (Edit("cpgplan/graph.py", "        if mine != theirs:\n            raise AirspaceMismatchError(self.settings.get",
+                 "        if False:\n            raise AirspaceMismatchError(self.settings.get"),),
            ("tests/test_cost.py",)),
 )
 
