@@ -65,6 +65,7 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
 
         return cfg, settings, cached_graph(cfg, out_dir / (Path(config).stem + ".cpg.npz"))
     graph = load_graph(graph_path)
+    graph.verify()  # every checksum before a flight
     dims = getattr(graph, "dims", 2)
     if dims != cfg.dims:
         raise GraphMismatchError(f"refusing to fly: {config} describes a {cfg.dims}-D airspace but {graph_path} is a "
@@ -102,6 +103,26 @@ def _target(args, graph):
     raise CompanionError("give the target with --target E,N,HDG or --target-geo LAT,LON,HDG")
 
 
+POPUP_HELP = ("watch this folder for pop-up no-fly zones: each airspace file (GeoJSON, .plan fence, ...) "
+              "written into it (atomically: write a dot-file, then rename it) closes the graph's arcs its zones "
+              "touch, with the margin, and the companion replans around them at once; deleting the file lifts them")
+
+
+def _popup_folder(folder, graph):
+    """The watched folder of pop-up zones (--popup-dir), or None."""
+    if folder is None:
+        return None
+    from companion.popups import PopupFolder
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise CompanionError(f"--popup-dir {folder}: no such folder (create it; zone files dropped into it "
+                             "close the graph's arcs they touch in flight)")
+    if getattr(graph, "dims", 2) != 2:
+        raise CompanionError("--popup-dir needs a 2-D graph (pop-up zones on 3-D graphs are not supported yet)")
+    return PopupFolder(folder, graph.airspace.origin)
+
+
 # -- run -------------------------------------------------------------------------
 def cmd_run(args) -> int:
     from companion.core import Companion
@@ -129,6 +150,7 @@ def cmd_run(args) -> int:
             cfg, graph = _preflight_graph(args, link, settings)
         legs, seqs = _legs(args, link, settings, cfg, graph)
         comp = Companion(planner_for(graph), legs[-1], settings, waypoints=tuple(legs[:-1]), waypoint_seq=tuple(seqs))
+        comp.popups = _popup_folder(args.popup_dir, graph)
         target = legs[-1]
         rec = None if args.no_record else _recorder(
             args.record or Path("flights") / time.strftime("flight-%Y%m%d-%H%M%S.mcap"), graph, target, settings, "live")
@@ -196,6 +218,7 @@ def _preflight_graph(args, link, settings):
           f"hash {a.fingerprint()[:12]}")
     if args.graph:
         graph = load_graph(args.graph)
+        graph.verify()
         if graph.airspace.fingerprint() == a.fingerprint():
             return cfg, graph
         why = P.airspace_difference(getattr(graph.airspace, "base", graph.airspace), plan_view)
@@ -309,6 +332,7 @@ def cmd_demo(args) -> int:
     planner = planner_for(graph)
     plan = planner.plan_via([q.start, *q.via, q.goal]) if three_d else None
     comp = Companion(planner, q.goal, settings, replanning=not args.no_replan, waypoints=tuple(q.via))
+    comp.popups = _popup_folder(args.popup_dir, graph)
     link = open_link("udpin:127.0.0.1:0", target_system=settings.target_system)
     port = link.local_address[1]
     wind = WindConfig.paper() if args.wind == "paper" else WindConfig()
@@ -436,6 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-record", action="store_true", help="do not record the flight")
     r.add_argument("--live", nargs="?", const="", default=None, metavar="[HOST:]PORT",
                    help=LIVE_HELP)
+    r.add_argument("--popup-dir", metavar="DIR", help=POPUP_HELP)
     r.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: sign every frame sent and refuse unsigned or wrongly signed ones; "
                         "FILE holds the 32-byte key as 64 hex digits or one passphrase line (hashed with SHA-256, "
@@ -461,6 +486,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default 400; 3-D: twice the plan's flight time at cruise speed + 300)")
     d.add_argument("--no-replan", action="store_true", help="fly the first plan only (shows the drift)")
     d.add_argument("--no-record", action="store_true", help="do not write out/demo_flight.mcap")
+    d.add_argument("--popup-dir", metavar="DIR", help=POPUP_HELP)
     d.add_argument("--live", nargs="?", const="", default=None, metavar="[HOST:]PORT",
                    help=LIVE_HELP)
     d.set_defaults(func=cmd_demo)

@@ -31,6 +31,7 @@ import dataclasses
 import enum
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -41,11 +42,13 @@ from companion import messages as M
 from companion import link as L
 from companion.bezier import bezier_messages, cubic_pieces
 from companion.errors import FrameError, LinkError
+from companion.popups import POLL_S as POPUP_POLL_S
 from companion.profile import SpeedLimits
 from companion.settings import CompanionSettings
 from companion.space import FlightSpace
 from companion.streamer import Setpoint, Streamer, hold_setpoint
 from companion.telemetry import TelemetryRequests
+from cpgplan.errors import CpgError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import Pose2D, Pose3D, compass_deg_to_psi
 from cpgplan.query import QueryStatus
@@ -170,6 +173,9 @@ class Companion:
         self._near_target = 0  # consecutive positions within target_tolerance_m of the target
         self._home_alt_m: float | None = None  # HOME_POSITION altitude, m MSL (ground-station targets above home)
         self._published_ns: int | None = None
+        self.popups = None  # a companion.popups.PopupFolder: pop-up zones, polled in after_tick
+        self._next_popup_poll_ns = 0
+        self._popup_worker: threading.Thread | None = None
         for pose in reversed(self.legs):  # every leg end must be plannable; the first one is left the goal
             if planner.set_goal(pose) is not QueryStatus.OK:
                 raise ValueError(f"target {pose} cannot be planned to: {planner.goal_reason}")
@@ -351,6 +357,11 @@ class Companion:
         messages): a new target from the ground station, the goal search of a mission's next leg,
         and the replan due; so the setpoint stream keeps its period whatever they cost."""
         out = []
+        if self.popups is not None and t_ns >= self._next_popup_poll_ns:
+            self._next_popup_poll_ns = t_ns + int(POPUP_POLL_S * 1e9)
+            change = self.popups.poll()
+            if change:
+                out += self.on_popups(t_ns, change)
         if self._gcs_request is not None:
             msgs, accepted = self._gcs_target(t_ns)
             out += msgs
@@ -363,6 +374,67 @@ class Companion:
         if trigger and self.state is State.FLYING:
             out += self._replan(t_ns, trigger=trigger)
         return out
+
+    def on_popups(self, t_ns: int, change) -> list:
+        """Take pop-up zones (a :class:`companion.popups.FolderChange`): close the graph's arcs they
+        touch, replan at once around them (A* from here: the cached distances are stale), then prove
+        the closed arcs that stay clear and remake the distances in a thread."""
+        out = []
+        for text in change.problems:
+            self._event(t_ns, "status", text)
+            out.append(self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: {text}"[:50]))
+        if not hasattr(self.planner, "restrict"):
+            if change.added:
+                text = "pop-up zones need a 2-D graph: ignored"
+                self._event(t_ns, "status", text)
+                out.append(self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: {text}"))
+            return out
+        t0 = time.perf_counter()
+        if self._popup_worker is not None:
+            self._popup_worker.join()  # (its proofs are for the zones it was given: let it finish first)
+        for name in change.removed:
+            if self.planner.lift(name):
+                self._event(t_ns, "popup", f"pop-up zone {name} lifted", {"name": name, "action": "lift"})
+                out.append(self._statustext(M.MAV_SEVERITY_NOTICE, f"CPG: zone {name} lifted"[:50]))
+        for name, poly in change.added.items():
+            try:
+                r = self.planner.restrict(name, poly, reopen=False)
+            except CpgError as e:
+                self._event(t_ns, "status", f"pop-up zone {name} refused: {e}")
+                out.append(self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: zone {name} refused"[:50]))
+                continue
+            self._event(t_ns, "popup", f"pop-up zone {name}: {len(r.closed)} arcs closed",
+                        {"name": name, "action": "restrict", "closed_arcs": int(len(r.closed)),
+                         "exterior": [list(map(float, p)) for p in poly.exterior.coords]})
+            out.append(self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: pop-up zone {name}: replanning"[:50]))
+        self.space = dataclasses.replace(self.space, restrictions=self.planner.restrictions)
+        if self.target is not None and self._goal_blocked_by_popup():
+            out += self._enter_hold(t_ns, f"target inside pop-up zone: {self.planner.goal_reason}")
+        elif self.state in (State.FLYING, State.HOLD) and (change.added or change.removed):
+            out += self._replan(t_ns, trigger="pop-up zone")
+        ms = (time.perf_counter() - t0) * 1e3
+        self._event(t_ns, "status", f"pop-up zones taken and replanned in {ms:.1f} ms", {"latency_ms": ms})
+        names = list(change.added)
+        planner = self.planner
+
+        def prove():
+            for n in names:
+                planner.reopen(n)
+            planner.distances()
+
+        self._popup_worker = threading.Thread(target=prove, name="pop-up proofs", daemon=True)
+        self._popup_worker.start()
+        return out
+
+    def _goal_blocked_by_popup(self) -> bool:
+        return self.planner.set_goal(self.target) is not QueryStatus.OK
+
+    def _plan_from(self, start):
+        """The planner's replan from ``start``: by A* while the distances to the goal are being made
+        again (after a pop-up zone), so a replan never waits for a whole-graph search."""
+        if hasattr(self.planner, "restrict"):
+            return self.planner.replan(start, search_if_stale=True)
+        return self.planner.replan(start)
 
     # -- steps -------------------------------------------------------------------
     def _replan(self, t_ns: int, from_escape: bool = False, trigger: str = "distance") -> list:
@@ -386,12 +458,12 @@ class Companion:
             xyz[2], gamma = on_path
         start = self.space.pose(*xyz, p.psi, gamma)
         t0 = time.perf_counter()
-        res = self.planner.replan(start)
+        res = self._plan_from(start)
         if not res and gamma != 0.0:
             # near an altitude limit or a band the measured climb may have no arc (a cubic profile
             # from it overshoots): the vehicle can level off, so try a level start
             start = self.space.pose(*xyz, p.psi, 0.0)
-            res = self.planner.replan(start)
+            res = self._plan_from(start)
         hovering = p.ground_speed_mps < self.s.min_course_speed_mps
         if self._profile() == "copter" and (hovering or (not res and not self._can_keep(from_escape))):
             # a hovering copter may leave in any direction: take the best of a few departure headings;
@@ -402,7 +474,7 @@ class Companion:
             g0 = getattr(start, "gamma", 0.0)
             for psi in headings:
                 pose = self.space.pose(*xyz, float(psi), g0)
-                alt = self.planner.replan(pose)
+                alt = self._plan_from(pose)
                 if alt and (not res or alt.length_m < res.length_m):
                     res, start = alt, pose
         ms = (time.perf_counter() - t0) * 1e3
@@ -786,9 +858,9 @@ class Companion:
         why = self.planner.goal_reason
         if status is QueryStatus.OK and self.pose is not None:
             p = self.pose
-            res = self.planner.replan(self.space.pose(*self._vehicle_xyz(), p.psi, self._measured_gamma()))
+            res = self._plan_from(self.space.pose(*self._vehicle_xyz(), p.psi, self._measured_gamma()))
             if not res and self._profile() == "copter":
-                res = self.planner.replan(self.space.pose(*self._vehicle_xyz(), pose.psi))
+                res = self._plan_from(self.space.pose(*self._vehicle_xyz(), pose.psi))
             if not res:
                 status, why = res.status, f"no path from the vehicle ({res.reason})"
         if status is not QueryStatus.OK:

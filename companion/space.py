@@ -29,6 +29,7 @@ class FlightSpace:
     graph: object
     airspace: Airspace
     airspace3d: Airspace3D | None
+    restrictions: tuple = ()  # pop-up zones (cpgplan.restrictions.Restriction), 2-D graphs
 
     @classmethod
     def of(cls, graph) -> "FlightSpace":
@@ -62,6 +63,8 @@ class FlightSpace:
         exact = lo <= 0
         if exact.any():
             out[exact] = self.airspace.clearance(xyz[exact, :2])
+        for r in self.restrictions:
+            out = np.minimum(out, r.clearance(xyz[:, :2]))
         return out
 
     def within_limits(self, xyz, slack_m: float) -> np.ndarray:

@@ -207,12 +207,8 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     rep.n_admissible = len(src)
     settings = {**build_settings(rules, sigma, arc_settings, cost), **(extra_settings or {})}
     weights = np.concatenate([r[4] for r in results]) if costing and results else None
-    graph = CoreGraph(
-        airspace=airspace, nodes=nodes,
-        src=src.astype(np.int32), dst=dst.astype(np.int32),
-        theta=theta, chord=chord, length=length, coef=np.ascontiguousarray(coef),
-        grid=grid, settings=settings, cost=weights,
-    )
+    graph = CoreGraph(airspace, nodes, dst.astype(np.int32), length, grid, settings, weights,
+                      src=src.astype(np.int32), theta=theta, chord=chord, coef=np.ascontiguousarray(coef))
     lap("graph")
     return graph, rep
 
@@ -294,6 +290,7 @@ def cached_graph(cfg, path, progress: bool = True, log=print) -> CoreGraph:
     if path.exists():
         try:
             graph = load_graph(path)
+            graph.verify()
             if getattr(graph, "dims", 2) != cfg.dims:
                 raise CpgError(f"it is a {getattr(graph, 'dims', 2)}-D graph and the config is {cfg.dims}-D")
             graph.check_airspace(airspace, source=str(cfg.path))

@@ -179,7 +179,9 @@ def _plan(args):
     start = parse_pose_nd(args.from_, dims, args.geo, origin)
     goal = parse_pose_nd(args.to, dims, args.geo, origin)
     via = [parse_pose_nd(v, dims, args.geo, origin) for v in (getattr(args, "via", None) or [])]
-    return graph, start, goal, _query(graph, [start, *via, goal])
+    res = _query(graph, [start, *via, goal])
+    graph.verify()  # the arc arrays' checksums, hashed beside the query: no plan from a damaged file
+    return graph, start, goal, res
 
 
 def _query(graph, poses):

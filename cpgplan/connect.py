@@ -28,6 +28,7 @@ from cpgplan.admissibility import admissible
 from cpgplan.airspace import Airspace
 from cpgplan.arcs import ArcBatch, ArcSettings, ArcStatus, obstacle_nodes, solve_arcs
 from cpgplan.clearance import ClearanceGrid
+from cpgplan.bounds import arc_length_lower_bound
 from cpgplan.polynomials import arc_length
 from cpgplan.sides import SideZones, side_bounds
 
@@ -109,8 +110,12 @@ class Connected:
 
 
 def connect(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings: ArcSettings,
-            x0, y0, theta, chord, m0, m1) -> Connected:
-    """Admissible arcs for candidates (all (n,): chord origin ENU m, chord angle rad, chord m, slopes)."""
+            x0, y0, theta, chord, m0, m1, race: tuple | None = None) -> Connected:
+    """Admissible arcs for candidates (all (n,): chord origin ENU m, chord angle rad, chord m, slopes).
+
+    ``race`` = (bound (n,), extra (n,), best): only the best total (length + extra) matters, ``best``
+    being one already found elsewhere: candidates whose lower bound ``bound`` of the total is no less
+    than the best so far (first-pass arcs included) get no obstacle sides (they could not win)."""
     n = len(chord)
     st = ArcStats(candidates=n)
     batch = solve_arcs(settings, chord, m0, m1)
@@ -122,6 +127,12 @@ def connect(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings:
 
     if settings.has_freedom and settings.side_zones > 0 and zones.n_zones > 0:
         cand = np.nonzero(batch.ok & ~good)[0]
+        if race is not None and len(cand):
+            bound, extra, best = race
+            g = np.nonzero(good)[0]
+            if len(g):
+                best = min(best, float((arc_length(chord[g], coef[g]) + extra[g]).min()))
+            cand = cand[bound[cand] < best]
         if len(cand):
             rescued, new_coef = _sides(airspace, grid, zones, settings, st, cand, x0, y0, theta, chord, m0, m1,
                                        coef[cand])
@@ -136,24 +147,25 @@ def connect(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings:
 
 
 LAZY_BATCHES = (16, 64, 256)  # candidates checked per lazy round, cheapest first
+LAZY_QP_BATCHES = (4, 12, 48, 192)  # QP candidates solved per lazy round, lowest bound first
 
 
 def connect_best(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings: ArcSettings,
-                 x0, y0, theta, chord, m0, m1, extra: np.ndarray) -> tuple[int, np.ndarray, float] | None:
+                 x0, y0, theta, chord, m0, m1, extra: np.ndarray,
+                 disks: np.ndarray | None = None) -> tuple[int, np.ndarray, float] | None:
     """The candidate minimizing arc length + ``extra`` (m, e.g. the distance on to a goal) among
     the admissible ones → (index, coef (l+1,), length m), or None if none is admissible.
 
-    Same arcs as :func:`connect`, found lazily: lengths are exact before admissibility, so the
-    first admissible candidate in order of total cost is the best one, and only the cheapest
-    few are checked. Obstacle sides are not lazy: with them this calls :func:`connect`.
+    Same arcs as :func:`connect`, found lazily. Closed-form arcs: lengths are exact before
+    admissibility, so the first admissible candidate in order of total cost is the best one,
+    and only the cheapest few are checked. QP arcs (orders > 3): candidates go through the whole
+    pipeline (QP, Σ1, admissibility, sides) in rounds, in order of a lower bound of their total
+    (:func:`cpgplan.bounds.arc_length_lower_bound` + ``extra``), until the best admissible total
+    is no more than the next candidate's bound: the others could not beat it, so their QPs are
+    never posed. ``disks``: :func:`cpgplan.bounds.zone_disks` of the airspace (sharpens the bound).
     """
-    if settings.has_freedom and settings.side_zones > 0 and zones.n_zones > 0:
-        c = connect(airspace, grid, zones, settings, x0, y0, theta, chord, m0, m1)
-        idx = np.nonzero(c.ok)[0]
-        if len(idx) == 0:
-            return None
-        k = int(np.argmin(c.length + extra[idx]))
-        return int(idx[k]), c.coef[k], float(c.length[k])
+    if settings.order > 3:
+        return _connect_best_qp(airspace, grid, zones, settings, x0, y0, theta, chord, m0, m1, extra, disks)
     batch = solve_arcs(settings, chord, m0, m1)
     idx = np.nonzero(batch.ok & np.isfinite(extra))[0]
     length = arc_length(chord[idx], batch.coef[idx])
@@ -171,6 +183,31 @@ def connect_best(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, sett
             return int(j[k]), batch.coef[j[k]], float(length[sl][k])
         start += size
     return None
+
+
+def _connect_best_qp(airspace, grid, zones, settings, x0, y0, theta, chord, m0, m1, extra, disks):
+    ends = (x0, y0, x0 + chord * np.cos(theta), y0 + chord * np.sin(theta))
+    bound = arc_length_lower_bound(chord, m0, m1, settings.min_radius_m, ends, disks) + extra
+    idx = np.nonzero(np.isfinite(bound))[0]
+    idx = idx[np.argsort(bound[idx], kind="stable")]
+    best, best_total, start = None, np.inf, 0
+    sizes = list(LAZY_QP_BATCHES)
+    while start < len(idx):
+        size = sizes.pop(0) if sizes else len(idx)
+        j = idx[start:start + size]
+        j = j[bound[j] < best_total]  # (sorted: once one cannot win, none after it can)
+        if len(j) == 0:
+            break
+        c = connect(airspace, grid, zones, settings, x0[j], y0[j], theta[j], chord[j], m0[j], m1[j],
+                    race=(bound[j], extra[j], best_total))
+        ok = np.nonzero(c.ok)[0]
+        if len(ok):
+            total = c.length + extra[j[ok]]
+            k = int(np.argmin(total))
+            if total[k] < best_total:
+                best_total, best = total[k], (int(j[ok[k]]), c.coef[k], float(c.length[k]))
+        start += size
+    return best
 
 
 def length_lower_bound(chord: np.ndarray, y_lo: np.ndarray, y_hi: np.ndarray) -> np.ndarray:

@@ -1,18 +1,39 @@
 """The stored Core Paths Graph: nodes, arcs as columns of arrays, a CSR weight matrix.
 
 Arcs are kept sorted by (src, dst), so the CSR matrix of weights W[i, j] (the
-true arc length, m) is the arc table itself: the k-th stored entry *is* arc k.
-Nothing is pickled: a graph file is an ``.npz`` of plain arrays plus one JSON
-header (format, version, the airspace it was built for, the build settings,
-their hashes and a SHA-256 of every array), loaded with ``allow_pickle=False``.
+true arc length, m, or its eq. (5) cost) is the arc table itself: the k-th
+stored entry *is* arc k, and ``indptr`` gives every node's outgoing arcs.
+
+**Storage** (format 3, 2-D): one file — a magic line, a JSON header (format,
+version, the airspace it was built for, the build settings, their hashes, and
+for every array its dtype, shape, offset and SHA-256), then the raw arrays,
+64-byte aligned, opened by memory-mapping (``np.memmap``), so opening does not
+grow with the file. Nothing is pickled. Only what cannot be derived is kept:
+
+* per arc: ``dst`` (int32), ``length`` (float64, m), ``cost`` (float64, only with a
+  [cost] table), ``box`` (int16 ×4: the certified box of the arc relative to its
+  source node, in quanta of ``box_quantum_m``, rounded outwards: the pop-up zones'
+  index), and for orders > 3 the polynomial ``coef`` (float64: the QP's solution, which
+  the admissibility proof was run on). 20 B per arc for a cubic graph;
+* derived on demand: ``src`` (from ``indptr``), the chord angle θ and length L (from the
+  node positions, by the build's own expressions: ``arctan2`` and ``hypot`` of the
+  position difference) and, for cubic graphs, the closed-form ``coef`` (eq. 14, from the
+  nodes' ψ). On the machine that built the graph these are bit-identical to the build's
+  (tested); elsewhere a libm may round θ and L differently by an ulp or two, which moves
+  an arc by < 1e-12 m over 5 km — below the admissibility proof's rounding guard (which
+  is ≥ 1e-9 m, see :mod:`cpgplan.clearance`) by three orders, so the proof stands.
+
+**Integrity**: the header and the node-sized arrays are checked at open; the arc arrays
+(hundreds of MB at city scale) by a thread started at open, so the first query does not
+wait for them. :meth:`CoreGraph.verify` joins it and raises on a mismatch: the CLI and
+the companion call it before they use a plan.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import zipfile
-from dataclasses import dataclass
+import threading
 from functools import cached_property
 from pathlib import Path
 
@@ -24,11 +45,15 @@ from cpgplan.clearance import ClearanceGrid
 from cpgplan.cost import CostSettings
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
 from cpgplan.nodes import Nodes
+from cpgplan.polynomials import arc_boxes, cubic_coef
+from cpgplan.poses import wrap_angle
 
 FORMAT = "cpg-graph"
-FORMAT_VERSION = 2  # 2: the margin keeps arcs off the domain's edge too (graphs of version 1 were proven without)
-
-_ARRAYS = ("positions", "pos", "psi", "src", "dst", "theta", "chord", "length", "coef", "grid_values")
+FORMAT_VERSION = 3  # 3: memory-mapped 2-D graphs with derived θ, L and cubic coefficients (3-D: .npz)
+MAGIC = b"CPG-GRAPH\n"
+ALIGN = 64
+EAGER_CHECK_BYTES = 8 << 20  # arrays up to this size are hashed at open; larger ones in a thread
+BOX_QUANTA = 32_000  # int16 box offsets: the quantum is the largest |offset| / BOX_QUANTA, a power of 2
 
 
 def settings_hash(settings: dict) -> str:
@@ -40,9 +65,18 @@ class Weighted:
     [cost] table, else their lengths. Needs ``src``, ``dst``, ``length``, ``cost``, ``n_nodes`` and
     ``settings``."""
 
+    def verify(self, timeout_s: float | None = None) -> None:
+        """Raise GraphFileError if the file this graph was read from is corrupted (a .npz graph is
+        checked whole when it is read: nothing is left to do)."""
+
+    @property
+    def weight(self) -> np.ndarray:
+        """(n_arcs,) the search's weight of each arc: its cost, or its length (m)."""
+        return self.length if self.cost is None else self.cost
+
     def weights(self) -> sp.csr_matrix:
         """CSR matrix (N, N): W[i, j] = the weight of arc i → j; entry k is arc k."""
-        return csr_weights(self.src, self.dst, self.length if self.cost is None else self.cost, self.n_nodes)
+        return csr_weights(self.src, self.dst, self.weight, self.n_nodes)
 
     @property
     def cost_settings(self) -> CostSettings:
@@ -58,26 +92,46 @@ class Weighted:
                                         f"[cost] settings than {source} gives; rebuild it with `cpgplan build CONFIG -o GRAPH`")
 
 
-@dataclass(frozen=True)
+def arc_geometry(positions: np.ndarray, pos: np.ndarray, src: np.ndarray, dst: np.ndarray):
+    """Chord angle θ (rad from east, CCW) and length L (m) of arcs src → dst, by the build's own
+    expressions (:func:`cpgplan.build.candidate_arcs`)."""
+    d = positions[pos[dst]] - positions[pos[src]]
+    return np.arctan2(d[:, 1], d[:, 0]), np.hypot(d[:, 0], d[:, 1])
+
+
+def end_slopes(psi_src: np.ndarray, psi_dst: np.ndarray, theta: np.ndarray):
+    """Chord-frame end slopes (m0, m1) of arcs whose ends point along ψ (rad), as the build makes them."""
+    return np.tan(wrap_angle(psi_src - theta)), np.tan(wrap_angle(psi_dst - theta))
+
+
 class CoreGraph(Weighted):
-    """A read-only CPG. Arc arrays are (n_arcs,) unless noted; lengths in metres."""
+    """A read-only CPG. Arc arrays are (n_arcs,) unless noted; lengths in metres.
 
-    airspace: Airspace
-    nodes: Nodes
-    src: np.ndarray  # int32
-    dst: np.ndarray  # int32
-    theta: np.ndarray  # chord angle, rad from east, CCW
-    chord: np.ndarray  # chord length L, m
-    length: np.ndarray  # true arc length (the weight), m
-    coef: np.ndarray  # (n_arcs, l+1) chord-frame polynomial on u ∈ [0, 1], m
-    grid: ClearanceGrid
-    settings: dict
-    cost: np.ndarray | None = None  # (n_arcs,) eq. (5) cost of each arc (cpgplan.cost); None: the length
+    Made by :func:`cpgplan.build.build_graph` (with θ, L and the coefficients in memory) or
+    opened by :meth:`load` (memory-mapped; θ, L, src and cubic coefficients derived when asked
+    for, per arc by :meth:`arc_columns` or whole by the properties)."""
 
-    def __post_init__(self):
-        for a in (self.src, self.dst, self.theta, self.chord, self.length, self.coef,
-                  self.nodes.positions, self.nodes.pos, self.nodes.psi, *(() if self.cost is None else (self.cost,))):
-            a.setflags(write=False)
+    def __init__(self, airspace: Airspace, nodes: Nodes, dst: np.ndarray, length: np.ndarray, grid: ClearanceGrid,
+                 settings: dict, cost: np.ndarray | None = None, *, src: np.ndarray | None = None,
+                 indptr: np.ndarray | None = None, theta: np.ndarray | None = None, chord: np.ndarray | None = None,
+                 coef: np.ndarray | None = None, box: np.ndarray | None = None, box_quantum_m: float | None = None,
+                 box_reach_m: float | None = None, verifier: threading.Thread | None = None):
+        if (src is None) == (indptr is None):
+            raise ValueError("CoreGraph needs exactly one of src (sorted) and indptr")
+        self.airspace, self.nodes, self.grid, self.settings = airspace, nodes, grid, settings
+        self.dst, self.length, self.cost = dst, length, cost
+        self.order = int(settings.get("arcs", {}).get("order", 3)) if coef is None else coef.shape[1] - 1
+        if coef is None and self.order != 3:
+            raise ValueError("a graph of order > 3 needs its coefficients")
+        self._given = {"src": src, "indptr": indptr, "theta": theta, "chord": chord, "coef": coef, "box": box}
+        self.box_quantum_m = box_quantum_m
+        if box_reach_m is not None:
+            self.box_reach_m = box_reach_m
+        self._verifier, self._verify_error = verifier, None
+        for a in (dst, length, nodes.positions, nodes.pos, nodes.psi, *(a for a in self._given.values() if a is not None),
+                  *(() if cost is None else (cost,))):
+            if isinstance(a, np.ndarray) and a.flags.writeable:
+                a.setflags(write=False)
 
     # -- derived views ---------------------------------------------------------
     @property
@@ -86,19 +140,105 @@ class CoreGraph(Weighted):
 
     @property
     def n_arcs(self) -> int:
-        return len(self.src)
+        return len(self.dst)
 
-    @property
-    def order(self) -> int:
-        return self.coef.shape[1] - 1
+    @cached_property
+    def indptr(self) -> np.ndarray:
+        """(N+1,) int64: the arcs leaving node i are ``indptr[i]:indptr[i+1]`` (arcs sorted by src)."""
+        if self._given["indptr"] is not None:
+            return self._given["indptr"]
+        out = np.zeros(self.n_nodes + 1, np.int64)
+        np.cumsum(np.bincount(self._given["src"], minlength=self.n_nodes), out=out[1:])
+        return out
+
+    @cached_property
+    def src(self) -> np.ndarray:
+        """(n_arcs,) int32 source node of each arc."""
+        if self._given["src"] is not None:
+            return self._given["src"]
+        out = np.repeat(np.arange(self.n_nodes, dtype=np.int32), np.diff(self.indptr))
+        out.setflags(write=False)
+        return out
+
+    def arc_columns(self, ids: np.ndarray) -> tuple:
+        """(x0, y0, θ, L, coef) of arcs ``ids``: chord origin (m, ENU), angle (rad), length (m) and the
+        chord-frame polynomial (k, l+1) — the columns of a :class:`~cpgplan.trajectory.Trajectory`."""
+        ids = np.asarray(ids, np.int64)
+        s = self.src_of(ids)
+        xy = self.nodes.positions[self.nodes.pos[s]]
+        g = self._given
+        if g["theta"] is not None:
+            theta, chord = g["theta"][ids], g["chord"][ids]
+        else:
+            theta, chord = arc_geometry(self.nodes.positions, self.nodes.pos, s, self.dst[ids])
+        if g["coef"] is not None:
+            coef = np.asarray(g["coef"][ids])
+        else:
+            coef = cubic_coef(chord, *end_slopes(self.nodes.psi[s], self.nodes.psi[self.dst[ids]], theta))
+        return xy[:, 0], xy[:, 1], theta, chord, coef
+
+    def src_of(self, ids: np.ndarray) -> np.ndarray:
+        """Source nodes of arcs ``ids`` (a binary search in ``indptr``; no (n_arcs,) array)."""
+        if self._given["src"] is not None:
+            return self._given["src"][ids].astype(np.int64)
+        return np.searchsorted(self.indptr, ids, side="right") - 1
+
+    def _all(self, k: int):
+        cols = self.arc_columns(np.arange(self.n_arcs))
+        for a in cols:
+            a.setflags(write=False)
+        return cols[k]
+
+    @cached_property
+    def theta(self) -> np.ndarray:
+        """(n_arcs,) chord angle, rad from east, CCW."""
+        return self._given["theta"] if self._given["theta"] is not None else self._all(2)
+
+    @cached_property
+    def chord(self) -> np.ndarray:
+        """(n_arcs,) chord length L, m."""
+        return self._given["chord"] if self._given["chord"] is not None else self._all(3)
+
+    @cached_property
+    def coef(self) -> np.ndarray:
+        """(n_arcs, l+1) chord-frame polynomial on u ∈ [0, 1], m."""
+        return self._given["coef"] if self._given["coef"] is not None else self._all(4)
 
     @cached_property
     def _arc_keys(self) -> np.ndarray:
         return self.src.astype(np.int64) * self.n_nodes + self.dst
 
     def arc_ids(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """Arc indices of node pairs i → j (which must be arcs)."""
-        return np.searchsorted(self._arc_keys, np.asarray(i, np.int64) * self.n_nodes + j)
+        """Arc indices of node pairs i → j (which must be arcs): a search within each row of ``indptr``."""
+        i, j = np.asarray(i, np.int64), np.asarray(j, np.int64)
+        out = np.empty(len(i), np.int64)
+        ip, dst = self.indptr, self.dst
+        for k, (a, b) in enumerate(zip(i.tolist(), j.tolist())):  # a route's few dozen arcs
+            lo = int(ip[a])
+            out[k] = lo + int(np.searchsorted(dst[lo:int(ip[a + 1])], b))
+        return out
+
+    def boxes(self, ids: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Boxes (lo (k, 2), hi (k, 2)) m, ENU, that contain arcs ``ids`` (all: None): the stored
+        quantized ones rounded outwards, or the exact ones when the graph holds none."""
+        ids = np.arange(self.n_arcs) if ids is None else np.asarray(ids, np.int64)
+        box = self._given["box"]
+        if box is None:
+            return arc_boxes(*self.arc_columns(ids))
+        xy = self.nodes.positions[self.nodes.pos[self.src_of(ids)]]
+        q = self.box_quantum_m
+        b = np.asarray(box[ids], np.float64) * q
+        return xy + b[:, :2], xy + b[:, 2:]
+
+    @cached_property
+    def box_reach_m(self) -> float:
+        """How far (m) any arc's box reaches from its source node (stored with the boxes)."""
+        if self.n_arcs == 0:
+            return 0.0
+        lo, hi = self.boxes()
+        xy = self.nodes.positions[self.nodes.pos[self.src]]
+        return float(np.hypot(np.maximum(np.abs(lo - xy), np.abs(hi - xy))[:, 0],
+                              np.maximum(np.abs(lo - xy), np.abs(hi - xy))[:, 1]).max())
 
     @property
     def fingerprint(self) -> str:
@@ -114,73 +254,92 @@ class CoreGraph(Weighted):
                 "rebuild it with `cpgplan build CONFIG -o GRAPH` for this airspace",
             )
 
+    def verify(self, timeout_s: float | None = None) -> None:
+        """Wait for the check of the arc arrays started at :meth:`load`; GraphFileError if one of
+        them does not match its stored SHA-256 (a graph made in memory has nothing to check)."""
+        if self._verifier is not None:
+            self._verifier.join(timeout_s)
+            if self._verifier.is_alive():
+                raise GraphFileError(self.settings.get("path", "graph"), "its check did not finish in time")
+        if self._verify_error is not None:
+            raise GraphFileError(self.settings.get("path", "graph"), self._verify_error)
+
     # -- storage ---------------------------------------------------------------
+    def _quantized_boxes(self) -> tuple[np.ndarray, float, float]:
+        """(n_arcs, 4) int16 boxes relative to each arc's source node, their quantum (m) and reach (m)."""
+        n = self.n_arcs
+        out = np.zeros((n, 4), np.int16)
+        xy_all = self.nodes.positions[self.nodes.pos]
+        step = 1 << 20
+        los, his = [], []
+        for a in range(0, n, step):
+            ids = np.arange(a, min(n, a + step))
+            lo, hi = arc_boxes(*self.arc_columns(ids))
+            xy = xy_all[self.src_of(ids)]
+            los.append(lo - xy)
+            his.append(hi - xy)
+        lo = np.concatenate(los) if los else np.zeros((0, 2))
+        hi = np.concatenate(his) if his else np.zeros((0, 2))
+        biggest = float(max(np.abs(lo).max(initial=1.0), np.abs(hi).max(initial=1.0)))
+        q = 2.0 ** np.ceil(np.log2(biggest / BOX_QUANTA))
+        out[:, :2] = np.floor(lo / q) - 1  # outwards, one quantum more for the subtraction's rounding
+        out[:, 2:] = np.ceil(hi / q) + 1
+        far = np.maximum(np.abs(out[:, :2]), np.abs(out[:, 2:])).astype(np.float64) * q
+        return out, float(q), float(np.hypot(far[:, 0], far[:, 1]).max(initial=0.0))
+
     def save(self, path: str | Path) -> Path:
         path = Path(path)
-        arrays = {
-            "positions": self.nodes.positions, "pos": self.nodes.pos, "psi": self.nodes.psi,
-            "src": self.src, "dst": self.dst, "theta": self.theta, "chord": self.chord,
-            "length": self.length, "coef": self.coef, "grid_values": self.grid.values,
-        }
-        names = _ARRAYS
+        if self._given["box"] is not None:
+            box, q, reach = self._given["box"], self.box_quantum_m, self.box_reach_m
+        else:
+            box, q, reach = self._quantized_boxes()
+        arrays = {"positions": self.nodes.positions, "pos": self.nodes.pos, "psi": self.nodes.psi,
+                  "grid_values": self.grid.values, "indptr": self.indptr, "dst": self.dst, "length": self.length,
+                  "box": box}
         if self.cost is not None:
-            arrays["cost"], names = self.cost, _ARRAYS + ("cost",)
+            arrays["cost"] = self.cost
+        if self.order != 3:
+            arrays["coef"] = self.coef
+        settings = {k: v for k, v in self.settings.items() if k != "path"}
         header = {
-            "format": FORMAT,
-            "version": FORMAT_VERSION,
-            "airspace": self.airspace.to_dict(),
-            "airspace_hash": self.airspace.fingerprint(),
-            "settings": {k: v for k, v in self.settings.items() if k != "path"},
-            "settings_hash": settings_hash({k: v for k, v in self.settings.items() if k != "path"}),
+            "format": FORMAT, "version": FORMAT_VERSION, "dims": 2,
+            "airspace": self.airspace.to_dict(), "airspace_hash": self.airspace.fingerprint(),
+            "settings": settings, "settings_hash": settings_hash(settings),
             "grid": {"x0": self.grid.x0, "y0": self.grid.y0, "cell_m": self.grid.cell_m},
-            "has_cost": self.cost is not None,
+            "order": self.order, "box_quantum_m": q, "box_reach_m": reach, "n_nodes": self.n_nodes, "n_arcs": self.n_arcs,
         }
-        return write_graph_file(path, header, arrays, names)
+        return write_mapped(path, header, arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> "CoreGraph":
+        """Open a graph file by memory-mapping its arrays (see the module docstring)."""
         path = Path(path)
-        if not path.is_file():
-            raise GraphFileError(path, "no such graph file; build one with `cpgplan build CONFIG -o GRAPH`")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                names = set(z.files)
-                if "header" not in names:
-                    raise GraphFileError(path, "not a CPG graph file (no header)")
-                header = json.loads(bytes(z["header"]).decode())
-                if header.get("format") != FORMAT:
-                    raise GraphFileError(path, "not a CPG graph file")
-                if header.get("version") != FORMAT_VERSION:
-                    raise GraphFileError(
-                        path, f"graph format version {header.get('version')} is not supported "
-                        f"(this cpgplan reads version {FORMAT_VERSION}); rebuild it with `cpgplan build`")
-                if header.get("dims", 2) != 2:
-                    raise GraphFileError(path, "is a 3-D graph: load it with cpgplan.graph3d.load_graph and plan "
-                                               "with E,N,U,HDG poses")
-                wanted = _ARRAYS + (("cost",) if header.get("has_cost") else ())
-                missing = [k for k in wanted if k not in names]
-                if missing:
-                    raise GraphFileError(path, f"graph file lacks arrays {missing}: truncated or corrupted")
-                arrays = {k: z[k] for k in wanted}
-        except GraphFileError:
-            raise
-        except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, UnicodeDecodeError) as e:
-            raise GraphFileError(path, f"cannot read graph file (truncated or corrupted: {e}); rebuild it") from None
-        if array_checksum(arrays, wanted) != header.get("checksum"):
-            raise GraphFileError(path, "checksum mismatch: the graph file is corrupted; rebuild it")
+        header, arrays, verifier, errors = open_mapped(path)
+        need = {"positions", "pos", "psi", "grid_values", "indptr", "dst", "length", "box"}
+        need |= {"cost"} if "cost" in header["arrays"] else set()
+        need |= {"coef"} if header.get("order", 3) != 3 else set()
+        missing = sorted(need - set(arrays))
+        if missing:
+            raise GraphFileError(path, f"graph file lacks arrays {missing}: truncated or corrupted; rebuild it")
         airspace = Airspace.from_dict(header["airspace"])
         if airspace.fingerprint() != header.get("airspace_hash"):
             raise GraphFileError(path, "airspace hash mismatch: the header is corrupted; rebuild it")
+        if settings_hash(header["settings"]) != header.get("settings_hash"):
+            raise GraphFileError(path, "settings hash mismatch: the header is corrupted; rebuild it")
+        n, m = len(arrays["pos"]), len(arrays["dst"])
+        ip = arrays["indptr"]
+        if len(ip) != n + 1 or ip[0] != 0 or ip[-1] != m or any(len(arrays[k]) != m for k in need - {
+                "positions", "pos", "psi", "grid_values", "indptr"}):
+            raise GraphFileError(path, "array sizes do not agree: the graph file is corrupted; rebuild it")
         g = header["grid"]
-        settings = dict(header["settings"], path=str(path))
-        return cls(
-            airspace=airspace,
-            nodes=Nodes(arrays["positions"], arrays["pos"], arrays["psi"]),
-            src=arrays["src"], dst=arrays["dst"], theta=arrays["theta"], chord=arrays["chord"],
-            length=arrays["length"], coef=arrays["coef"],
-            grid=ClearanceGrid(g["x0"], g["y0"], g["cell_m"], arrays["grid_values"]),
-            settings=settings, cost=arrays.get("cost"),
-        )
+        graph = cls(airspace, Nodes(arrays["positions"], arrays["pos"], arrays["psi"]), arrays["dst"], arrays["length"],
+                    ClearanceGrid(g["x0"], g["y0"], g["cell_m"], arrays["grid_values"]),
+                    dict(header["settings"], path=str(path)), arrays.get("cost"), indptr=ip,
+                    coef=arrays.get("coef"), box=arrays["box"], box_quantum_m=float(header["box_quantum_m"]),
+                    box_reach_m=float(header["box_reach_m"]),
+                    verifier=verifier)
+        errors.append(graph)  # the verifier thread reports into the graph
+        return graph
 
 
 def csr_weights(src: np.ndarray, dst: np.ndarray, length: np.ndarray, n: int) -> sp.csr_matrix:
@@ -190,8 +349,124 @@ def csr_weights(src: np.ndarray, dst: np.ndarray, length: np.ndarray, n: int) ->
     return sp.csr_matrix((length, dst, indptr), shape=(n, n))
 
 
-def write_graph_file(path: Path, header: dict, arrays: dict, names=_ARRAYS) -> Path:
-    """Write ``arrays`` and the JSON ``header`` (plus the checksum of ``names``) atomically."""
+# -- the memory-mapped container (2-D graphs) ---------------------------------------------
+def _sha256(a: np.ndarray) -> str:
+    h = hashlib.sha256()
+    flat = np.ascontiguousarray(a).reshape(-1).view(np.uint8)
+    for i in range(0, len(flat), 64 << 20):
+        h.update(flat[i:i + (64 << 20)])
+    return h.hexdigest()
+
+
+def write_mapped(path: Path, header: dict, arrays: dict) -> Path:
+    """Write ``header`` + ``arrays`` (little-endian, 64-byte aligned) atomically to ``path``."""
+    descr, offset = {}, 0
+    for k, a in arrays.items():
+        a = np.ascontiguousarray(a)
+        arrays[k] = a.astype(a.dtype.newbyteorder("<"), copy=False)
+        descr[k] = {"dtype": arrays[k].dtype.str, "shape": list(a.shape), "offset": offset, "sha256": _sha256(arrays[k])}
+        offset += -(-a.nbytes // ALIGN) * ALIGN
+    header = dict(header, arrays=descr)
+    blob = json.dumps(header).encode()
+    head = MAGIC + len(blob).to_bytes(8, "little") + blob
+    start = -(-len(head) // ALIGN) * ALIGN
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(head + b"\0" * (start - len(head)))
+        for k, a in arrays.items():
+            f.seek(start + descr[k]["offset"])
+            f.write(memoryview(a.reshape(-1).view(np.uint8)))
+        f.truncate(start + offset)
+    tmp.replace(path)
+    return path
+
+
+def read_header(path: Path) -> tuple[dict, int]:
+    """(header, offset of the first array) of a mapped graph file; GraphFileError if it is none."""
+    if not path.is_file():
+        raise GraphFileError(path, "no such graph file; build one with `cpgplan build CONFIG -o GRAPH`")
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(len(MAGIC))
+            if magic != MAGIC:
+                raise GraphFileError(path, _not_mapped(path, magic))
+            n = int.from_bytes(f.read(8), "little")
+            if not 0 < n < 1 << 28:
+                raise GraphFileError(path, "the graph file's header is corrupted; rebuild it")
+            blob = f.read(n)
+        header = json.loads(blob.decode())
+    except GraphFileError:
+        raise
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise GraphFileError(path, f"cannot read graph file (truncated or corrupted: {e}); rebuild it") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise GraphFileError(path, "not a CPG graph file")
+    if header.get("version") != FORMAT_VERSION:
+        raise GraphFileError(path, f"graph format version {header.get('version')} is not supported (this cpgplan reads "
+                                   f"version {FORMAT_VERSION}); rebuild it with `cpgplan build`")
+    return header, -(-(len(MAGIC) + 8 + n) // ALIGN) * ALIGN
+
+
+def _not_mapped(path: Path, magic: bytes) -> str:
+    """Why a file without the magic line is not a 2-D graph: a 3-D or an older graph (.npz), or no graph."""
+    if magic.startswith(b"PK"):
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                header = json.loads(bytes(z["header"]).decode()) if "header" in z.files else {}
+        except Exception:  # noqa: BLE001 - any failure: it is no graph of ours
+            header = {}
+        if header.get("format") == FORMAT and header.get("dims", 2) == 3:
+            return "is a 3-D graph: load it with cpgplan.graph3d.load_graph and plan with E,N,U,HDG poses"
+        if header.get("format") == FORMAT:
+            return (f"is a 2-D graph of format version {header.get('version')} (this cpgplan reads version "
+                    f"{FORMAT_VERSION}); rebuild it with `cpgplan build CONFIG -o GRAPH`")
+    return "not a CPG graph file (no header)"
+
+
+def open_mapped(path: Path):
+    """(header, arrays memory-mapped read-only, the thread checking the large ones, the list the
+    thread reports into). Small arrays are checked here (GraphFileError on a mismatch)."""
+    header, start = read_header(path)
+    size = path.stat().st_size
+    arrays, large = {}, []
+    try:
+        for k, d in header["arrays"].items():
+            dt, shape, off = np.dtype(d["dtype"]), tuple(int(v) for v in d["shape"]), int(d["offset"])
+            nbytes = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+            if off < 0 or start + off + nbytes > size:
+                raise GraphFileError(path, "the graph file is truncated; rebuild it")
+            a = (np.memmap(path, dt, "r", start + off, shape) if nbytes else np.zeros(shape, dt))
+            a = np.asarray(a) if nbytes else a  # an ndarray view on the map
+            arrays[k] = a
+            if nbytes <= EAGER_CHECK_BYTES:
+                if _sha256(a) != d["sha256"]:
+                    raise GraphFileError(path, f"checksum mismatch in {k!r}: the graph file is corrupted; rebuild it")
+            else:
+                large.append((k, d["sha256"]))
+    except GraphFileError:
+        raise
+    except (KeyError, TypeError, ValueError) as e:
+        raise GraphFileError(path, f"the graph file's array table is corrupted ({e}); rebuild it") from None
+    sink: list = []
+
+    def check():
+        for k, digest in large:
+            if _sha256(arrays[k]) != digest:
+                msg = f"checksum mismatch in {k!r}: the graph file is corrupted; rebuild it"
+                while not sink:  # the graph is made right after the thread starts
+                    threading.Event().wait(0.001)
+                sink[0]._verify_error = msg
+                return
+
+    verifier = threading.Thread(target=check, name=f"verify {path.name}", daemon=True) if large else None
+    if verifier is not None:
+        verifier.start()
+    return header, arrays, verifier, sink
+
+
+# -- the .npz container (3-D graphs, cpgplan.graph3d) ---------------------------------------
+def write_graph_file(path: Path, header: dict, arrays: dict, names) -> Path:
+    """Write ``arrays`` and the JSON ``header`` (plus the checksum of ``names``) atomically as .npz."""
     header = dict(header, checksum=array_checksum(arrays, names))
     blob = np.frombuffer(json.dumps(header).encode(), np.uint8)
     tmp = path.with_name(path.name + ".tmp")
@@ -201,7 +476,7 @@ def write_graph_file(path: Path, header: dict, arrays: dict, names=_ARRAYS) -> P
     return path
 
 
-def array_checksum(arrays: dict, names=_ARRAYS) -> str:
+def array_checksum(arrays: dict, names) -> str:
     h = hashlib.sha256()
     for k in names:
         a = np.ascontiguousarray(arrays[k])

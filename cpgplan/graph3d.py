@@ -28,6 +28,7 @@ from cpgplan.airspace3d import Airspace3D
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
 from cpgplan.graph import FORMAT, FORMAT_VERSION, Weighted, array_checksum, settings_hash, write_graph_file
+from cpgplan.graph import MAGIC as MAPPED_MAGIC
 from cpgplan.nodes import Nodes
 from cpgplan.polynomials import polyder, polyval
 from cpgplan.trajectory import Trajectory
@@ -174,6 +175,9 @@ class CoreGraph3D(Weighted):
 def _read(path: Path) -> tuple[dict, dict]:
     if not path.is_file():
         raise GraphFileError(path, "no such graph file; build one with `cpgplan build CONFIG -o GRAPH`")
+    with open(path, "rb") as f:
+        if f.read(len(MAPPED_MAGIC)) == MAPPED_MAGIC:
+            raise GraphFileError(path, "is a 2-D graph; plan on it with E,N,HDG poses (no altitude)")
     try:
         with np.load(path, allow_pickle=False) as z:
             if "header" not in z.files:
@@ -196,6 +200,9 @@ def graph_dims(path) -> int:
     path = Path(path)
     if not path.is_file():
         raise GraphFileError(path, "no such graph file; build one with `cpgplan build CONFIG -o GRAPH`")
+    with open(path, "rb") as f:
+        if f.read(len(MAPPED_MAGIC)) == MAPPED_MAGIC:
+            return 2
     try:
         with np.load(path, allow_pickle=False) as z:
             if "header" not in z.files:

@@ -111,10 +111,8 @@ def plot_graph(graph: CoreGraph, out: str | Path, paths: list[tuple[str, Traject
 def _draw_arcs(ax, graph: CoreGraph, ids: np.ndarray, s: float, **kw) -> None:
     if len(ids) == 0:
         return
-    xy = graph.nodes.xy
     u = np.linspace(0, 1, 25)
-    p = to_world(xy[graph.src[ids], 0], xy[graph.src[ids], 1], graph.theta[ids], graph.chord[ids],
-                 graph.coef[ids], u) * s
+    p = to_world(*graph.arc_columns(ids), u) * s
     segs = np.concatenate([p, np.full((len(ids), 1, 2), np.nan)], axis=1).reshape(-1, 2)
     ax.plot(segs[:, 0], segs[:, 1], **kw)
 

@@ -160,14 +160,44 @@ def curvature_within(chord: np.ndarray, coef: np.ndarray, kappa_max: float, n_in
     return ok
 
 
+def power_to_bernstein(degree: int) -> np.ndarray:
+    """Matrix P (d+1, d+1) with Bernstein coefficients = power coefficients @ P:
+    b_k = Σ_{i≤k} C(k, i) / C(d, i) · a_i."""
+    P = np.zeros((degree + 1, degree + 1))
+    for k in range(degree + 1):
+        for i in range(k + 1):
+            P[i, k] = comb(k, i) / comb(degree, i)
+    return P
+
+
+BOX_SPLITS = 2  # arc_boxes: the hull of 4 sub-arcs' control points
+
+
+def _halves(b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """De Casteljau at u = 1/2: Bernstein ordinates (n, d+1) → those of the two halves."""
+    left, right, w = [b[:, 0]], [b[:, -1]], b
+    while w.shape[1] > 1:
+        w = 0.5 * (w[:, :-1] + w[:, 1:])
+        left.append(w[:, 0])
+        right.append(w[:, -1])
+    return np.column_stack(left), np.column_stack(right[::-1])
+
+
 def arc_boxes(x0, y0, theta, chord, coef) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned boxes (lo (n, 2), hi (n, 2)) containing each arc: its chord-frame box
-    [0, L] × [−max|y|, max|y|] (a certified bound of |y|) rotated into ENU."""
-    n = len(chord)
-    ymax = abs_bound(coef, np.zeros(n), np.ones(n))
-    c, s = np.cos(theta), np.sin(theta)
-    along = np.array([0.0, 1.0, 1.0, 0.0])[None]
-    side = np.array([-1.0, -1.0, 1.0, 1.0])[None]
-    xs = x0[:, None] + along * (chord * c)[:, None] - side * (ymax * s)[:, None]
-    ys = y0[:, None] + along * (chord * s)[:, None] + side * (ymax * c)[:, None]
-    return np.column_stack([xs.min(1), ys.min(1)]), np.column_stack([xs.max(1), ys.max(1)])
+    """Axis-aligned boxes (lo (n, 2), hi (n, 2)), ENU m, containing each arc: the box of the
+    Bézier control points (u_k · L, b_k) of its four quarter arcs rotated into ENU (each quarter
+    lies in its points' convex hull), widened by a relative 1e-12 for the conversion's rounding."""
+    x0, y0, theta, chord = (np.asarray(v, float) for v in (x0, y0, theta, chord))
+    d = coef.shape[1] - 1
+    pieces = [np.asarray(coef, float) @ power_to_bernstein(d)]  # (n, d+1) chord-frame control ordinates, m
+    for _ in range(BOX_SPLITS):  # de Casteljau halves: the hulls hug the arc ~4× closer per split
+        pieces = [h for p in pieces for h in _halves(p)]
+    b = np.concatenate(pieces, axis=1)
+    u = np.concatenate([(k + np.arange(d + 1) / d) / len(pieces) for k in range(len(pieces))])
+    along = chord[:, None] * u[None]
+    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    xs = x0[:, None] + along * c - b * s
+    ys = y0[:, None] + along * s + b * c
+    pad = 1e-12 * (np.abs(x0) + np.abs(y0) + chord + np.abs(b).max(1)) + 1e-12
+    lo = np.column_stack([xs.min(1) - pad, ys.min(1) - pad])
+    return lo, np.column_stack([xs.max(1) + pad, ys.max(1) + pad])

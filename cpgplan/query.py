@@ -1,12 +1,21 @@
-"""Online CPG queries (paper Sec. III.B): enlargement with E0 and Ef, then Dijkstra.
+"""Online CPG queries (paper Sec. III.B): enlargement with E0 and Ef, then a search.
 
 The stored graph is never modified. A :class:`Planner` owns the per-goal
-enlargement: arcs from every Σ-controllable node into the goal Ef, and one
-Dijkstra on the transposed graph that gives every node's distance to Ef
-(step 1). A replan from a measured pose E0 then costs only E0's own arcs and
-a minimum over its neighbours (steps 2–3):
+enlargement: arcs from every Σ-controllable node into the goal Ef (step 1).
 
-    cost(E0 → Ef) = min( W(E0 → Ef),  min_j W(E0 → E_j) + dist(E_j → Ef) ).
+* A full query (:meth:`Planner.plan`) adds the start E0's arcs and runs A*
+  towards Ef (:mod:`cpgplan.search`): goal-directed, so its cost grows with the
+  part of the graph between the poses, not with the whole graph.
+* A replan to a cached goal (:meth:`Planner.replan`, the companion's every
+  50 m) uses every node's distance to Ef, one Dijkstra on the transposed graph
+  made the first time it is needed; a replan then costs only E0's own arcs and
+  a minimum over its neighbours (steps 2–3):
+
+      cost(E0 → Ef) = min( W(E0 → Ef),  min_j W(E0 → E_j) + dist(E_j → Ef) ).
+
+Arcs closed by pop-up restrictions (:meth:`Planner.restrict`) are masked in
+both searches; a change of the restrictions drops the cached distances, and
+replans use A* until they are made again.
 
 Results are values (:class:`QueryResult`, falsy on failure); exceptions are
 kept for programmer errors.
@@ -24,16 +33,24 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
+from cpgplan import search
 from cpgplan.arcs import ArcSettings
+from cpgplan.clearance import ClearanceGrid
 from cpgplan.connect import connect, connect_best
 from cpgplan.cost import CostSettings, arc_costs
+from cpgplan.bounds import arc_length_lower_bound, zone_disks
 from cpgplan.errors import CpgError
 from cpgplan.graph import CoreGraph
 from cpgplan.nodes import segment_clear
 from cpgplan.poses import Pose2D
+from cpgplan.restrictions import (PROOF_GRID_NODES, Restriction, arcs_near, check_polygon, proof_airspace, proven_clear,
+                                  proven_clear_columns)
 from cpgplan.sides import SideZones
 from cpgplan.sigma import Sigma, compatible
 from cpgplan.trajectory import Trajectory
+
+
+LAZY_FIRST_BATCH = 4  # enlargement QPs solved in a lazy full query's first round per side (then doubled)
 
 
 class QueryStatus(enum.Enum):
@@ -85,14 +102,41 @@ class _Arcs:
 
 
 @dataclass(frozen=True)
+class _Cands:
+    """Σ-compatible candidate arcs (k,) between a pose and graph nodes, not yet solved."""
+
+    node: np.ndarray  # graph node at the other end (-1: the direct arc to the goal)
+    x0: np.ndarray
+    y0: np.ndarray
+    theta: np.ndarray
+    chord: np.ndarray
+    m0: np.ndarray
+    m1: np.ndarray
+
+
+@dataclass(frozen=True)
 class _Goal:
     pose: Pose2D
     arcs: _Arcs  # node → goal
     arc_of_node: np.ndarray  # (N,) index into arcs, -1 if none
-    dist: np.ndarray  # (N,) distance to the goal, m (inf: cannot reach)
-    succ: np.ndarray  # (N,) next node towards the goal (N = the goal itself)
+    weight_in: np.ndarray  # (N,) weight of the arc node → goal (inf: none)
     status: QueryStatus
     reason: str
+
+
+@dataclass(frozen=True)
+class _Distances:
+    """Every node's cost to a goal under one set of restrictions (``version``)."""
+
+    goal: Pose2D
+    version: int
+    dist: np.ndarray  # (N,) cost to the goal (inf: cannot reach)
+    succ: np.ndarray  # (N,) next node towards the goal (N = the goal itself)
+
+
+def _ends(c: "_Cands") -> tuple:
+    """Chord ends (ax, ay, bx, by) ENU m of candidates."""
+    return c.x0, c.y0, c.x0 + c.chord * np.cos(c.theta), c.y0 + c.chord * np.sin(c.theta)
 
 
 def _check_2d(pose, what: str) -> None:
@@ -138,7 +182,7 @@ def nodes_within(tree: cKDTree, pos_start: np.ndarray, xy: np.ndarray, radius_m:
     return np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
 
 
-def choose_route(arcs, direct, goal, n_nodes: int, start) -> tuple:
+def choose_route(arcs, direct, goal, dist, succ, n_nodes: int, start) -> tuple:
     """Step 3 on the enlarged graph: the best of the direct arc and start arc + distance to the goal.
 
     Returns (status, reason, best, path): ``best`` is the index of the chosen start arc, or -1 for
@@ -146,7 +190,7 @@ def choose_route(arcs, direct, goal, n_nodes: int, start) -> tuple:
     """
     if len(arcs.node) == 0 and len(direct.node) == 0:
         return QueryStatus.START_BLOCKED, f"no admissible arc leaves the start {start}", None, ()
-    total = arcs.weight + goal.dist[arcs.node]
+    total = arcs.weight + dist[arcs.node]
     best = int(np.argmin(total)) if len(total) else -1
     best_cost = total[best] if best >= 0 else np.inf
     if len(direct.node) and direct.weight[0] <= best_cost:
@@ -154,8 +198,8 @@ def choose_route(arcs, direct, goal, n_nodes: int, start) -> tuple:
     if not np.isfinite(best_cost):
         return QueryStatus.UNREACHABLE, f"the graph joins no arc from {start} to the goal {goal.pose}", None, ()
     path = [int(arcs.node[best])]
-    while goal.succ[path[-1]] != n_nodes:
-        path.append(int(goal.succ[path[-1]]))
+    while succ[path[-1]] != n_nodes:
+        path.append(int(succ[path[-1]]))
     return QueryStatus.OK, "", best, tuple(path)
 
 
@@ -173,9 +217,18 @@ class Planner:
         self._pos_start = np.searchsorted(graph.nodes.pos, np.arange(len(graph.nodes.positions) + 1))
         self._xy = graph.nodes.xy
         self._psi = graph.nodes.psi
-        self._search = GoalSearch(graph.weights())
+        self._weight = graph.length if graph.cost is None else graph.cost
+        self._enabled = np.ones(graph.n_arcs, bool)  # False: closed by a restriction
+        self._closed = np.zeros(graph.n_arcs, np.uint8)  # how many active restrictions close each arc
+        self._restrictions: dict[str, Restriction] = {}
+        self._version = 0  # bumped by every change of ``_enabled``
+        self._transposed = None  # (indptr_t, src_t, arc_t), made by the first Dijkstra
         self._goal: _Goal | None = None
+        self._dist: _Distances | None = None
         self._cost = graph.cost_settings if graph.cost is not None else CostSettings()
+        # every weight ≥ this × the arc's length ≥ × its chord (shaved like the enlargement's lower bounds)
+        self._h_per_m = self._cost.length_per_m * (1 - 1e-9)
+        self._disks = zone_disks(graph.airspace) if self.arc_settings.order > 3 else None  # lazy QP bounds
 
     # -- enlargement -----------------------------------------------------------
     def _pose_ok(self, pose: Pose2D) -> tuple[bool, str]:
@@ -190,14 +243,18 @@ class Planner:
             return False, f"{pose} is {where} (clearance {c:.1f} m)"
         if not segment_clear(self.graph.airspace, xy, np.array([pose.psi]), self.compat_distance_m)[0]:
             return False, f"{pose} points into a zone or out of the domain within {self.compat_distance_m:.0f} m"
+        for r in self._restrictions.values():
+            c = float(r.clearance(xy)[0])
+            if c <= 0:
+                return False, f"{pose} is inside pop-up zone {r.name!r} or its margin (clearance {c:.1f} m)"
         return True, ""
 
     def _near_nodes(self, pose: Pose2D) -> np.ndarray:
         return nodes_within(self._tree, self._pos_start, pose.xy, self.sigma.max_chord_m)
 
-    def _arcs(self, nodes: np.ndarray, pose: Pose2D, outgoing: bool, goal: Pose2D | None = None) -> _Arcs:
-        """Admissible arcs pose → nodes (``outgoing``) or nodes → pose. With ``goal``, the
-        direct arc pose → goal is solved in the same batch, as node ``-1``."""
+    def _candidates(self, nodes: np.ndarray, pose: Pose2D, outgoing: bool, goal: Pose2D | None = None) -> _Cands:
+        """Σ-compatible candidate arcs pose → nodes (``outgoing``) or nodes → pose, unsolved. With
+        ``goal``, the direct arc pose → goal is a candidate too, as node ``-1``."""
         px, py, pp = pose.east_m, pose.north_m, pose.psi
         nx, ny, npsi = self._xy[nodes, 0], self._xy[nodes, 1], self._psi[nodes]
         if goal is not None:
@@ -210,10 +267,29 @@ class Planner:
         nodes, theta, chord, m0, m1 = nodes[mask], theta[mask], chord[mask], m0[mask], m1[mask]
         x0 = np.full(len(nodes), px) if outgoing else self._xy[nodes, 0]
         y0 = np.full(len(nodes), py) if outgoing else self._xy[nodes, 1]
-        c = self._connect(x0, y0, theta, chord, m0, m1)
-        k = c.ok
-        return _Arcs(nodes[k], x0[k], y0[k], theta[k], chord[k], c.coef, c.length,
-                     self._weigh(x0[k], y0[k], theta[k], chord[k], c.coef, c.length))
+        return _Cands(nodes, x0, y0, theta, chord, m0, m1)
+
+    def _solve(self, c: _Cands, sel: np.ndarray | None = None) -> tuple[np.ndarray, _Arcs]:
+        """Candidates ``sel`` of ``c`` (all: None) through the build's pipeline and the pop-up zones'
+        proof → (ok (k,) bool over ``sel``, the admissible arcs with their weights)."""
+        sel = np.arange(len(c.node)) if sel is None else np.asarray(sel, np.int64)
+        x0, y0, theta, chord = c.x0[sel], c.y0[sel], c.theta[sel], c.chord[sel]
+        con = self._connect(x0, y0, theta, chord, c.m0[sel], c.m1[sel])
+        k = np.nonzero(con.ok)[0]
+        coef, length = con.coef, con.length
+        if self._restrictions:  # the pop-up zones' proof on the new arcs
+            keep = np.ones(len(k), bool)
+            for r in self._restrictions.values():
+                keep &= proven_clear_columns(r, x0[k], y0[k], theta[k], chord[k], coef)
+            k, coef, length = k[keep], coef[keep], length[keep]
+        ok = np.zeros(len(sel), bool)
+        ok[k] = True
+        return ok, _Arcs(c.node[sel][k], x0[k], y0[k], theta[k], chord[k], coef, length,
+                         self._weigh(x0[k], y0[k], theta[k], chord[k], coef, length))
+
+    def _arcs(self, nodes: np.ndarray, pose: Pose2D, outgoing: bool, goal: Pose2D | None = None) -> _Arcs:
+        """Admissible arcs pose → nodes (``outgoing``) or nodes → pose (see :meth:`_candidates`)."""
+        return self._solve(self._candidates(nodes, pose, outgoing, goal))[1]
 
     def _weigh(self, x0, y0, theta, chord, coef, length) -> np.ndarray:
         """Enlargement arcs' weights, as the build weighed the stored ones (cpgplan.cost)."""
@@ -221,24 +297,25 @@ class Planner:
             return length
         return arc_costs(self._cost, self.graph.grid, x0, y0, theta, chord, coef, length)
 
-    def _best_start_arc(self, start: Pose2D, g: "_Goal") -> _Arcs | None:
+    def _best_start_arc(self, start: Pose2D, dist: np.ndarray) -> _Arcs | None:
         """The one start arc (to a node, or straight to the goal as node -1) that minimizes
         arc length + distance on to the goal; admissibility is checked lazily, cheapest first.
         (On a graph with costs the start arcs' costs are only known once solved: None, so that the
         full enlargement weighs them all.)"""
-        if self._cost.active:
+        if self._cost.active or self._restrictions:  # (start arcs must pass the pop-up zones' proof too)
             return None
+        g = self._goal
         nodes = np.append(self._near_nodes(start), -1)
         nx = np.append(self._xy[nodes[:-1], 0], g.pose.east_m)
         ny = np.append(self._xy[nodes[:-1], 1], g.pose.north_m)
         npsi = np.append(self._psi[nodes[:-1]], g.pose.psi)
         mask, theta, chord, m0, m1 = compatible(self.sigma, start.east_m, start.north_m, start.psi, nx, ny, npsi)
         nodes, theta, chord, m0, m1 = nodes[mask], theta[mask], chord[mask], m0[mask], m1[mask]
-        extra = np.where(nodes >= 0, g.dist[np.maximum(nodes, 0)], 0.0)
+        extra = np.where(nodes >= 0, dist[np.maximum(nodes, 0)], 0.0)
         x0, y0 = np.full(len(nodes), start.east_m), np.full(len(nodes), start.north_m)
         gr = self.graph
         best = connect_best(gr.airspace, gr.grid, self._zones, self.arc_settings, x0, y0, theta, chord, m0, m1,
-                            extra)
+                            extra, self._disks)
         if best is None:
             return None
         k, coef, length = best
@@ -255,18 +332,180 @@ class Planner:
         """The direct arc start → goal alone (empty if Σ or Δ forbid it)."""
         return self._arcs(np.zeros(0, np.intp), start, outgoing=True, goal=goal)
 
+    # -- pop-up restrictions (cpgplan.restrictions) ------------------------------
+    def restrict(self, name: str, polygon, reopen: bool = True) -> Restriction:
+        """Close every arc that pop-up zone ``polygon`` (ENU m, plus the airspace's margin) may touch;
+        with ``reopen``, then reopen those the certified test proves clear (else call
+        :meth:`reopen` later, e.g. in a thread). Replaces a zone of the same name."""
+        polygon = check_polygon(polygon, name)
+        if name in self._restrictions:
+            self.lift(name)
+        g = self.graph
+        ids = arcs_near(g, self._tree, self._pos_start, polygon, g.airspace.margin_m, g.box_reach_m)
+        lo, hi = g.boxes(ids) if len(ids) else (np.zeros((0, 2)), np.zeros((0, 2)))
+        proof = proof_airspace(g.airspace, polygon, name, lo, hi)
+        r = Restriction(name, polygon, ids, proof, ClearanceGrid.build(proof, max_nodes=PROOF_GRID_NODES))
+        self._closed[ids] += 1
+        self._enabled[ids] = False
+        self._restrictions[name] = r
+        self._version += 1
+        self._restrict_goal()
+        if reopen:
+            self.reopen(name)
+        return r
+
+    def reopen(self, name: str) -> int:
+        """Reopen the arcs pop-up zone ``name`` closed that are proven clear of it; returns how many."""
+        r = self._restrictions.get(name)
+        if r is None or len(r.closed) == 0:
+            return 0
+        ok = proven_clear(self.graph, r, r.closed)
+        ids = r.closed[ok]
+        r.closed = r.closed[~ok]
+        self._closed[ids] -= 1
+        self._enabled[ids] = self._closed[ids] == 0
+        self._version += 1
+        return len(ids)
+
+    def lift(self, name: str) -> bool:
+        """Remove pop-up zone ``name`` (expired): its arcs open again unless another zone closes them."""
+        r = self._restrictions.pop(name, None)
+        if r is None:
+            return False
+        self._closed[r.closed] -= 1
+        self._enabled[r.closed] = self._closed[r.closed] == 0
+        self._version += 1
+        if self._goal is not None:
+            pose, self._goal = self._goal.pose, None
+            self.set_goal(pose)  # its arcs again, with this zone gone
+        return True
+
+    @property
+    def restrictions(self) -> tuple[Restriction, ...]:
+        return tuple(self._restrictions.values())
+
+    def _restrict_goal(self) -> None:
+        """The cached goal's arcs through the pop-up zones, dropped (the goal itself may now be blocked)."""
+        g = self._goal
+        if g is None or g.status is not QueryStatus.OK:
+            return
+        ok, why = self._pose_ok(g.pose)
+        keep = np.ones(len(g.arcs.node), bool)
+        for r in self._restrictions.values():
+            keep &= proven_clear_columns(r, g.arcs.x0, g.arcs.y0, g.arcs.theta, g.arcs.chord, g.arcs.coef)
+        arcs = g.arcs.select(keep)
+        N = self.graph.n_nodes
+        arc_of_node, weight_in = np.full(N, -1, np.int64), np.full(N, np.inf)
+        arc_of_node[arcs.node] = np.arange(len(arcs.node))
+        weight_in[arcs.node] = arcs.weight
+        status = QueryStatus.OK if ok and len(arcs.node) else QueryStatus.GOAL_BLOCKED
+        why = why or ("" if len(arcs.node) else f"no admissible arc reaches the goal {g.pose} past the pop-up zones")
+        self._goal = _Goal(g.pose, arcs, arc_of_node, weight_in, status, why)
+
+    # -- full queries on QP graphs: lazy enlargement ------------------------------
+    def _lazy(self) -> bool:
+        """Whether full queries solve their start and goal QPs lazily (orders > 3, pure-length weights)."""
+        return self.arc_settings.order > 3 and not self._cost.active
+
+    def _plan_lazy(self, start: Pose2D, goal: Pose2D, t0: float) -> QueryResult:
+        """A full query on a QP graph posing only the start and goal QPs that can still win.
+
+        Unsolved enlargement arcs enter A* with a lower bound of their length
+        (:func:`cpgplan.bounds.arc_length_lower_bound`); whenever the best path begins or ends on
+        an unsolved arc, that arc (and the next few most promising of its side) is solved — its
+        exact length, or removed if the pipeline finds no admissible arc — and A* runs again. A
+        path whose end arcs are both solved is optimal: every other path is at least its bound."""
+        done = lambda status, **kw: QueryResult(status, query_ms=(time.perf_counter() - t0) * 1e3, **kw)  # noqa: E731
+        ok, why = self._pose_ok(goal)
+        if not ok:
+            return done(QueryStatus.GOAL_BLOCKED, reason=why)
+        ok, why = self._pose_ok(start)
+        if not ok:
+            return done(QueryStatus.START_BLOCKED, reason=why)
+        R = self.arc_settings.min_radius_m
+        sides = [self._candidates(self._near_nodes(start), start, True, goal=goal),
+                 self._candidates(self._near_nodes(goal), goal, False)]
+        w = [arc_length_lower_bound(c.chord, c.m0, c.m1, R, _ends(c), self._disks) for c in sides]
+        solved = [np.zeros(len(c.node), bool) for c in sides]
+        arcs: list[dict] = [{}, {}]  # candidate index → (coef, length)
+        S, G = sides
+        N = self.graph.n_nodes
+        g_of_node = np.full(N, -1, np.int64)
+        g_of_node[G.node] = np.arange(len(G.node))
+        s_nodes = np.nonzero(S.node >= 0)[0]
+        direct = np.nonzero(S.node < 0)[0]
+        xs = self._xy[np.maximum(S.node, 0)]
+        far = [np.where(S.node >= 0, np.hypot(goal.east_m - xs[:, 0], goal.north_m - xs[:, 1]), 0.0),  # m, to rank
+               np.hypot(self._xy[G.node, 0] - start.east_m, self._xy[G.node, 1] - start.north_m)]
+        batch = [LAZY_FIRST_BATCH, LAZY_FIRST_BATCH]
+
+        def solve(side: int, first: int, everything: bool = False) -> None:
+            open_ = np.nonzero(~solved[side] & np.isfinite(w[side]))[0]
+            if not everything:
+                rank = w[side][open_] + far[side][open_]
+                open_ = open_[np.argsort(rank, kind="stable")[:batch[side]]]
+                open_ = np.union1d(open_, [first]) if first >= 0 else open_
+                batch[side] *= 2
+            ok, got = self._solve(sides[side], open_)
+            solved[side][open_] = True
+            w[side][open_[~ok]] = np.inf
+            w[side][open_[ok]] = got.length
+            for i, k in enumerate(open_[ok]):
+                arcs[side][int(k)] = (got.coef[i], got.length[i])
+
+        while True:
+            goal_w = np.full(N, np.inf)
+            goal_w[G.node] = w[1]
+            cost, k, path, _ = search.astar(self.graph.indptr, self.graph.dst, self._weight, self._enabled, self._xy,
+                                            self._h_per_m, S.node[s_nodes].astype(np.int64), w[0][s_nodes], goal_w,
+                                            goal.east_m, goal.north_m)
+            d = int(direct[0]) if len(direct) else -1
+            if d >= 0 and w[0][d] <= cost and np.isfinite(w[0][d]):
+                if not solved[0][d]:
+                    solve(0, d)
+                    continue
+                return done(QueryStatus.OK, trajectory=Trajectory(*self._columns(S, d, arcs[0][d][0])),
+                            cost=float(w[0][d]))
+            if not np.isfinite(cost):
+                if not (solved[0].all() and solved[1].all()):  # every candidate solved: then say why
+                    solve(0, -1, everything=True)
+                    solve(1, -1, everything=True)
+                    continue
+                if not np.isfinite(w[0]).any():
+                    return done(QueryStatus.START_BLOCKED, reason=f"no admissible arc leaves the start {start}")
+                if not np.isfinite(w[1]).any():
+                    return done(QueryStatus.GOAL_BLOCKED, reason=f"no admissible arc reaches the goal {goal}")
+                return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {goal}")
+            ks, kg = int(s_nodes[k]), int(g_of_node[path[-1]])
+            if solved[0][ks] and solved[1][kg]:
+                break
+            if not solved[0][ks]:
+                solve(0, ks)
+            if not solved[1][kg]:
+                solve(1, kg)
+        nodes = path.tolist()
+        mid = self.graph.arc_columns(self.graph.arc_ids(path[:-1], path[1:]))
+        parts = [self._columns(S, ks, arcs[0][ks][0]), mid, self._columns(G, kg, arcs[1][kg][0])]
+        traj = Trajectory(*(np.concatenate(col) for col in zip(*parts)))
+        return done(QueryStatus.OK, trajectory=traj, nodes=tuple(nodes), cost=float(cost))
+
+    @staticmethod
+    def _columns(c: _Cands, k: int, coef: np.ndarray) -> tuple:
+        sl = slice(k, k + 1)
+        return c.x0[sl], c.y0[sl], c.theta[sl], c.chord[sl], coef[None, :]
+
     # -- the goal (step 1) -----------------------------------------------------
     def set_goal(self, goal: Pose2D) -> QueryStatus:
-        """Enlarge with Ef and cache every node's distance to it; returns the goal's status."""
+        """Enlarge with Ef (its arcs from the graph); returns the goal's status. The distances that
+        replans use are made by the first replan (:meth:`distances`)."""
         _check_2d(goal, "goal")
         if self._goal is not None and self._goal.pose == goal:
             return self._goal.status
         N = self.graph.n_nodes
         ok, why = self._pose_ok(goal)
         arcs = self._arcs(self._near_nodes(goal), goal, outgoing=False) if ok else None
-        dist = np.full(N, np.inf)
-        succ = np.full(N, -1, np.int64)
         arc_of_node = np.full(N, -1, np.int64)
+        weight_in = np.full(N, np.inf)
         status = QueryStatus.OK
         if not ok:
             status, arcs = QueryStatus.GOAL_BLOCKED, _Arcs(*(np.zeros(0),) * 6, np.zeros(0), np.zeros(0))
@@ -274,8 +513,8 @@ class Planner:
             status, why = QueryStatus.GOAL_BLOCKED, f"no admissible arc reaches the goal {goal}"
         else:
             arc_of_node[arcs.node] = np.arange(len(arcs.node))
-            dist, succ = self._search.distances(arcs.node, arcs.weight)
-        self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
+            weight_in[arcs.node] = arcs.weight
+        self._goal = _Goal(goal, arcs, arc_of_node, weight_in, status, why)
         return status
 
     @property
@@ -283,9 +522,39 @@ class Planner:
         """Why the cached goal cannot be planned to ('' when it can or none is set)."""
         return self._goal.reason if self._goal is not None else ""
 
+    def distances(self) -> _Distances:
+        """Every node's cost to the cached goal under the current restrictions: one Dijkstra on the
+        transposed graph, kept until the goal or the restrictions change."""
+        g, d = self._goal, self._dist
+        if g is None:
+            raise RuntimeError("Planner.distances needs a goal: call set_goal(goal) first")
+        version = self._version
+        if d is not None and d.goal == g.pose and d.version == version:
+            return d
+        if self._transposed is None:
+            self._transposed = search.transpose(self.graph.indptr, self.graph.dst)
+        it, st, at = self._transposed
+        dist, succ = search.dijkstra_to(it, st, at, self._weight, self._enabled, g.arcs.node.astype(np.int64),
+                                        g.arcs.weight)
+        d = _Distances(g.pose, version, dist, succ)
+        if self._goal is g and self._version == version:  # (a thread's result for a moved goal is dropped)
+            self._dist = d
+        return d
+
+    @property
+    def distances_ready(self) -> bool:
+        """Whether a replan to the cached goal can use cached distances (no search)."""
+        d, g = self._dist, self._goal
+        return d is not None and g is not None and d.goal == g.pose and d.version == self._version
+
     # -- a start (steps 2–3) ---------------------------------------------------
-    def replan(self, start: Pose2D) -> QueryResult:
-        """Best trajectory from ``start`` to the cached goal (call :meth:`set_goal` first)."""
+    def replan(self, start: Pose2D, search_if_stale: bool = False) -> QueryResult:
+        """Best trajectory from ``start`` to the cached goal (call :meth:`set_goal` first).
+
+        With cached distances (:meth:`distances`) it costs the start's arcs only. Without them (a
+        new goal, changed restrictions) it makes them first, or with ``search_if_stale`` runs A*
+        from ``start`` instead (the first replan after a pop-up zone: the distances can follow in a
+        thread)."""
         t0 = time.perf_counter()
         _check_2d(start, "start")
         g = self._goal
@@ -297,28 +566,60 @@ class Planner:
         ok, why = self._pose_ok(start)
         if not ok:
             return done(QueryStatus.START_BLOCKED, reason=why)
-        both = self._best_start_arc(start, g)
+        if search_if_stale and not self.distances_ready:
+            return self._search_from(start, t0)
+        d = self.distances()
+        both = self._best_start_arc(start, d.dist)
         if both is None:  # none admissible with a finite cost: the full enlargement says why
             both = self._arcs(self._near_nodes(start), start, outgoing=True, goal=g.pose)
         is_direct = both.node < 0
         arcs, direct = both.select(~is_direct), both.select(is_direct)
-        status, reason, best, path = choose_route(arcs, direct, g, self.graph.n_nodes, start)
+        status, reason, best, path = choose_route(arcs, direct, g, d.dist, d.succ, self.graph.n_nodes, start)
         if status is not QueryStatus.OK:
             return done(status, reason=reason)
         if best < 0:
             return done(QueryStatus.OK, trajectory=Trajectory(*direct.columns(0)), cost=float(direct.weight[0]))
+        cost = float(arcs.weight[best] + d.dist[arcs.node[best]])
+        return done(QueryStatus.OK, trajectory=self._route(arcs, best, path), nodes=tuple(path), cost=cost)
+
+    def _route(self, arcs: _Arcs, best: int, path) -> Trajectory:
+        """The trajectory: start arc ``best`` → graph nodes ``path`` → the goal's arc."""
         path_arr = np.asarray(path)
         ids = self.graph.arc_ids(path_arr[:-1], path_arr[1:])
-        G, xy = self.graph, self._xy
-        mid = (xy[G.src[ids], 0], xy[G.src[ids], 1], G.theta[ids], G.chord[ids], G.coef[ids])
+        mid = self.graph.arc_columns(ids)
+        g = self._goal
         parts = [arcs.columns(best), mid, g.arcs.columns(int(g.arc_of_node[path[-1]]))]
-        traj = Trajectory(*(np.concatenate(col) for col in zip(*parts)))
-        cost = float(arcs.weight[best] + g.dist[arcs.node[best]])
-        return done(QueryStatus.OK, trajectory=traj, nodes=tuple(path), cost=cost)
+        return Trajectory(*(np.concatenate(col) for col in zip(*parts)))
+
+    def _search_from(self, start: Pose2D, t0: float) -> QueryResult:
+        """Steps 2–3 by A* from ``start`` (already checked) to the cached goal."""
+        g = self._goal
+        done = lambda status, **kw: QueryResult(status, query_ms=(time.perf_counter() - t0) * 1e3, **kw)  # noqa: E731
+        both = self._arcs(self._near_nodes(start), start, outgoing=True, goal=g.pose)
+        is_direct = both.node < 0
+        arcs, direct = both.select(~is_direct), both.select(is_direct)
+        if len(arcs.node) == 0 and len(direct.node) == 0:
+            return done(QueryStatus.START_BLOCKED, reason=f"no admissible arc leaves the start {start}")
+        cost, best, path, _ = search.astar(self.graph.indptr, self.graph.dst, self._weight, self._enabled, self._xy,
+                                           self._h_per_m, arcs.node.astype(np.int64), arcs.weight, g.weight_in,
+                                           g.pose.east_m, g.pose.north_m)
+        if len(direct.node) and direct.weight[0] <= cost:
+            return done(QueryStatus.OK, trajectory=Trajectory(*direct.columns(0)), cost=float(direct.weight[0]))
+        if not np.isfinite(cost):
+            return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {g.pose}")
+        nodes = tuple(path.tolist())
+        return done(QueryStatus.OK, trajectory=self._route(arcs, int(best), nodes), nodes=nodes, cost=float(cost))
 
     def plan(self, start: Pose2D, goal: Pose2D) -> QueryResult:
-        """Full query: enlarge with both poses, then the minimum-cost path."""
+        """Full query: enlarge with both poses, then A* (goal-directed) for the cheapest path."""
         t0 = time.perf_counter()
-        self.set_goal(goal)
-        r = self.replan(start)
-        return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3, r.cost)
+        _check_2d(start, "start")
+        _check_2d(goal, "goal")
+        if self._lazy():
+            return self._plan_lazy(start, goal, t0)
+        if self.set_goal(goal) is not QueryStatus.OK:
+            return QueryResult(self._goal.status, reason=self._goal.reason, query_ms=(time.perf_counter() - t0) * 1e3)
+        ok, why = self._pose_ok(start)
+        if not ok:
+            return QueryResult(QueryStatus.START_BLOCKED, reason=why, query_ms=(time.perf_counter() - t0) * 1e3)
+        return self._search_from(start, t0)

@@ -262,7 +262,7 @@ class Planner3D:
             return done(QueryStatus.START_BLOCKED, reason=why)
         arcs = self._arcs(self._near_nodes(start), start, outgoing=True)
         direct = self._direct(start, g.pose)
-        status, reason, best, path = choose_route(arcs, direct, g, self.graph.n_nodes, start)
+        status, reason, best, path = choose_route(arcs, direct, g, g.dist, g.succ, self.graph.n_nodes, start)
         if status is not QueryStatus.OK:
             return done(status, reason=reason)
         if best < 0:

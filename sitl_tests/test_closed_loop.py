@@ -98,12 +98,12 @@ def test_a_graph_for_another_airspace_is_refused(urban, tmp_path, capsys):
     cfg, graph = urban
     g = tmp_path / "g.npz"
     from cpgplan.airspace import Airspace
+    from cpgplan.graph import CoreGraph
 
     other = Airspace(graph.airspace.origin, graph.airspace.domain, graph.airspace.polygons[1:],
                      graph.airspace.circles, graph.airspace.margin_m)
-    from dataclasses import replace
-
-    replace(graph, airspace=other).save(g)
+    CoreGraph(other, graph.nodes, graph.dst, graph.length, graph.grid, graph.settings, graph.cost, src=graph.src,
+              coef=graph.coef).save(g)
     argv = ["run", "--config", str(cfg.path), "--target", "600,400,45", "--duration", "0.1", "--no-record",
             "--connect", "udpin:127.0.0.1:0"]
     assert main(argv[:1] + ["--graph", str(g)] + argv[1:]) == 2

@@ -1,7 +1,11 @@
-"""The stored graph: round trip, and refusal of mismatched, truncated, corrupted or foreign files."""
+"""The stored graph: round trip, and refusal of mismatched, truncated, corrupted or foreign files.
+
+The file layout is read here from its documented definition (cpgplan.graph's docstring: a magic
+line, a little-endian u64 header length, the JSON header, then 64-byte aligned arrays), not with
+cpgplan's reader."""
 
 import json
-import zipfile
+import threading
 
 import numpy as np
 import pytest
@@ -13,10 +17,16 @@ from scenarios import small_airspace
 
 
 def test_save_load_round_trip(graph, tmp_path):
+    """θ, L and the cubic coefficients are not stored: derived at load, they are the build's bit for bit."""
     p = graph.save(tmp_path / "g.npz")
     g2 = CoreGraph.load(p)
+    g2.verify()
+    assert "theta" not in _layout(p)[0]["arrays"] and "coef" not in _layout(p)[0]["arrays"]
     for name in ("src", "dst", "theta", "chord", "length", "coef"):
         np.testing.assert_array_equal(getattr(g2, name), getattr(graph, name))
+    k = np.arange(0, graph.n_arcs, 7)
+    for a, b in zip(g2.arc_columns(k), graph.arc_columns(k)):
+        np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(g2.nodes.xy, graph.nodes.xy)
     np.testing.assert_array_equal(g2.grid.values, graph.grid.values)
     assert g2.airspace.fingerprint() == graph.airspace.fingerprint()
@@ -40,6 +50,62 @@ def test_graph_for_another_airspace_is_refused(graph):
     graph.check_airspace(small_airspace(margin_m=10.0))  # the same airspace passes
 
 
+def _layout(p):
+    """(header, offset of the arrays) of a graph file, from the documented layout."""
+    raw = p.read_bytes()
+    assert raw.startswith(b"CPG-GRAPH\n")
+    n = int.from_bytes(raw[10:18], "little")
+    header = json.loads(raw[18:18 + n])
+    return header, -(-(18 + n) // 64) * 64
+
+
+def _rewrite_header(p, edit):
+    raw = p.read_bytes()
+    header, start = _layout(p)
+    edit(header)
+    blob = json.dumps(header).encode()
+    head = b"CPG-GRAPH\n" + len(blob).to_bytes(8, "little") + blob
+    new_start = -(-len(head) // 64) * 64
+    p.write_bytes(head + b"\0" * (new_start - len(head)) + raw[start:])
+
+
+def test_stored_bytes_per_arc(graph, tmp_path):
+    """A cubic graph stores 20 B per arc (dst 4, length 8, box 8) plus node-sized arrays."""
+    p = graph.save(tmp_path / "g.npz")
+    header, _ = _layout(p)
+    per_arc = {k: d for k, d in header["arrays"].items() if d["shape"][:1] == [graph.n_arcs]}
+    assert sorted(per_arc) == ["box", "dst", "length"]
+    assert sum(np.dtype(d["dtype"]).itemsize * int(np.prod(d["shape"][1:])) for d in per_arc.values()) == 20
+    rest = p.stat().st_size - 20 * graph.n_arcs
+    assert rest < 200_000 + 16 * graph.n_nodes + graph.grid.values.nbytes
+
+
+def test_arrays_are_memory_mapped(graph, tmp_path):
+    g2 = CoreGraph.load(graph.save(tmp_path / "g.npz"))
+    for a in (g2.dst, g2.length, g2.indptr):
+        base = a
+        while base is not None and not isinstance(base, np.memmap):
+            base = base.base
+        assert isinstance(base, np.memmap)
+
+
+def test_stored_boxes_contain_their_arcs(graph, tmp_path):
+    g2 = CoreGraph.load(graph.save(tmp_path / "g.npz"))
+    lo, hi = g2.boxes()
+    x0, y0, th, L, coef = graph.arc_columns(np.arange(graph.n_arcs))
+    u = np.linspace(0, 1, 65)
+    y = np.polynomial.polynomial.polyval(u, coef.T)  # (n, 65) chord-frame offset
+    x = L[:, None] * u[None]
+    ex = x0[:, None] + x * np.cos(th)[:, None] - y * np.sin(th)[:, None]
+    ey = y0[:, None] + x * np.sin(th)[:, None] + y * np.cos(th)[:, None]
+    assert (ex >= lo[:, :1]).all() and (ex <= hi[:, :1]).all()
+    assert (ey >= lo[:, 1:]).all() and (ey <= hi[:, 1:]).all()
+    # and they are boxes of the arcs (a certified bound of the bulge), not of the city
+    slack = 0.5 * L[:, None]
+    assert (lo >= np.column_stack([ex.min(1), ey.min(1)]) - slack).all()
+    assert (hi <= np.column_stack([ex.max(1), ey.max(1)]) + slack).all()
+
+
 @pytest.mark.parametrize("frac", [0.0, 0.1, 0.5, 0.9, 0.999])
 def test_truncated_file_is_refused(graph, tmp_path, frac):
     p = graph.save(tmp_path / "g.npz")
@@ -49,38 +115,48 @@ def test_truncated_file_is_refused(graph, tmp_path, frac):
         CoreGraph.load(p)
 
 
-def test_flipped_byte_is_refused(graph, tmp_path):
-    p = graph.save(tmp_path / "g.npz")
+def _flip(p, name, at=100):
+    header, start = _layout(p)
     data = bytearray(p.read_bytes())
-    with zipfile.ZipFile(p) as z:
-        info = z.getinfo("length.npy")
-    off = info.header_offset + 30 + len(info.filename) + 200  # inside the stored array
-    data[off] ^= 0xFF
+    data[start + header["arrays"][name]["offset"] + at] ^= 0xFF
     p.write_bytes(bytes(data))
-    with pytest.raises(GraphFileError, match="corrupt|checksum"):
+
+
+def test_flipped_byte_in_a_node_array_is_refused_at_open(graph, tmp_path):
+    p = graph.save(tmp_path / "g.npz")
+    _flip(p, "psi")
+    with pytest.raises(GraphFileError, match="checksum mismatch in 'psi'"):
         CoreGraph.load(p)
 
 
-def test_edited_array_with_valid_zip_is_refused(graph, tmp_path):
+def test_flipped_byte_in_an_arc_array_is_found_by_the_check_thread(graph, tmp_path, monkeypatch):
+    """Arc arrays are hashed beside the first query, not before it: verify() reports the damage."""
+    import cpgplan.graph as G
+
+    monkeypatch.setattr(G, "EAGER_CHECK_BYTES", 0)  # every array of this small graph is 'large'
     p = graph.save(tmp_path / "g.npz")
-    with np.load(p) as z:
-        arrays = {k: z[k] for k in z.files}
-    arrays["length"] = arrays["length"] * 0.5
-    with open(p, "wb") as f:
-        np.savez(f, **arrays)
-    with pytest.raises(GraphFileError, match="checksum"):
+    CoreGraph.load(p).verify()  # intact: passes
+    _flip(p, "length", at=8 * (graph.n_arcs // 2))
+    g2 = CoreGraph.load(p)
+    with pytest.raises(GraphFileError, match="checksum mismatch in 'length'"):
+        g2.verify()
+    assert not any(t.name.startswith("verify ") for t in threading.enumerate())
+
+
+def test_edited_digest_table_is_refused(graph, tmp_path):
+    p = graph.save(tmp_path / "g.npz")
+
+    def shift(h):
+        h["arrays"]["dst"]["offset"] += 64 * 10**9  # past the end
+
+    _rewrite_header(p, shift)
+    with pytest.raises(GraphFileError, match="truncated"):
         CoreGraph.load(p)
 
 
 def test_unknown_version_is_refused(graph, tmp_path):
     p = graph.save(tmp_path / "g.npz")
-    with np.load(p) as z:
-        arrays = {k: z[k] for k in z.files}
-    header = json.loads(bytes(arrays["header"]).decode())
-    header["version"] = 99
-    arrays["header"] = np.frombuffer(json.dumps(header).encode(), np.uint8)
-    with open(p, "wb") as f:
-        np.savez(f, **arrays)
+    _rewrite_header(p, lambda h: h.update(version=99))
     with pytest.raises(GraphFileError, match="version 99"):
         CoreGraph.load(p)
 
@@ -97,13 +173,9 @@ def test_foreign_and_missing_files_are_refused(tmp_path):
         CoreGraph.load(tmp_path / "text.npz")
 
 
-def test_object_arrays_are_never_unpickled(graph, tmp_path):
+def test_object_dtypes_are_never_unpickled(graph, tmp_path):
     p = graph.save(tmp_path / "g.npz")
-    with np.load(p) as z:
-        arrays = {k: z[k] for k in z.files}
-    arrays["coef"] = np.array([object()], dtype=object)
-    with open(p, "wb") as f:
-        np.savez(f, **arrays)
+    _rewrite_header(p, lambda h: h["arrays"]["psi"].update(dtype="|O"))
     with pytest.raises(GraphFileError):
         CoreGraph.load(p)
 
@@ -112,14 +184,12 @@ def test_header_airspace_edited_without_its_hash_is_refused(graph, tmp_path):
     """A header whose zones were edited (here: circle C shrunk to 20 m) no longer matches the
     hash stored beside them: the graph's arcs were proven for other zones."""
     p = graph.save(tmp_path / "g.npz")
-    with np.load(p) as z:
-        arrays = {k: z[k] for k in z.files}
-    header = json.loads(bytes(arrays["header"]).decode())
-    circles = header["airspace"]["circles"]
-    assert circles and circles[0]["radius_m"] == 120.0
-    circles[0]["radius_m"] = 20.0
-    arrays["header"] = np.frombuffer(json.dumps(header).encode(), np.uint8)
-    with open(p, "wb") as f:
-        np.savez(f, **arrays)
+
+    def shrink(h):
+        circles = h["airspace"]["circles"]
+        assert circles and circles[0]["radius_m"] == 120.0
+        circles[0]["radius_m"] = 20.0
+
+    _rewrite_header(p, shrink)
     with pytest.raises(GraphFileError, match="airspace hash mismatch"):
         CoreGraph.load(p)

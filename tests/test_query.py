@@ -149,7 +149,7 @@ def test_lazy_replan_equals_the_full_enlargement(graph):
     pl = Planner(graph)
     goal = Pose2D.from_compass(950, 740, 0)
     pl.set_goal(goal)
-    g = pl._goal
+    g = pl.distances()
     n = 0
     while n < 25:
         p = rng.uniform([10, 10], [990, 790])
@@ -157,7 +157,7 @@ def test_lazy_replan_equals_the_full_enlargement(graph):
             continue
         start = Pose2D(p[0], p[1], rng.uniform(-np.pi, np.pi))
         n += 1
-        lazy = pl._best_start_arc(start, g)
+        lazy = pl._best_start_arc(start, g.dist)
         full = pl._arcs(pl._near_nodes(start), start, outgoing=True, goal=goal)
         cost = full.length + np.where(full.node >= 0, g.dist[np.maximum(full.node, 0)], 0.0)
         if lazy is None:

@@ -1,0 +1,189 @@
+"""Pop-up no-fly zones on a stored graph: arcs closed without a rebuild, replans around them, expiry.
+
+The oracle is shapely on dense samples of the polynomials (evaluated here, not with cpgplan's
+helpers) against the zone polygon the test makes itself, grown by the margin."""
+
+import numpy as np
+import pytest
+from shapely.geometry import Polygon, box
+
+from cpgplan.errors import CpgError
+from cpgplan.graph import CoreGraph
+from cpgplan.poses import Pose2D
+from cpgplan.query import Planner, QueryStatus
+from cpgplan.search import astar, dijkstra_to, transpose
+
+MARGIN = 10.0  # the small airspace's (tests/scenarios.small_airspace)
+START, GOAL = Pose2D.from_compass(50, 60, 45), Pose2D.from_compass(950, 740, 0)
+
+
+def _dense(x0, y0, th, L, coef, n=129):
+    u = np.linspace(0, 1, n)
+    y = np.polynomial.polynomial.polyval(u, np.atleast_2d(coef).T)
+    x = np.asarray(L)[:, None] * u[None]
+    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+    return np.stack([x0[:, None] + x * c - y * s, y0[:, None] + x * s + y * c], -1)  # (k, n, 2)
+
+
+def _grown(poly):
+    return poly.buffer(MARGIN, 64)
+
+
+def _min_dist(pts, poly):
+    import shapely
+
+    return shapely.distance(poly, shapely.points(pts.reshape(-1, 2))).reshape(pts.shape[:2]).min(1)
+
+
+def _route_samples(traj):
+    t = traj
+    return _dense(t.x0, t.y0, t.theta, t.chord, t.coef).reshape(-1, 2)
+
+
+@pytest.fixture(scope="module")
+def stored(graph, tmp_path_factory):
+    return CoreGraph.load(graph.save(tmp_path_factory.mktemp("g") / "g.npz"))
+
+
+def _zone_across(traj, size=60.0):
+    """A square zone centred on the route's middle."""
+    mid = traj.position([traj.length_m / 2])[0]
+    return box(mid[0] - size / 2, mid[1] - size / 2, mid[0] + size / 2, mid[1] + size / 2)
+
+
+def test_a_zone_across_the_route_is_flown_around_and_its_expiry_restores_the_route(stored):
+    pl = Planner(stored)
+    before = pl.plan(START, GOAL)
+    assert before
+    zone = _zone_across(before.trajectory)
+    assert _grown(zone).intersects(Polygon(_route_samples(before.trajectory)).exterior) or \
+        _min_dist(_route_samples(before.trajectory)[None], zone)[0] < MARGIN
+    pl.restrict("tfr", zone)
+    after = pl.plan(START, GOAL)
+    assert after and after.length_m > before.length_m
+    assert _min_dist(_route_samples(after.trajectory)[None], zone)[0] > MARGIN
+    pl.set_goal(GOAL)
+    replanned = pl.replan(START)  # the cached-goal path, on distances made under the zone
+    assert replanned.cost == pytest.approx(after.cost, rel=1e-12)
+    assert pl.lift("tfr") and not pl.lift("tfr")
+    again = pl.plan(START, GOAL)
+    assert again.cost == pytest.approx(before.cost, rel=1e-12)
+
+
+def test_every_arc_that_enters_the_grown_zone_is_closed_and_every_reopened_one_is_clear(stored):
+    pl = Planner(stored)
+    zone = Polygon([(420, 420), (520, 400), (500, 520), (430, 500)])
+    pl.restrict("z", zone, reopen=False)
+    closed_first = ~pl._enabled.copy()
+    pl.reopen("z")
+    closed = ~pl._enabled
+    ids = np.arange(stored.n_arcs)
+    d = _min_dist(_dense(*stored.arc_columns(ids)), zone)
+    assert (closed[d < MARGIN]).all()  # no arc that may enter the zone stays open
+    assert (closed <= closed_first).all() and closed.sum() < closed_first.sum()  # reopening proved some clear
+    assert (d[closed_first & ~closed] > MARGIN - 1e-6).all()
+    assert closed.sum() <= 1.5 * (d < MARGIN + 5).sum() + 10  # and not every nearby arc stays closed
+
+
+def test_start_inside_a_pop_up_zone_is_blocked_with_its_name(stored):
+    pl = Planner(stored)
+    pl.restrict("hospital", box(20, 30, 90, 100))
+    r = pl.plan(START, GOAL)
+    assert r.status is QueryStatus.START_BLOCKED and "hospital" in r.reason
+
+
+def test_goal_arcs_through_a_new_zone_are_dropped(stored):
+    pl = Planner(stored)
+    pl.set_goal(GOAL)
+    assert pl.replan(START)
+    pl.restrict("ring", box(880, 650, 1000, 800).difference(box(930, 720, 970, 760)))
+    r = pl.replan(START, search_if_stale=True)
+    if r:  # any path found must keep out of the zone
+        assert _min_dist(_route_samples(r.trajectory)[None], box(880, 650, 1000, 800).difference(
+            box(930, 720, 970, 760)))[0] > MARGIN
+    else:
+        assert r.status in (QueryStatus.GOAL_BLOCKED, QueryStatus.UNREACHABLE)
+
+
+def test_bad_polygons_are_refused_with_a_message(stored):
+    pl = Planner(stored)
+    with pytest.raises(CpgError, match="not a valid polygon"):
+        pl.restrict("bow", Polygon([(0, 0), (10, 10), (10, 0), (0, 10)]))
+
+
+def test_astar_equals_dijkstra_on_random_queries(stored):
+    """A* (goal-directed, with arc masks) gives the exact optimum of a full Dijkstra."""
+    rng = np.random.default_rng(3)
+    ip, dst, w, xy = stored.indptr, stored.dst, stored.length, stored.nodes.xy
+    enabled = rng.random(stored.n_arcs) > 0.2
+    it, st, at = transpose(ip, dst)
+    for _ in range(30):
+        s, t = rng.integers(0, stored.n_nodes, 2)
+        dist, _ = dijkstra_to(it, st, at, w, enabled, np.array([t]), np.array([0.0]))
+        goal_w = np.full(stored.n_nodes, np.inf)
+        goal_w[t] = 0.0
+        cost, k, path, _ = astar(ip, dst, w, enabled, xy, 1.0, np.array([s]), np.array([0.0]), goal_w,
+                                 xy[t, 0], xy[t, 1])
+        if not np.isfinite(dist[s]):
+            assert not np.isfinite(cost)
+            continue
+        assert cost == pytest.approx(dist[s], rel=1e-12)
+        assert path[0] == s and path[-1] == t and k == 0
+        ids = stored.arc_ids(path[:-1], path[1:])
+        assert enabled[ids].all() and (stored.src[ids] == path[:-1]).all() and (dst[ids] == path[1:]).all()
+        assert w[ids].sum() == pytest.approx(cost, rel=1e-12)
+
+
+# -- in flight: a zone dropped into the companion's watched folder ---------------------------
+def test_a_zone_popping_up_across_the_path_in_flight_is_flown_around(graph, airspace, tmp_path):
+    """Lock-step flight (simulator over loopback UDP): 6 s in, a GeoJSON zone is written across the
+    path ahead. Every setpoint sent after the companion took it keeps the margin from it (read here
+    from the MAVLink fields), the vehicle never enters it, and it arrives."""
+    import json
+
+    import pymap3d
+    import shapely
+
+    from companion import messages as M
+    from companion.popups import PopupFolder
+    from scenarios import fly_lockstep
+
+    o = airspace.origin
+    first = Planner(graph).plan(Pose2D.from_compass(100.0, 100.0, 45.0), Pose2D.from_compass(900.0, 700.0, 45.0))
+    zone = _zone_across(first.trajectory, 70.0)
+    lat, lon, _ = pymap3d.enu2geodetic(*np.array(zone.exterior.coords).T, 0.0, o.lat_deg, o.lon_deg, o.alt_m)
+    feature = {"type": "Feature", "properties": {"name": "tfr"},
+               "geometry": {"type": "Polygon", "coordinates": [np.column_stack([lon, lat]).tolist()]}}
+    folder = tmp_path / "popups"
+    folder.mkdir()
+    sent, track = [], []
+
+    class Capture:
+        def on_received(self, env): pass
+        def on_sent(self, msg, raw, t_ns): sent.append((t_ns, msg))
+        def on_event(self, ev): pass
+
+    def drop(sim, link, t):
+        track.append((t, sim.state.east_m, sim.state.north_m))
+        if t >= 6.0 and not (folder / "tfr.geojson").exists():
+            (folder / ".tfr.tmp").write_text(json.dumps({"type": "FeatureCollection", "features": [feature]}))
+            (folder / ".tfr.tmp").rename(folder / "tfr.geojson")
+
+    comp, _ = fly_lockstep(graph, airspace, duration_s=150.0, observer=Capture(), on_step=drop,
+                           setup=lambda c: setattr(c, "popups", PopupFolder(folder, o)))
+    taken = [e for e in comp.events if e.kind == "popup" and e.data.get("action") == "restrict"]
+    assert len(taken) == 1 and taken[0].data["closed_arcs"] > 0
+    t_taken = taken[0].t_ns
+    assert t_taken <= 6.5e9  # read within a poll or two of the write
+    pts = []
+    for t, m in sent:
+        if t > t_taken and isinstance(m, M.SetPositionTargetLocalNed):  # MAV_FRAME_LOCAL_NED: x north, y east
+            pts.append((m.y, m.x))  # of the EKF origin, which the simulator puts at the airspace's origin
+    assert len(pts) > 100
+    d = shapely.distance(zone, shapely.points(np.array(pts)))
+    assert d.min() > MARGIN - 0.01, d.min()
+    flown = np.array([(e, n) for t, e, n in track if t * 1e9 > t_taken])
+    assert shapely.distance(zone, shapely.points(flown)).min() > 0.0
+    assert comp.state.name == "ARRIVED"
+    ms = [e.data["latency_ms"] for e in comp.events if "latency_ms" in e.data and e.kind == "status"]
+    assert ms and ms[0] < 1000.0  # taken and replanned (the benchmark gives the figure)
