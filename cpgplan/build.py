@@ -8,13 +8,15 @@ data (OSQP is reset and warm-started per arc), so a parallel build over a
 process pool (``workers``, spawn-safe: each worker rebuilds the airspace and
 sets OSQP up once per template) returns the same graph as a serial one, bit
 for bit. As the paper's conclusion notes, arc construction parallelizes
-readily.
+readily: the same chunks also run as Dask tasks on a cluster (``dask``, the
+optional ``dask`` extra), with the same graph.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -26,6 +28,7 @@ from cpgplan.arcs import ArcSettings
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.connect import ArcStats, connect
 from cpgplan.cost import CostSettings, arc_costs
+from cpgplan.errors import CpgError
 from cpgplan.graph import CoreGraph
 from cpgplan.nodes import NodeRules, Nodes, direction_set, make_nodes
 from cpgplan.poses import wrap_angle
@@ -126,7 +129,7 @@ def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int):
 def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings: ArcSettings = ArcSettings(),
                 progress: bool = False, extra_settings: dict | None = None,
                 workers: int | None = None, chunk_arcs: int = CHUNK_ARCS,
-                cost: CostSettings | None = None) -> tuple[CoreGraph, BuildReport]:
+                cost: CostSettings | None = None, dask: str | None = None) -> tuple[CoreGraph, BuildReport]:
     """Build the CPG for ``airspace``; returns the graph and a report.
 
     ``cost``: the eq. (5) terms besides length (:mod:`cpgplan.cost`); when they change the weights,
@@ -136,6 +139,8 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     in this process). The result does not depend on it. With workers > 1 the
     caller's main module must be import-safe (``if __name__ == "__main__":``).
     ``chunk_arcs``: target candidates per work unit (whole source nodes).
+    ``dask``: run the arc stage on a Dask cluster instead (:func:`run_jobs`): a scheduler
+    address, or ``"local"`` for a ``LocalCluster`` of ``workers`` processes here. Same graph.
     """
     workers = max(1, int(workers or os.cpu_count() or 1))
     rep = BuildReport(workers=workers)
@@ -166,33 +171,9 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
            (airspace.to_dict(), (grid.x0, grid.y0, grid.cell_m, grid.values), arc_settings,
             cost.as_dict() if costing else None))
     bar = _progress(rep.n_candidates, progress)
-    results = []
-    # A pool only pays for its interpreters (~0.5 s each) when there are several chunks.
-    pool = (ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn"))
-            if workers > 1 and len(jobs) > 1 else None)
-    # Workers are the parallelism: BLAS threads in each would only fight over the same cores.
-    saved_env = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
-    if pool is not None:
-        os.environ.update(dict.fromkeys(_BLAS_THREAD_VARS, "1"))
     try:
-        if pool is None:
-            for job in jobs:
-                results.append(_run_chunk(ctx, job))
-                if bar is not None:
-                    bar.update(len(job[3]))
-        else:
-            for r in pool.map(_run_chunk, [ctx] * len(jobs), jobs):
-                results.append(r)
-                if bar is not None:
-                    bar.update(len(r[0]))
+        results, rep.workers = run_jobs(ctx, jobs, workers, dask, bar)
     finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
-        for k, v in saved_env.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
         if bar is not None:
             bar.close()
     lap("arcs")
@@ -229,6 +210,103 @@ def source_chunks(src: np.ndarray, target: int) -> list[tuple[int, int]]:
             a = int(s)
     out.append((a, len(src)))
     return out
+
+
+# -- running the work units: in this process, a local process pool or a Dask cluster ------
+DASK_CONNECT_S = 10  # waiting for a scheduler to answer, s
+DASK_WORKERS_S = 60  # waiting for a scheduler's first worker, s
+
+
+def run_jobs(ctx: tuple, jobs: list, workers: int, dask: str | None = None, bar=None) -> tuple[list, int]:
+    """``[_run_chunk(ctx, job) for job in jobs]``, in job order whatever the order of completion,
+    advancing ``bar`` by each chunk's candidates as it completes → (results, workers used).
+
+    Without ``dask``: in this process, or a spawn process pool of ``workers`` when there are
+    several chunks. With ``dask``: the chunks are Dask tasks on the scheduler at that address, or
+    on a ``LocalCluster`` of ``workers`` single-threaded processes for ``"local"``.
+    """
+    if dask:
+        return _run_dask(dask, ctx, jobs, workers, bar)
+    # A pool only pays for its interpreters (~0.5 s each) when there are several chunks.
+    if workers <= 1 or len(jobs) <= 1:
+        return [_advance(bar, _run_chunk(ctx, job)) for job in jobs], workers
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn"))
+    # Workers are the parallelism: BLAS threads in each would only fight over the same cores.
+    saved_env = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
+    os.environ.update(dict.fromkeys(_BLAS_THREAD_VARS, "1"))
+    try:
+        return [_advance(bar, r) for r in pool.map(_run_chunk, [ctx] * len(jobs), jobs)], workers
+    finally:
+        pool.shutdown(cancel_futures=True)
+        for k, v in saved_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _advance(bar, result):
+    if bar is not None:
+        bar.update(len(result[0]))
+    return result
+
+
+def _run_dask(address: str, ctx: tuple, jobs: list, workers: int, bar) -> tuple[list, int]:
+    """:func:`run_jobs` on Dask: the context is scattered to every worker once, each chunk is a task.
+
+    The tasks are the build's source-node chunks (:func:`source_chunks`), not spatial tiles: every
+    arc is a pure function of its own data, so tiles would buy no locality; the chunks already
+    balance the work (about ``chunk_arcs`` candidates each, whatever the layout of the zones); and
+    their results concatenate in (src, dst) order with no re-sorting, so the graph is bit for bit
+    the local build's. A worker rebuilds the airspace and its solver set-ups
+    once (the per-process ``_context`` cache); its threads run chunks one at a time (the cache and
+    the OSQP set-ups are not thread-safe), so start workers with ``--nthreads 1``.
+    """
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise CpgError("--dask needs dask.distributed: install it with pip install -e '.[dask]' "
+                       "(or pip install 'dask[distributed]')") from None
+    cluster = client = None
+    try:
+        if address == "local":
+            # No dashboard; the scheduler's HTTP server on a free port (two builds do not fight over 8787).
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   scheduler_kwargs={"dashboard_address": ":0"})
+            client = Client(cluster)
+        else:
+            try:
+                client = Client(address, timeout=f"{DASK_CONNECT_S}s")
+            except Exception as e:  # refused, timed out, a malformed address, something else answering
+                raise CpgError(f"cannot reach a Dask scheduler at {address!r} ({type(e).__name__}: {e}); start one "
+                               "with `dask scheduler` and workers with `dask worker ADDRESS --nthreads 1`, give "
+                               "its tcp://HOST:PORT address, or use --dask local") from None
+            try:
+                client.wait_for_workers(1, timeout=DASK_WORKERS_S)
+            except TimeoutError:
+                raise CpgError(f"the Dask scheduler at {address!r} has had no worker for {DASK_WORKERS_S} s; start "
+                               f"some with `dask worker {address} --nthreads 1`") from None
+        [shared] = client.scatter([ctx], broadcast=True)
+        futures = [client.submit(_run_chunk_locked, shared, job, pure=False) for job in jobs]
+        order = {f.key: i for i, f in enumerate(futures)}
+        results = [None] * len(jobs)
+        for f in as_completed(futures):
+            results[order[f.key]] = _advance(bar, f.result())
+        return results, len(client.nthreads())
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+_CHUNK_LOCK = threading.Lock()
+
+
+def _run_chunk_locked(ctx: tuple, job: tuple):
+    """:func:`_run_chunk`, one at a time per process (a Dask worker may run tasks in threads)."""
+    with _CHUNK_LOCK:
+        return _run_chunk(ctx, job)
 
 
 # -- work units: the same code serially and in every worker ------------------------------

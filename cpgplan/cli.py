@@ -86,9 +86,12 @@ def cmd_build(args) -> int:
     print(f"airspace: {cfg.airspace.n_zones} zones, margin {cfg.airspace.margin_m:g} m, "
           f"hash {cfg.airspace.fingerprint()[:12]}")
     if cfg.dims == 3:
+        if args.dask:
+            raise CpgError("--dask builds 2-D graphs only: build this 3-D config ([vertical]) without it "
+                           "(--workers N for a local process pool)")
         return _build_3d(cfg, args)
     graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=not args.no_progress,
-                             cost=cfg.cost, **_build_kwargs(args))
+                             cost=cfg.cost, dask=args.dask, **_build_kwargs(args))
     out = graph.save(args.output)
     print(f"nodes: {rep.n_nodes} ({rep.n_positions} positions x {cfg.nodes.directions} directions, "
           f"Δ-compatible only)")
@@ -350,6 +353,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("-o", "--output", required=True, help="graph file to write (.npz)")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     b.add_argument("--workers", type=int, metavar="N", help="processes for the arcs (default: all cores)")
+    b.add_argument("--dask", metavar="ADDRESS",
+                   help="make the arcs on a Dask cluster: a scheduler's address (tcp://HOST:PORT; start workers with "
+                        "`dask worker ADDRESS --nthreads 1`), or 'local' for a LocalCluster of --workers processes "
+                        "here; the graph is the same as without it (needs pip install -e '.[dask]'; 2-D configs)")
     arcs = b.add_argument_group("arc settings (override the config's [arcs]; recorded in the graph file)")
     arcs.add_argument("--order", type=int, metavar="L", help="polynomial order l, 3 (cubic) to 10")
     arcs.add_argument("--min-radius", type=float, metavar="M", help="minimum turn radius R in m (0: no limit)")

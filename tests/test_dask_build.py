@@ -1,0 +1,115 @@
+"""`cpgplan build --dask`: the arc stage as Dask tasks gives the local build's graph, bit for bit.
+
+A LocalCluster of 2 single-threaded worker processes makes the arcs of a small config in many
+chunks (so they complete out of order); every array of the two CoreGraph objects, and their
+settings, must be equal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import numpy as np
+import pytest
+
+from cpgplan.build import build_graph
+from cpgplan.cli import main
+from cpgplan.cost import CostSettings, circle_zone
+from cpgplan.errors import CpgError
+from cpgplan.graph import CoreGraph
+from scenarios import CLI_CONFIG, SMALL_RULES, SMALL_SIGMA, small_airspace
+
+CHUNK = 600  # candidates per task: the small graph's ~10^4 candidates in a few dozen tasks
+COST = CostSettings(soft_zones=(circle_zone(500.0, 730.0, 40.0, 3.0, "crowd"),))  # the workers weigh the arcs too
+
+
+@pytest.fixture
+def quick_timeout(monkeypatch):
+    import cpgplan.build
+
+    monkeypatch.setattr(cpgplan.build, "DASK_CONNECT_S", 1)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+        yield c
+
+
+def arrays_of(obj, prefix: str = "") -> dict:
+    """Every numpy array reachable through the dataclass fields of ``obj`` (graph, nodes, grid), by path."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, np.ndarray):
+            out[prefix + f.name] = v
+        elif dataclasses.is_dataclass(v) and f.name != "airspace":
+            out.update(arrays_of(v, f"{prefix}{f.name}."))
+    return out
+
+
+def assert_same_graph(g1: CoreGraph, g2: CoreGraph, costed: bool = False):
+    a1, a2 = arrays_of(g1), arrays_of(g2)
+    assert a1.keys() == a2.keys() and {"src", "coef", "nodes.psi", "grid.values"} <= a1.keys()
+    assert ("cost" in a1) == costed
+    for k in a1:
+        assert a1[k].dtype == a2[k].dtype and np.array_equal(a1[k], a2[k]), k
+    s1, s2 = ({k: v for k, v in g.settings.items() if k != "path"} for g in (g1, g2))  # a loaded graph's file
+    assert s1 == s2 and "arcs" in s1
+    assert g1.airspace.fingerprint() == g2.airspace.fingerprint()
+
+
+def test_dask_build_is_the_local_build_bit_for_bit(cluster):
+    air = small_airspace()
+    g1, r1 = build_graph(air, SMALL_RULES, SMALL_SIGMA, workers=1, chunk_arcs=CHUNK, cost=COST)
+    g2, r2 = build_graph(air, SMALL_RULES, SMALL_SIGMA, chunk_arcs=CHUNK, cost=COST, dask=cluster.scheduler_address)
+    assert r1.n_candidates > 20 * CHUNK and g1.n_arcs > 1000 and r2.workers == 2
+    assert_same_graph(g1, g2, costed=True)
+    assert r1.arcs.status == r2.arcs.status and r1.arcs.inadmissible == r2.arcs.inadmissible
+
+
+def test_dask_local_cluster_from_the_command_line(tmp_path):
+    pytest.importorskip("distributed")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CLI_CONFIG.format(lat=47.4, lon=8.5))
+    outs = []
+    for extra in (["--workers", "1"], ["--dask", "local", "--workers", "2"]):
+        out = tmp_path / f"g{len(outs)}.npz"
+        assert main(["build", str(cfg), "-o", str(out), "--no-progress", *extra]) == 0
+        outs.append(CoreGraph.load(out))
+    assert outs[0].n_arcs > 100
+    assert_same_graph(*outs)
+
+
+def test_unreachable_scheduler_is_a_clear_error(quick_timeout):
+    pytest.importorskip("distributed")
+    with pytest.raises(CpgError, match="cannot reach a Dask scheduler at 'tcp://127.0.0.1:9'.*dask scheduler"):
+        build_graph(small_airspace(), SMALL_RULES, SMALL_SIGMA, dask="tcp://127.0.0.1:9")
+
+
+def test_unreachable_scheduler_on_the_command_line(tmp_path, capsys, quick_timeout):
+    pytest.importorskip("distributed")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CLI_CONFIG.format(lat=47.4, lon=8.5))
+    rc = main(["build", str(cfg), "-o", str(tmp_path / "g.npz"), "--no-progress", "--dask", "tcp://127.0.0.1:9"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("cpgplan: error: cannot reach a Dask scheduler") and "Traceback" not in err
+    assert not (tmp_path / "g.npz").exists()
+
+
+def test_scheduler_without_workers_is_a_clear_error(monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    import cpgplan.build
+
+    monkeypatch.setattr(cpgplan.build, "DASK_WORKERS_S", 1)
+    with distributed.LocalCluster(n_workers=0, dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"}) as c:
+        with pytest.raises(CpgError, match="has had no worker for 1 s; start some with `dask worker tcp://"):
+            build_graph(small_airspace(), SMALL_RULES, SMALL_SIGMA, dask=c.scheduler_address)
+
+
+def test_missing_distributed_says_how_to_install_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # `import distributed` raises ImportError
+    with pytest.raises(CpgError, match=r"pip install -e '\.\[dask\]'"):
+        build_graph(small_airspace(), SMALL_RULES, SMALL_SIGMA, dask="local")
