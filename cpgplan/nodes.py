@@ -19,9 +19,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 from scipy.spatial import cKDTree
 
-from cpgplan.airspace import Airspace
+from cpgplan.airspace import _KERNEL_MIN_POINTS, Airspace
 from cpgplan.poses import wrap_angle
 
 
@@ -77,31 +78,39 @@ def grid_positions(airspace: Airspace, spacing_m: float) -> np.ndarray:
     return pts[airspace.is_free(pts)]
 
 
-def _ring_points(ring, spacing_m: float) -> np.ndarray:
-    """Vertices of a ring plus points every ``spacing_m`` along each edge."""
-    c = np.asarray(ring.coords)[:, :2]
-    out = []
-    for a, b in zip(c[:-1], c[1:]):
-        n = max(1, int(np.ceil(np.hypot(*(b - a)) / spacing_m)))
-        t = np.arange(n)[:, None] / n
-        out.append(a + t * (b - a))
-    return np.concatenate(out) if out else np.zeros((0, 2))
+def _edge_points(coords: np.ndarray, ring_id: np.ndarray, spacing_m: float) -> np.ndarray:
+    """Vertices of rings plus points every ``spacing_m`` along each edge, all rings at once.
+
+    ``coords`` (m, 2) m are closed rings one after the other, ``ring_id`` (m,) says which ring a
+    vertex belongs to; an edge joins consecutive vertices of one ring. Each edge a → b of length
+    ℓ gives a + (k/n)·(b − a), k = 0 … n−1, n = max(1, ⌈ℓ/spacing⌉), in ring and edge order.
+    """
+    same = ring_id[1:] == ring_id[:-1]
+    a, b = coords[:-1][same], coords[1:][same]
+    d = b - a
+    n = np.maximum(1, np.ceil(np.hypot(d[:, 0], d[:, 1]) / spacing_m).astype(np.int64))
+    edge = np.repeat(np.arange(len(a)), n)
+    k = np.arange(len(edge)) - np.repeat(np.cumsum(n) - n, n)
+    t = k / n[edge]
+    return a[edge] + t[:, None] * d[edge]
 
 
 def contour_positions(airspace: Airspace, offset_m: float, spacing_m: float) -> np.ndarray:
     """Points (m) on every zone contour inflated by margin + ``offset_m``, free points only."""
     d = airspace.margin_m + offset_m
     pts = []
-    for z in airspace.polygons:
-        grown = z.polygon.buffer(d, join_style="mitre", mitre_limit=2.0)
-        for poly in getattr(grown, "geoms", [grown]):
-            for ring in [poly.exterior, *poly.interiors]:
-                pts.append(_ring_points(ring, spacing_m))
-    for c in airspace.circles:
-        r = c.radius_m + d
-        n = max(8, int(np.ceil(2 * np.pi * r / spacing_m)))
-        a = 2 * np.pi * np.arange(n) / n
-        pts.append(np.column_stack([c.east_m + r * np.cos(a), c.north_m + r * np.sin(a)]))
+    if airspace.polygons:
+        grown = shapely.buffer(np.array([z.polygon for z in airspace.polygons], dtype=object), d,
+                               join_style="mitre", mitre_limit=2.0)
+        # every part's exterior, then its holes, zone by zone
+        coords, ring_id = shapely.get_coordinates(shapely.get_rings(shapely.get_parts(grown)), return_index=True)
+        pts.append(_edge_points(coords, ring_id, spacing_m))
+    if airspace.circles:  # n = max(8, ⌈2πr/spacing⌉) points at angles 2πk/n on each grown circle of radius r
+        cx, cy, r = np.array([[c.east_m, c.north_m, c.radius_m + d] for c in airspace.circles]).T
+        n = np.maximum(8, np.ceil(2 * np.pi * r / spacing_m).astype(np.int64))
+        circle = np.repeat(np.arange(len(n)), n)
+        a = 2 * np.pi * (np.arange(len(circle)) - np.repeat(np.cumsum(n) - n, n)) / n[circle]
+        pts.append(np.column_stack([cx[circle] + r[circle] * np.cos(a), cy[circle] + r[circle] * np.sin(a)]))
     if not pts:
         return np.zeros((0, 2))
     pts = np.concatenate(pts)
@@ -144,15 +153,63 @@ def direction_set(k: int) -> np.ndarray:
 
 def segment_clear(airspace: Airspace, xy: np.ndarray, psi: np.ndarray, length_m: float,
                   pieces: int = 8) -> np.ndarray:
-    """Certified: the segments xy → xy + length·(cos ψ, sin ψ) lie in Δ → (n,) bool."""
+    """Certified: the segments xy → xy + length·(cos ψ, sin ψ) lie in Δ → (n,) bool.
+
+    A segment is clear when its ``pieces + 1`` samples have exact clearances c > 0 with
+    c_i + c_{i+1} > length/pieces (the clearance is 1-Lipschitz). Most segments are decided by
+    the exact clearance c0 of their start alone (:func:`_start_verdicts`); only the rest have their
+    samples evaluated, and the verdicts are those of evaluating every sample.
+    """
     if length_m <= 0:
         return airspace.is_free(xy)
+    xy, psi = np.asarray(xy, float).reshape(-1, 2), np.asarray(psi, float)
+    if len(xy) * (pieces + 1) < _KERNEL_MIN_POINTS:  # a few samples (a query's pose): all at once, in shapely
+        return _samples_clear(airspace.clearance, xy, psi, length_m, pieces)
+    ok, todo = _start_verdicts(airspace, xy, length_m)
+    if len(todo):
+        ok[todo] = _samples_clear(lambda pts: _clearance(airspace, pts), xy[todo], psi[todo], length_m, pieces)
+    return ok
+
+
+def _start_verdicts(airspace: Airspace, xy: np.ndarray, length_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Verdicts (n,) bool of segments of length ``length_m`` (m) from ``xy`` decided by their start's
+    clearance c0, and the indices of the undecided ones (0 < c0 <= length + guard).
+
+    c0 <= 0: not clear (the start is the first sample). c0 > length + guard: clear, whatever the
+    direction: a sample at t <= length has c >= c0 − t > 0 and consecutive samples c_i + c_{i+1} >=
+    2·c0 − 2·length + step > step; the guard, 1e-9·(|x| + |y| + length) m, dwarfs the float error
+    of the exact clearances (~1e-16 of the coordinates). Starts are evaluated once per run of
+    equal rows (make_nodes gives each position's K directions one after the other).
+    """
+    new = np.ones(len(xy), bool)
+    new[1:] = (xy[1:] != xy[:-1]).any(axis=1)
+    first = np.flatnonzero(new)
+    c0 = _clearance(airspace, xy[first])[np.cumsum(new) - 1]
+    guard = 1e-9 * (np.abs(xy[:, 0]) + np.abs(xy[:, 1]) + length_m)
+    ok = c0 > length_m + guard
+    return ok, np.flatnonzero((c0 > 0) & ~ok)
+
+
+def _samples_clear(clearance, xy: np.ndarray, psi: np.ndarray, length_m: float, pieces: int) -> np.ndarray:
+    """The sampled test of :func:`segment_clear` on every sample of every segment (``clearance``:
+    points (m, 2) → exact clearances (m,), m)."""
     t = np.linspace(0, length_m, pieces + 1)
     pts = xy[:, None, :] + t[None, :, None] * np.stack([np.cos(psi), np.sin(psi)], -1)[:, None, :]
-    c = airspace.clearance(pts.reshape(-1, 2)).reshape(len(xy), -1)
+    c = clearance(pts.reshape(-1, 2)).reshape(len(xy), -1)
     step = length_m / pieces
-    ok = (c[:, :-1] + c[:, 1:] > step).all(axis=1) & (c > 0).all(axis=1)
-    return ok
+    return (c[:, :-1] + c[:, 1:] > step).all(axis=1) & (c > 0).all(axis=1)
+
+
+def _clearance(airspace: Airspace, pts: np.ndarray) -> np.ndarray:
+    """``airspace.clearance(pts)`` (m), as one call on at least ``_KERNEL_MIN_POINTS`` points gives it.
+
+    A point's clearance does not depend on the other points of a call, only on the call taking the
+    edge kernel or (below that many points) shapely; this keeps a subset's values those of the
+    whole, bit for bit.
+    """
+    if 0 < len(pts) < _KERNEL_MIN_POINTS:
+        return airspace.clearance(np.resize(pts, (_KERNEL_MIN_POINTS, 2)))[:len(pts)]
+    return airspace.clearance(pts)
 
 
 def make_nodes(airspace: Airspace, rules: NodeRules, positions: np.ndarray | None = None) -> Nodes:

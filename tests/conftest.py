@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from cpgplan.build import build_graph
-from scenarios import SHARED_DATA, SMALL_RULES, SMALL_SIGMA, fly_lockstep, small_airspace
+from scenarios import (BUILDINGS, SHARED_DATA, SMALL_RULES, SMALL_SIGMA, city_airspace, fly_lockstep,
+                       generated_airspace, small_airspace)
 
 
 @pytest.fixture(scope="session")
@@ -17,6 +18,19 @@ def airspace():
 def graph(airspace):
     g, _ = build_graph(airspace, SMALL_RULES, SMALL_SIGMA)
     return g
+
+
+@pytest.fixture(scope="session", params=["real", "generated"])
+def stage_airspace(request):
+    """The node and clearance-grid stages' airspaces: real footprints (skipped without the data file)
+    and a generated city."""
+    if request.param == "generated":
+        return generated_airspace()
+    if not BUILDINGS.is_file():
+        pytest.skip(f"real-world data file {BUILDINGS} is not present")
+    a = city_airspace()
+    assert len(a.polygons) > 100
+    return a
 
 
 @pytest.fixture(scope="session")

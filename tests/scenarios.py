@@ -202,3 +202,46 @@ def block_config(folder: Path, ceiling_zone: bool = True, origin: tuple | None =
     cfg = folder / "block.toml"
     cfg.write_text(BLOCK_CONFIG.format(lat=lat, lon=lon, alt=alt, w=BLOCK_SIZE[0], h=BLOCK_SIZE[1], zones=zones.name))
     return cfg
+
+
+# -- airspaces for the node and clearance-grid stages (issue 13) -------------------------------
+
+def city_airspace(window_m: float = 700.0) -> Airspace:
+    """The OSM buildings of BUILDINGS (valid footprints) meeting a ``window_m`` square (m) about the
+    median vertex, margin 5 m: a few hundred real footprints for the node and clearance stages."""
+    import json
+
+    import numpy as np
+
+    feats = [f for f in json.loads(BUILDINGS.read_text())["features"] if f["geometry"]["type"] == "Polygon"]
+    ll = np.concatenate([np.asarray(f["geometry"]["coordinates"][0])[:, :2] for f in feats])
+    origin = GeoOrigin(float(np.median(ll[:, 1])), float(np.median(ll[:, 0])), 960.0)
+    polys = []
+    for f in feats:
+        rings = []
+        for r in f["geometry"]["coordinates"]:
+            e, n, _ = origin.to_enu(np.asarray(r)[:, 1], np.asarray(r)[:, 0], 960.0)
+            rings.append(np.column_stack([e, n]))
+        p = Polygon(rings[0], rings[1:])
+        if p.is_valid and p.area > 0:  # the file has a few self-intersecting rings
+            polys.append(p)
+    domain = box(-window_m / 2, -window_m / 2, window_m / 2, window_m / 2)
+    zones = tuple(PolygonZone(p, str(k)) for k, p in enumerate(polys) if p.intersects(domain))
+    return Airspace(origin=origin, domain=domain, polygons=zones, margin_m=5.0)
+
+
+def generated_airspace(seed: int = 3) -> Airspace:
+    """Random rotated blocks (some overlapping), a courtyard building and circles in 800 m x 600 m."""
+    import numpy as np
+    import shapely.affinity
+
+    rng = np.random.default_rng(seed)
+    polys = []
+    for _ in range(60):
+        w, h = rng.uniform(8, 45, 2)
+        b = shapely.affinity.rotate(box(-w / 2, -h / 2, w / 2, h / 2), rng.uniform(0, 180))
+        polys.append(shapely.affinity.translate(b, *rng.uniform([20, 20], [780, 580])))
+    polys.append(Polygon([(300, 250), (420, 250), (420, 350), (300, 350)], [[(330, 280), (390, 280), (390, 320), (330, 320)]]))
+    circles = tuple(CircleZone(*rng.uniform([50, 50], [750, 550]), rng.uniform(10, 40), f"c{k}") for k in range(4))
+    return Airspace(origin=GeoOrigin(47.4, 8.5, 400.0), domain=box(0, 0, 800, 600),
+                    polygons=tuple(PolygonZone(p, f"b{k}") for k, p in enumerate(polys)), circles=circles, margin_m=3.0)
