@@ -98,8 +98,10 @@ class SegmentBuckets:
         rows = np.column_stack([seg[:, :2], d, 1.0 / (d[:, 0] ** 2 + d[:, 1] ** 2)])
         tab[b, slot] = rows[sid]
         self.K = K
-        self._tab = tab.reshape(nb + 1, K * 5)
+        self._tab = tab
         self._full = np.append(self.full, False)
+        # Slots a point must look at: its bucket's segments, rounded up to a power of two (>= 1).
+        self._width = np.minimum(K, 1 << np.ceil(np.log2(np.maximum(np.append(per, 0), 1))).astype(np.int64))
         # Containment status cells over the same extent: -1 crossed by the boundary,
         # 0 outside, 1 inside, 2 not yet known; a last cell stands for "off the extent".
         sm = min(float(status_m or bucket_m), self.reach_m)  # a cell's half diagonal <= reach
@@ -160,7 +162,22 @@ class SegmentBuckets:
         inside = (fx >= 0) & (fx < self.nbx) & (fy >= 0) & (fy < self.nby)
         b = np.where(inside, fy * self.nbx + fx, self.nbx * self.nby).astype(np.intp)
         unindexed = self._full[b]
-        t = self._tab[b].reshape(n, self.K, 5)
+        # Points by the slots of their bucket (a power of two): a padding slot never wins the
+        # minimum, so leaving the rest out changes no distance and saves most of the work.
+        width = self._width[b]
+        widths = np.unique(width)
+        if len(widths) == 1:
+            d = self._nearest(x, y, b, int(widths[0]))
+        else:
+            d = np.empty(n)
+            for w in widths:
+                i = np.flatnonzero(width == w)
+                d[i] = self._nearest(x[i], y[i], b[i], int(w))
+        return d, d <= self.reach_m, unindexed
+
+    def _nearest(self, x: np.ndarray, y: np.ndarray, b: np.ndarray, w: int) -> np.ndarray:
+        """Distance (m) of points (n,) to the first ``w`` segments listed in their buckets ``b``."""
+        t = self._tab[b, :w]
         wx = x[:, None] - t[..., 0]
         wy = y[:, None] - t[..., 1]
         dx, dy = t[..., 2], t[..., 3]
@@ -171,8 +188,7 @@ class SegmentBuckets:
         wx *= wx
         wy *= wy
         wx += wy
-        d = np.sqrt(wx.min(axis=1))
-        return d, d <= self.reach_m, unindexed
+        return np.sqrt(wx.min(axis=1))
 
 
 def _seg_dist2(px, py, seg):

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
+from scipy.spatial import cKDTree
 from shapely.geometry import Point, Polygon, mapping, shape
 from shapely.validation import explain_validity
 
@@ -81,6 +82,7 @@ class Airspace:
     _circle_arr: np.ndarray = field(init=False, repr=False, compare=False)
     _domain_boundary: object = field(init=False, repr=False, compare=False)
     _edge_kernel: object = field(init=False, repr=False, compare=False, default=None)
+    _zone_tree: object = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self):
         _check_polygon(self.domain, "domain")
@@ -173,11 +175,32 @@ class Airspace:
         d = shapely.distance(self._domain_boundary, pts)
         d = np.where(inside, d, -d) - self.margin_m
         if self._zones_union is not None:
-            dz = shapely.distance(self._zones_union, pts) - self.margin_m
-            d = np.minimum(d, dz)
+            d = np.minimum(d, self._zones_distance(x, y, pts) - self.margin_m)
         for cx, cy, r in self._circle_arr:
             d = np.minimum(d, np.hypot(x - cx, y - cy) - (r + self.margin_m))
         return d
+
+    def _zones_distance(self, x: np.ndarray, y: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """``shapely.distance(zones union, pts)`` (m) for points ``pts`` at (x, y), in bulk.
+
+        The distance to a multipolygon is the least of its polygons' (0 inside one), so it is the
+        least GEOS distance to the polygons whose bounding boxes come within u of the point, u
+        being the distance to the nearest vertex (>= the distance, guarded for rounding): the same
+        value, with each point measured against one or two polygons instead of all of them.
+        """
+        if self._zone_tree is None:
+            parts = shapely.get_parts(self._zones_union)
+            object.__setattr__(self, "_zone_tree", (parts, shapely.STRtree(parts),
+                                                    cKDTree(shapely.get_coordinates(parts))))
+        parts, tree, vertices = self._zone_tree
+        if len(x) == 0:
+            return np.zeros(0)
+        u = vertices.query(np.column_stack([x, y]))[0]
+        u += 1e-9 * (np.abs(x) + np.abs(y) + u)
+        i, j = tree.query(shapely.box(x - u, y - u, x + u, y + u))
+        out = np.full(len(x), np.inf)
+        np.minimum.at(out, i, shapely.distance(parts[j], pts[i]))
+        return out
 
     def _kernel(self, level: int = 0):
         """Edge buckets (domain boundary, zones or None) of reach 8·4^level cells, built on first use."""
