@@ -61,13 +61,50 @@ def assert_same_graph(g1: CoreGraph, g2: CoreGraph, costed: bool = False):
     assert g1.airspace.fingerprint() == g2.airspace.fingerprint()
 
 
-def test_dask_build_is_the_local_build_bit_for_bit(cluster):
-    air = small_airspace()
-    g1, r1 = build_graph(air, SMALL_RULES, SMALL_SIGMA, workers=1, chunk_arcs=CHUNK, cost=COST)
-    g2, r2 = build_graph(air, SMALL_RULES, SMALL_SIGMA, chunk_arcs=CHUNK, cost=COST, dask=cluster.scheduler_address)
+class Bar:
+    """Records what the build's progress bar is told."""
+
+    def __init__(self):
+        self.updates, self.closed = [], False
+
+    def update(self, n):
+        self.updates.append(n)
+
+    def close(self):
+        self.closed = True
+
+
+@pytest.fixture(scope="module")
+def local_build():
+    return build_graph(small_airspace(), SMALL_RULES, SMALL_SIGMA, workers=1, chunk_arcs=CHUNK, cost=COST)
+
+
+def test_dask_build_is_the_local_build_bit_for_bit(cluster, local_build, monkeypatch):
+    import cpgplan.build
+
+    bar = Bar()
+    monkeypatch.setattr(cpgplan.build, "_progress", lambda total, enabled: bar if enabled else None)
+    g1, r1 = local_build
+    g2, r2 = build_graph(small_airspace(), SMALL_RULES, SMALL_SIGMA, chunk_arcs=CHUNK, cost=COST, progress=True,
+                         dask=cluster.scheduler_address)
     assert r1.n_candidates > 20 * CHUNK and g1.n_arcs > 1000 and r2.workers == 2
     assert_same_graph(g1, g2, costed=True)
     assert r1.arcs.status == r2.arcs.status and r1.arcs.inadmissible == r2.arcs.inadmissible
+    # the bar advanced chunk by chunk, as the futures completed, to every candidate, and was closed
+    assert len(bar.updates) > 20 and sum(bar.updates) == r2.n_candidates and bar.closed
+
+
+def test_results_are_put_in_chunk_order_whatever_the_order_of_completion(cluster, local_build, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+
+    def last_first(futures):
+        distributed.wait(futures)
+        return list(reversed(futures))
+
+    monkeypatch.setattr(distributed, "as_completed", last_first)
+    g2, _ = build_graph(small_airspace(), SMALL_RULES, SMALL_SIGMA, chunk_arcs=CHUNK, cost=COST,
+                        dask=cluster.scheduler_address)
+    assert_same_graph(local_build[0], g2, costed=True)
 
 
 def test_dask_local_cluster_from_the_command_line(tmp_path):
