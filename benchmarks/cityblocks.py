@@ -1,7 +1,7 @@
 """A generator of city-block airspaces for the scale benchmark (and its tests).
 
-``n × n`` blocks of ``block_m`` metres between ``street_m`` streets, each block
-cut by a cross alley into four lots; each lot holds one building, drawn from a
+``n × n`` blocks (a 260 m pitch) between ``street_m`` streets, each block cut by
+alleys into ``lots × lots`` lots; each lot holds one building, drawn from a
 seeded mix of the shapes of ``configs/urban.toml`` (plain, L, U, courtyard).
 The node, Σ and arc rules are urban.toml's, so the graph grows with the area
 like a real city's would. Local ENU metres; the origin is urban.toml's.
@@ -36,19 +36,19 @@ def building(x0: float, y0: float, w: float, h: float, kind: int) -> Polygon:
     return Polygon([(a, b), (c, b), (c, d), (a, d)], [hole])
 
 
-def city(n: int, street_m: float = 40.0, alley_m: float = 20.0, seed: int = 0):
+def city(n: int, lots: int = 2, street_m: float = 40.0, alley_m: float = 20.0, seed: int = 0):
     """(airspace, config) of an n × n city; the config carries urban.toml's node, Σ and arc rules
     with the explicit nodes at the street intersections."""
     cfg = load_config(URBAN)
     rng = np.random.default_rng(seed)
     block = PITCH_M - street_m
-    lot = (block - alley_m) / 2
+    lot = (block - (lots - 1) * alley_m) / lots
     zones = []
     for i in range(n):
         for j in range(n):
             bx, by = street_m + i * PITCH_M, street_m + j * PITCH_M
-            for li in range(2):
-                for lj in range(2):
+            for li in range(lots):
+                for lj in range(lots):
                     p = building(bx + li * (lot + alley_m), by + lj * (lot + alley_m), lot, lot, int(rng.integers(4)))
                     zones.append(PolygonZone(p, f"b{i}{j}{li}{lj}"))
     side = n * PITCH_M + street_m

@@ -176,6 +176,7 @@ class Companion:
         self.popups = None  # a companion.popups.PopupFolder: pop-up zones, polled in after_tick
         self._next_popup_poll_ns = 0
         self._popup_worker: threading.Thread | None = None
+        self._popup_replan = False  # the replan of a pop-up zone's arrival is running
         for pose in reversed(self.legs):  # every leg end must be plannable; the first one is left the goal
             if planner.set_goal(pose) is not QueryStatus.OK:
                 raise ValueError(f"target {pose} cannot be planned to: {planner.goal_reason}")
@@ -411,7 +412,11 @@ class Companion:
         if self.target is not None and self._goal_blocked_by_popup():
             out += self._enter_hold(t_ns, f"target inside pop-up zone: {self.planner.goal_reason}")
         elif self.state in (State.FLYING, State.HOLD) and (change.added or change.removed):
-            out += self._replan(t_ns, trigger="pop-up zone")
+            self._popup_replan = True  # by A* now: the distances follow in the thread below
+            try:
+                out += self._replan(t_ns, trigger="pop-up zone")
+            finally:
+                self._popup_replan = False
         ms = (time.perf_counter() - t0) * 1e3
         self._event(t_ns, "status", f"pop-up zones taken and replanned in {ms:.1f} ms", {"latency_ms": ms})
         names = list(change.added)
@@ -430,9 +435,11 @@ class Companion:
         return self.planner.set_goal(self.target) is not QueryStatus.OK
 
     def _plan_from(self, start):
-        """The planner's replan from ``start``: by A* while the distances to the goal are being made
-        again (after a pop-up zone), so a replan never waits for a whole-graph search."""
-        if hasattr(self.planner, "restrict"):
+        """The planner's replan from ``start``: by A* while a thread makes the distances to the goal
+        again (after a pop-up zone), so that replan does not wait for a whole-graph search; else on
+        the cached distances (made by the first replan to a goal: deterministic, as replays need)."""
+        worker = self._popup_worker
+        if self._popup_replan or (worker is not None and worker.is_alive()):
             return self.planner.replan(start, search_if_stale=True)
         return self.planner.replan(start)
 

@@ -135,28 +135,23 @@ def test_astar_equals_dijkstra_on_random_queries(stored):
 
 
 # -- in flight: a zone dropped into the companion's watched folder ---------------------------
-def test_a_zone_popping_up_across_the_path_in_flight_is_flown_around(graph, airspace, tmp_path):
-    """Lock-step flight (simulator over loopback UDP): 6 s in, a GeoJSON zone is written across the
-    path ahead. Every setpoint sent after the companion took it keeps the margin from it (read here
-    from the MAVLink fields), the vehicle never enters it, and it arrives."""
+def _fly_with_popup(graph, airspace, tmp_path, zone_at, duration_s):
+    """Lock-step flight (simulator over loopback UDP) with a watched folder; 6 s in, the polygon
+    ``zone_at(east, north)`` (ENU m, from the vehicle's position then) is written into it as GeoJSON.
+    Returns (companion, zone, the setpoints sent after the companion took it (E, N) m, the track
+    after it (E, N) m)."""
     import json
 
     import pymap3d
-    import shapely
 
     from companion import messages as M
     from companion.popups import PopupFolder
     from scenarios import fly_lockstep
 
     o = airspace.origin
-    first = Planner(graph).plan(Pose2D.from_compass(100.0, 100.0, 45.0), Pose2D.from_compass(900.0, 700.0, 45.0))
-    zone = _zone_across(first.trajectory, 70.0)
-    lat, lon, _ = pymap3d.enu2geodetic(*np.array(zone.exterior.coords).T, 0.0, o.lat_deg, o.lon_deg, o.alt_m)
-    feature = {"type": "Feature", "properties": {"name": "tfr"},
-               "geometry": {"type": "Polygon", "coordinates": [np.column_stack([lon, lat]).tolist()]}}
     folder = tmp_path / "popups"
     folder.mkdir()
-    sent, track = [], []
+    sent, track, zone = [], [], []
 
     class Capture:
         def on_received(self, env): pass
@@ -164,26 +159,55 @@ def test_a_zone_popping_up_across_the_path_in_flight_is_flown_around(graph, airs
         def on_event(self, ev): pass
 
     def drop(sim, link, t):
-        track.append((t, sim.state.east_m, sim.state.north_m))
-        if t >= 6.0 and not (folder / "tfr.geojson").exists():
-            (folder / ".tfr.tmp").write_text(json.dumps({"type": "FeatureCollection", "features": [feature]}))
-            (folder / ".tfr.tmp").rename(folder / "tfr.geojson")
+        track.append((t * 1e9, sim.state.east_m, sim.state.north_m))
+        if t >= 6.0 and not zone:
+            zone.append(zone_at(sim.state.east_m, sim.state.north_m))
+            lat, lon, _ = pymap3d.enu2geodetic(*np.array(zone[0].exterior.coords).T, 0.0, o.lat_deg, o.lon_deg, o.alt_m)
+            f = {"type": "Feature", "properties": {},
+                 "geometry": {"type": "Polygon", "coordinates": [np.column_stack([lon, lat]).tolist()]}}
+            (folder / ".tfr.tmp").write_text(json.dumps({"type": "FeatureCollection", "features": [f]}))
+            (folder / ".tfr.tmp").rename(folder / "tfr.geojson")  # atomically, as the README asks
 
-    comp, _ = fly_lockstep(graph, airspace, duration_s=150.0, observer=Capture(), on_step=drop,
+    comp, _ = fly_lockstep(graph, airspace, duration_s=duration_s, observer=Capture(), on_step=drop,
                            setup=lambda c: setattr(c, "popups", PopupFolder(folder, o)))
     taken = [e for e in comp.events if e.kind == "popup" and e.data.get("action") == "restrict"]
     assert len(taken) == 1 and taken[0].data["closed_arcs"] > 0
     t_taken = taken[0].t_ns
     assert t_taken <= 6.5e9  # read within a poll or two of the write
-    pts = []
-    for t, m in sent:
-        if t > t_taken and isinstance(m, M.SetPositionTargetLocalNed):  # MAV_FRAME_LOCAL_NED: x north, y east
-            pts.append((m.y, m.x))  # of the EKF origin, which the simulator puts at the airspace's origin
+    # MAV_FRAME_LOCAL_NED: x north, y east of the EKF origin, which the simulator puts at the airspace's origin
+    pts = np.array([(m.y, m.x) for t, m in sent if t > t_taken and isinstance(m, M.SetPositionTargetLocalNed)])
+    flown = np.array([(e, n) for t, e, n in track if t > t_taken])
+    return comp, zone[0], pts, flown
+
+
+def test_a_zone_popping_up_across_the_path_in_flight_is_flown_around(graph, airspace, tmp_path):
+    """A zone written across the path ahead: every setpoint sent after the companion took it keeps
+    the margin from it (read here from the MAVLink fields), the vehicle never enters it, it arrives."""
+    import shapely
+
+    first = Planner(graph).plan(Pose2D.from_compass(100.0, 100.0, 45.0), Pose2D.from_compass(900.0, 700.0, 45.0))
+    ahead = _zone_across(first.trajectory, 70.0)
+    comp, zone, pts, flown = _fly_with_popup(graph, airspace, tmp_path, lambda e, n: ahead, 150.0)
     assert len(pts) > 100
-    d = shapely.distance(zone, shapely.points(np.array(pts)))
+    d = shapely.distance(zone, shapely.points(pts))
     assert d.min() > MARGIN - 0.01, d.min()
-    flown = np.array([(e, n) for t, e, n in track if t * 1e9 > t_taken])
     assert shapely.distance(zone, shapely.points(flown)).min() > 0.0
     assert comp.state.name == "ARRIVED"
     ms = [e.data["latency_ms"] for e in comp.events if "latency_ms" in e.data and e.kind == "status"]
     assert ms and ms[0] < 1000.0  # taken and replanned (the benchmark gives the figure)
+
+
+def test_a_zone_popping_up_on_the_vehicle_is_left_by_the_nearest_way_and_the_flight_goes_on(graph, airspace, tmp_path):
+    """A zone (with its margin) arrives around the flying vehicle: it leaves it towards the nearest
+    free point, as after a gust, and still arrives; setpoints inside it only while it leaves."""
+    import shapely
+
+    comp, poly, pts, after = _fly_with_popup(graph, airspace, tmp_path,
+                                             lambda e, n: box(e - 12, n - 30, e + 40, n + 30), 260.0)
+    depth = -shapely.distance(poly.exterior, shapely.points(after)) * shapely.contains_xy(poly, after[:, 0], after[:, 1])
+    out_at = np.argmax(depth == 0)
+    assert depth[out_at] == 0 and out_at * 0.02 < 15.0  # out of the zone within 15 s
+    assert (depth[out_at:] == 0).all()  # and it stays out
+    assert comp.state.name == "ARRIVED", [e.text for e in comp.events if e.kind != "param"][-25:]
+    inside = shapely.contains_xy(poly, pts[:, 0], pts[:, 1])
+    assert not inside[int(0.2 * len(pts)):].any()

@@ -138,13 +138,31 @@ MUTANTS = (
            ("tests/test_companion_3d.py::test_a_vehicle_above_the_altitude_limits_holds_and_says_why",)),
     # issue 15, the general cost
     Mutant("Q-cost-weights", "the stored costs left out of the search: every weight the arc's length",
-           (Edit("cpgplan/graph.py", "self.length if self.cost is None else self.cost, self.n_nodes)",
-                 "self.length, self.n_nodes)"),),
+           (Edit("cpgplan/query.py", "self._weight = graph.length if graph.cost is None else graph.cost",
+                 "self._weight = graph.length"),),
            ("tests/test_cost.py",)),
     Mutant("R-cost-refusal", "a graph built with other [cost] settings accepted",
            (Edit("cpgplan/graph.py", "        if mine != theirs:\n            raise AirspaceMismatchError(self.settings.get",
                  "        if False:\n            raise AirspaceMismatchError(self.settings.get"),),
            ("tests/test_cost.py",)),
+    # issue 13, city scale
+    Mutant("S-astar-heuristic", "A*'s heuristic overestimates (3x the straight line): paths no longer optimal",
+           (Edit("cpgplan/search.py", "nv + h_per_m * np.sqrt(ex * ex + ey * ey), v)",
+                 "nv + 3 * h_per_m * np.sqrt(ex * ex + ey * ey), v)"),),
+           ("tests/test_restrictions.py::test_astar_equals_dijkstra_on_random_queries", "tests/test_query.py")),
+    Mutant("T-popup-closure", "a pop-up zone's arcs left open (only poses and new arcs checked)",
+           (Edit("cpgplan/query.py", "        self._enabled[ids] = False\n", "        pass\n"),),
+           ("tests/test_restrictions.py",)),
+    Mutant("U-lazy-qp-stop", "a lazy full query stops when one end arc is solved, not both",
+           (Edit("cpgplan/query.py", "if solved[0][ks] and solved[1][kg]:", "if solved[0][ks] or solved[1][kg]:"),),
+           ("tests/test_bounds.py",)),
+    Mutant("V-bound-too-high", "the enlargement's length lower bound lifted 5 % (no longer a bound)",
+           (Edit("cpgplan/bounds.py", "    return out * (1 - 1e-9)", "    return out * 1.05"),),
+           ("tests/test_bounds.py",)),
+    Mutant("W-derived-geometry", "a stored graph's chord angle derived from the wrong end",
+           (Edit("cpgplan/graph.py", "d = positions[pos[dst]] - positions[pos[src]]",
+                 "d = positions[pos[src]] - positions[pos[dst]]"),),
+           ("tests/test_graph.py",)),
 )
 
 
