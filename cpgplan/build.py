@@ -37,6 +37,8 @@ from cpgplan.sigma import Sigma, position_pairs
 
 _BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 CHUNK_ARCS = 25_000  # target candidates per work unit (cut at source-node boundaries)
+BLOCK_CANDIDATES = 8_000_000  # candidates made and solved at a time (cut at source-position boundaries)
+CANDIDATES_PER_PAIR = 0.3  # of the K² direction pairs of a position pair, about this share are Σ-compatible
 
 
 @dataclass
@@ -90,11 +92,12 @@ class BuildReport:
         return text
 
 
-def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int):
+def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int, pairs: np.ndarray | None = None):
     """All Σ-compatible node pairs, built per position pair → (src, dst, theta, chord, m0, m1).
 
     Nodes share one set of K directions, so the Σ tests factor into a (K,)
     test per end and a fixed (K, K) heading-change table per position pair.
+    ``pairs``: the ordered position pairs (m, 2) to take (default: all within Σ's longest chord).
     """
     K = directions
     dirs = direction_set(K)
@@ -103,7 +106,7 @@ def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int):
     table[nodes.pos, k_of] = np.arange(len(nodes))
     turn = np.abs(wrap_angle(dirs[:, None] - dirs[None, :])) <= np.radians(sigma.max_turn_deg) + 1e-12
     lim = np.radians(90.0 - sigma.tangent_margin_deg)
-    pp = position_pairs(nodes.positions, sigma.max_chord_m)
+    pp = position_pairs(nodes.positions, sigma.max_chord_m) if pairs is None else pairs
     d = nodes.positions[pp[:, 1]] - nodes.positions[pp[:, 0]]
     chord_p = np.hypot(d[:, 0], d[:, 1])
     pp, d, chord_p = pp[chord_p > sigma.min_chord_m], d[chord_p > sigma.min_chord_m], chord_p[chord_p > sigma.min_chord_m]
@@ -129,7 +132,8 @@ def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int):
 def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings: ArcSettings = ArcSettings(),
                 progress: bool = False, extra_settings: dict | None = None,
                 workers: int | None = None, chunk_arcs: int = CHUNK_ARCS,
-                cost: CostSettings | None = None, dask: str | None = None) -> tuple[CoreGraph, BuildReport]:
+                cost: CostSettings | None = None, dask: str | None = None,
+                block_candidates: int = BLOCK_CANDIDATES) -> tuple[CoreGraph, BuildReport]:
     """Build the CPG for ``airspace``; returns the graph and a report.
 
     ``cost``: the eq. (5) terms besides length (:mod:`cpgplan.cost`); when they change the weights,
@@ -139,6 +143,9 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     in this process). The result does not depend on it. With workers > 1 the
     caller's main module must be import-safe (``if __name__ == "__main__":``).
     ``chunk_arcs``: target candidates per work unit (whole source nodes).
+    ``block_candidates``: about how many candidates are held at once: the candidates are made,
+    solved and dropped in blocks of whole source positions (in order, so the arcs come out sorted
+    by (src, dst) as one block would give them); the build's memory does not grow with the city.
     ``dask``: run the arc stage on a Dask cluster instead (:func:`run_jobs`): a scheduler
     address, or ``"local"`` for a ``LocalCluster`` of ``workers`` processes here. Same graph.
     """
@@ -157,37 +164,53 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
     nodes = make_nodes(airspace, rules)
     rep.n_positions, rep.n_nodes = len(nodes.positions), len(nodes)
     lap("nodes")
-    src, dst, theta, chord, m0, m1 = candidate_arcs(nodes, sigma, rules.directions)
-    o = np.argsort(src.astype(np.int64) * len(nodes) + dst, kind="stable")  # (src, dst) order
-    src, dst, theta, chord, m0, m1 = src[o], dst[o], theta[o], chord[o], m0[o], m1[o]
-    rep.n_candidates = len(src)
+    pairs = position_pairs(nodes.positions, sigma.max_chord_m)
+    pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]  # by source position: blocks of whole sources
     lap("pairs")
-
-    xy = nodes.xy
-    bounds = source_chunks(src, chunk_arcs)
-    jobs = [(xy[src[a:b], 0], xy[src[a:b], 1], theta[a:b], chord[a:b], m0[a:b], m1[a:b]) for a, b in bounds]
     costing = cost is not None and cost.active  # the workers weigh their own arcs (eq. 5) as they make them
     ctx = (_context_key(airspace, grid, arc_settings) + ((canonical_json(cost.as_dict()),) if costing else ()),
            (airspace.to_dict(), (grid.x0, grid.y0, grid.cell_m, grid.values), arc_settings,
             cost.as_dict() if costing else None))
-    bar = _progress(rep.n_candidates, progress)
+    xy = nodes.xy
+    kept: list = []  # per block: (src, dst, theta, chord, coef, length, weights) of the admissible arcs
+    bar = _progress(0, progress)
     try:
-        results, rep.workers = run_jobs(ctx, jobs, workers, dask, bar)
+        with JobRunner(workers, dask) as runner:
+            for a, b in pair_blocks(pairs[:, 0], rules.directions, block_candidates):
+                src, dst, theta, chord, m0, m1 = candidate_arcs(nodes, sigma, rules.directions, pairs[a:b])
+                o = np.argsort(src.astype(np.int64) * len(nodes) + dst, kind="stable")  # (src, dst) order
+                src, dst, theta, chord, m0, m1 = src[o], dst[o], theta[o], chord[o], m0[o], m1[o]
+                rep.n_candidates += len(src)
+                lap("pairs")
+                jobs = [(xy[src[c:d], 0], xy[src[c:d], 1], theta[c:d], chord[c:d], m0[c:d], m1[c:d])
+                        for c, d in source_chunks(src, chunk_arcs)]
+                if bar is not None:
+                    bar.total += len(src)
+                    bar.refresh()
+                results = runner.run(ctx, jobs, bar)
+                del jobs, m0, m1
+                for r in results:
+                    rep.arcs.merge(r[3])
+                keep = np.concatenate([r[0] for r in results]) if results else np.zeros(0, bool)
+                kept.append((src[keep], dst[keep], theta[keep], chord[keep],
+                             *(np.concatenate([r[i] for r in results]) if results else None for i in (1, 2)),
+                             np.concatenate([r[4] for r in results]) if costing and results else None))
+                lap("arcs")
+        rep.workers = runner.workers
     finally:
         if bar is not None:
             bar.close()
-    lap("arcs")
 
-    keep = np.concatenate([r[0] for r in results]) if results else np.zeros(0, bool)
-    coef = np.concatenate([r[1] for r in results]) if results else np.zeros((0, arc_settings.order + 1))
-    length = np.concatenate([r[2] for r in results]) if results else np.zeros(0)
-    for r in results:
-        rep.arcs.merge(r[3])
+    def column(i, empty):
+        parts = [blk[i] for blk in kept if blk[i] is not None]
+        return np.concatenate(parts) if parts else empty
+
+    src, dst, theta, chord = (column(i, np.zeros(0)) for i in range(4))
+    coef, length = column(4, np.zeros((0, arc_settings.order + 1))), column(5, np.zeros(0))
+    weights = column(6, np.zeros(0)) if costing else None
     rep.n_solved = rep.n_candidates - rep.arcs.unsolved
-    src, dst, theta, chord = src[keep], dst[keep], theta[keep], chord[keep]
     rep.n_admissible = len(src)
     settings = {**build_settings(rules, sigma, arc_settings, cost), **(extra_settings or {})}
-    weights = np.concatenate([r[4] for r in results]) if costing and results else None
     graph = CoreGraph(airspace, nodes, dst.astype(np.int32), length, grid, settings, weights,
                       src=src.astype(np.int32), theta=theta, chord=chord, coef=np.ascontiguousarray(coef))
     lap("graph")
@@ -213,6 +236,71 @@ DASK_CONNECT_S = 10  # waiting for a scheduler to answer, s
 DASK_WORKERS_S = 60  # waiting for a scheduler's first worker, s
 
 
+def pair_blocks(sources: np.ndarray, directions: int, target: int) -> list[tuple[int, int]]:
+    """Slices [a, b) of the source-sorted position pairs: whole source positions, about ``target``
+    candidates each (estimated at CANDIDATES_PER_PAIR · K² per pair)."""
+    per_block = max(1, int(target / (CANDIDATES_PER_PAIR * directions * directions)))
+    if len(sources) == 0:
+        return [(0, 0)]
+    starts = np.concatenate([[0], np.nonzero(np.diff(sources))[0] + 1, [len(sources)]])
+    out, a = [], 0
+    for s in starts[1:]:
+        if s - a >= per_block or s == len(sources):
+            out.append((a, int(s)))
+            a = int(s)
+    return out
+
+
+class JobRunner:
+    """:func:`run_jobs` for several batches of jobs on one executor (process pool, Dask client),
+    made on first use and closed on exit."""
+
+    def __init__(self, workers: int, dask: str | None = None):
+        self.workers, self.dask, self._runner = workers, dask, None
+
+    def __enter__(self) -> "JobRunner":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._runner is not None:
+            self._runner.close()
+            self._runner = None
+
+    def run(self, ctx: tuple, jobs: list, bar=None) -> list:
+        if not jobs:
+            return []
+        if self.dask:
+            if self._runner is None:
+                self._runner = _DaskRunner(self.dask, self.workers)
+            out, self.workers = self._runner.run(ctx, jobs, bar)
+            return out
+        if self.workers <= 1 or len(jobs) <= 1:  # a pool only pays for its interpreters with several chunks
+            return [_advance(bar, _run_chunk(ctx, job)) for job in jobs]
+        if self._runner is None:
+            self._runner = _PoolRunner(self.workers)
+        return self._runner.run(ctx, jobs, bar)
+
+
+class _PoolRunner:
+    """A spawn process pool, its workers without BLAS threads (they are the parallelism)."""
+
+    def __init__(self, workers: int):
+        self._saved = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
+        os.environ.update(dict.fromkeys(_BLAS_THREAD_VARS, "1"))
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+
+    def run(self, ctx, jobs, bar):
+        return [_advance(bar, r) for r in self._pool.map(_run_chunk, [ctx] * len(jobs), jobs)]
+
+    def close(self):
+        self._pool.shutdown(cancel_futures=True)
+        for k, v in self._saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def run_jobs(ctx: tuple, jobs: list, workers: int, dask: str | None = None, bar=None) -> tuple[list, int]:
     """``[_run_chunk(ctx, job) for job in jobs]``, in job order whatever the order of completion,
     advancing ``bar`` by each chunk's candidates as it completes → (results, workers used).
@@ -221,24 +309,8 @@ def run_jobs(ctx: tuple, jobs: list, workers: int, dask: str | None = None, bar=
     several chunks. With ``dask``: the chunks are Dask tasks on the scheduler at that address, or
     on a ``LocalCluster`` of ``workers`` single-threaded processes for ``"local"``.
     """
-    if dask:
-        return _run_dask(dask, ctx, jobs, workers, bar)
-    # A pool only pays for its interpreters (~0.5 s each) when there are several chunks.
-    if workers <= 1 or len(jobs) <= 1:
-        return [_advance(bar, _run_chunk(ctx, job)) for job in jobs], workers
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn"))
-    # Workers are the parallelism: BLAS threads in each would only fight over the same cores.
-    saved_env = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
-    os.environ.update(dict.fromkeys(_BLAS_THREAD_VARS, "1"))
-    try:
-        return [_advance(bar, r) for r in pool.map(_run_chunk, [ctx] * len(jobs), jobs)], workers
-    finally:
-        pool.shutdown(cancel_futures=True)
-        for k, v in saved_env.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    with JobRunner(workers, dask) as runner:
+        return runner.run(ctx, jobs, bar), runner.workers
 
 
 def _advance(bar, result):
@@ -247,7 +319,7 @@ def _advance(bar, result):
     return result
 
 
-def _run_dask(address: str, ctx: tuple, jobs: list, workers: int, bar) -> tuple[list, int]:
+class _DaskRunner:
     """:func:`run_jobs` on Dask: the context is scattered to every worker once, each chunk is a task.
 
     The tasks are the build's source-node chunks (:func:`source_chunks`), not spatial tiles: every
@@ -258,42 +330,56 @@ def _run_dask(address: str, ctx: tuple, jobs: list, workers: int, bar) -> tuple[
     once (the per-process ``_context`` cache); its threads run chunks one at a time (the cache and
     the OSQP set-ups are not thread-safe), so start workers with ``--nthreads 1``.
     """
-    try:
-        from distributed import Client, LocalCluster, as_completed
-    except ImportError:
-        raise CpgError("--dask needs dask.distributed: install it with pip install -e '.[dask]' "
-                       "(or pip install 'dask[distributed]')") from None
-    cluster = client = None
-    try:
-        if address == "local":
-            # No dashboard; the scheduler's HTTP server on a free port (two builds do not fight over 8787).
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   scheduler_kwargs={"dashboard_address": ":0"})
-            client = Client(cluster)
-        else:
-            try:
-                client = Client(address, timeout=f"{DASK_CONNECT_S}s")
-            except Exception as e:  # refused, timed out, a malformed address, something else answering
-                raise CpgError(f"cannot reach a Dask scheduler at {address!r} ({type(e).__name__}: {e}); start one "
-                               "with `dask scheduler` and workers with `dask worker ADDRESS --nthreads 1`, give "
-                               "its tcp://HOST:PORT address, or use --dask local") from None
-            try:
-                client.wait_for_workers(1, timeout=DASK_WORKERS_S)
-            except TimeoutError:
-                raise CpgError(f"the Dask scheduler at {address!r} has had no worker for {DASK_WORKERS_S} s; start "
-                               f"some with `dask worker {address} --nthreads 1`") from None
-        [shared] = client.scatter([ctx], broadcast=True)
-        futures = [client.submit(_run_chunk_locked, shared, job, pure=False) for job in jobs]
+
+    def __init__(self, address: str, workers: int):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise CpgError("--dask needs dask.distributed: install it with pip install -e '.[dask]' "
+                           "(or pip install 'dask[distributed]')") from None
+        self.cluster = self.client = None
+        self._shared = None
+        try:
+            if address == "local":
+                # No dashboard; the scheduler's HTTP server on a free port (two builds do not fight over 8787).
+                self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                            dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"})
+                self.client = Client(self.cluster)
+            else:
+                try:
+                    self.client = Client(address, timeout=f"{DASK_CONNECT_S}s")
+                except Exception as e:  # refused, timed out, a malformed address, something else answering
+                    raise CpgError(f"cannot reach a Dask scheduler at {address!r} ({type(e).__name__}: {e}); start "
+                                   "one with `dask scheduler` and workers with `dask worker ADDRESS --nthreads 1`, "
+                                   "give its tcp://HOST:PORT address, or use --dask local") from None
+                try:
+                    self.client.wait_for_workers(1, timeout=DASK_WORKERS_S)
+                except TimeoutError:
+                    raise CpgError(f"the Dask scheduler at {address!r} has had no worker for {DASK_WORKERS_S} s; "
+                                   f"start some with `dask worker {address} --nthreads 1`") from None
+        except BaseException:
+            self.close()
+            raise
+
+    def run(self, ctx: tuple, jobs: list, bar) -> tuple[list, int]:
+        from distributed import as_completed
+
+        if self._shared is None or self._shared[0] is not ctx:
+            [shared] = self.client.scatter([ctx], broadcast=True)
+            self._shared = (ctx, shared)
+        futures = [self.client.submit(_run_chunk_locked, self._shared[1], job, pure=False) for job in jobs]
         order = {f.key: i for i, f in enumerate(futures)}
         results = [None] * len(jobs)
         for f in as_completed(futures):
             results[order[f.key]] = _advance(bar, f.result())
-        return results, len(client.nthreads())
-    finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+        return results, len(self.client.nthreads())
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+        self.client = self.cluster = None
 
 
 _CHUNK_LOCK = threading.Lock()

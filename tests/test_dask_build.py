@@ -61,10 +61,13 @@ class Bar:
     """Records what the build's progress bar is told."""
 
     def __init__(self):
-        self.updates, self.closed = [], False
+        self.updates, self.closed, self.total = [], False, 0
 
     def update(self, n):
         self.updates.append(n)
+
+    def refresh(self):  # the total grows block by block
+        pass
 
     def close(self):
         self.closed = True
@@ -87,7 +90,7 @@ def test_dask_build_is_the_local_build_bit_for_bit(cluster, local_build, monkeyp
     assert_same_graph(g1, g2, costed=True)
     assert r1.arcs.status == r2.arcs.status and r1.arcs.inadmissible == r2.arcs.inadmissible
     # the bar advanced chunk by chunk, as the futures completed, to every candidate, and was closed
-    assert len(bar.updates) > 20 and sum(bar.updates) == r2.n_candidates and bar.closed
+    assert len(bar.updates) > 20 and sum(bar.updates) == r2.n_candidates == bar.total and bar.closed
 
 
 def test_results_are_put_in_chunk_order_whatever_the_order_of_completion(cluster, local_build, monkeypatch):

@@ -193,3 +193,15 @@ def test_header_airspace_edited_without_its_hash_is_refused(graph, tmp_path):
     _rewrite_header(p, shrink)
     with pytest.raises(GraphFileError, match="airspace hash mismatch"):
         CoreGraph.load(p)
+
+
+def test_a_build_made_in_blocks_of_sources_is_the_one_block_build(airspace, graph):
+    """Candidates are made and solved a block of source positions at a time (the build's memory does
+    not grow with the city): the graph is the same, array for array, in one block or in many."""
+    from cpgplan.build import build_graph
+    from scenarios import SMALL_RULES, SMALL_SIGMA
+
+    blocks, rep = build_graph(airspace, SMALL_RULES, SMALL_SIGMA, workers=2, block_candidates=20_000, chunk_arcs=3_000)
+    assert rep.n_candidates > 60_000  # so ≥ 3 blocks
+    for name in ("src", "dst", "theta", "chord", "length", "coef"):
+        assert np.array_equal(getattr(blocks, name), getattr(graph, name)), name
