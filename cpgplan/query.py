@@ -316,9 +316,13 @@ class Planner:
         cost = float(arcs.weight[best] + g.dist[arcs.node[best]])
         return done(QueryStatus.OK, trajectory=traj, nodes=tuple(path), cost=cost)
 
-    def plan(self, start: Pose2D, goal: Pose2D) -> QueryResult:
-        """Full query: enlarge with both poses, then the minimum-cost path."""
+    def plan(self, start: Pose2D, goal: Pose2D, improve: bool = True) -> QueryResult:
+        """Full query: enlarge with both poses, then the minimum-cost path (``improve``: then
+        shortened by :func:`cpgplan.improve.improve`)."""
         t0 = time.perf_counter()
         self.set_goal(goal)
         r = self.replan(start)
+        if improve:  # issue 14: online route improvement (cpgplan/improve.py)
+            from cpgplan.improve import improve as improve_route
+            r = improve_route(self, r, start, goal)
         return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3, r.cost)

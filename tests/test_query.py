@@ -48,7 +48,7 @@ def test_replan_to_a_cached_goal_equals_a_full_query(graph):
     pl.set_goal(goal)
     for start in [Pose2D.from_compass(50, 60, 45), Pose2D.from_compass(80, 700, 120), Pose2D.from_compass(900, 80, 300)]:
         a = pl.replan(start)
-        b = Planner(graph).plan(start, goal)
+        b = Planner(graph).plan(start, goal, improve=False)  # the search alone (replan does not improve)
         assert a.status == b.status
         if a:
             assert a.length_m == pytest.approx(b.length_m, rel=1e-12)
@@ -72,7 +72,7 @@ def test_dijkstra_equals_brute_force_on_a_tiny_graph():
     g, _ = build_graph(air, rules, Sigma(450, 90, 5))
     pl = Planner(g)
     start, goal = Pose2D.from_compass(40, 200, 90), Pose2D.from_compass(560, 200, 90)
-    res = pl.plan(start, goal)
+    res = pl.plan(start, goal, improve=False)  # the search's optimum, before cpgplan.improve
     # brute force: every simple path of graph arcs between the enlargement arcs
     sa = pl._arcs(pl._near_nodes(start), start, outgoing=True)
     ga = pl._arcs(pl._near_nodes(goal), goal, outgoing=False)
