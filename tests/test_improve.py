@@ -1,5 +1,6 @@
 """Online route improvement (cpgplan.improve, issue 14): never longer, C1, out of the zones, and
-strictly shorter somewhere; a mutant that accepts inadmissible arcs is caught.
+strictly shorter somewhere; a mutant that accepts inadmissible arcs is caught; bench_peers' lower
+bound is below every planner's length.
 
 The checks are the test's own: joints from the polynomial coefficients, and zones parsed here from
 the TOML text (not from cpgplan's airspace), inflated by its margin with shapely."""
@@ -88,7 +89,7 @@ def case(tmp_path_factory):
     for q in cfg.queries:
         r0 = planner.plan(q.start, q.goal, improve=False)
         assert r0, (q.name, r0.reason)
-        plans.append((q, r0, improve(planner, r0, q.start, q.goal)))
+        plans.append((q, r0, improve(planner, r0, q.start, q.goal, budget_ms=None)))  # every round: deterministic
     return planner, plans
 
 
@@ -162,7 +163,7 @@ def test_improved_route_stays_out_of_the_inflated_zones_and_in_the_domain(case):
 def test_plan_improves_by_default_and_not_when_asked(case):
     planner, plans = case
     q, r0, r1 = max(plans, key=lambda p: p[1].length_m - p[2].length_m)
-    assert planner.plan(q.start, q.goal).length_m == pytest.approx(r1.length_m, abs=1e-9)
+    assert planner.plan(q.start, q.goal).length_m < r0.length_m - 1e-6  # (within the default time budget)
     assert planner.plan(q.start, q.goal, improve=False).length_m == pytest.approx(r0.length_m, abs=1e-9)
 
 
@@ -179,6 +180,32 @@ def test_a_mutant_that_accepts_inadmissible_arcs_is_caught(case, monkeypatch):
 
     planner, plans = case
     monkeypatch.setattr(improve_mod, "connect", accept_all)
-    caught = [zone_violations(improve(planner, r0, q.start, q.goal).trajectory) for q, r0, _ in plans]
+    caught = [zone_violations(improve(planner, r0, q.start, q.goal, budget_ms=None).trajectory) for q, r0, _ in plans]
     assert max(caught) > 0, caught
 
+
+def test_certification_catches_what_a_blind_screen_lets_through(case, monkeypatch):
+    """With a screen that passes arcs through zones (clearance threshold -1 km), the descent and the
+    shortcuts propose inadmissible arcs; the final certification must still return clear routes."""
+    planner, plans = case
+    monkeypatch.setattr(improve_mod, "SCREEN_PAD", -100.0)  # x the 10 m margin: -1000 m
+    for q, r0, _ in plans:
+        r = improve(planner, r0, q.start, q.goal, budget_ms=None)
+        assert r.length_m <= r0.length_m and zone_violations(r.trajectory) == 0, q.name
+
+
+def test_bench_peers_lower_bound_is_below_every_planners_length(case):
+    pytest.importorskip("ompl")
+    from benchmarks.bench_peers import OmplProblem, cpg_runs, lower_bound, run_ompl
+
+    planner, plans = case
+    q = plans[0][0]
+    air = planner.graph.airspace
+    b = lower_bound(air, q.start, q.goal)["bound_m"]
+    assert b >= np.hypot(*(q.goal.xy - q.start.xy)) - 1e-6
+    runs = cpg_runs(planner.graph, [q], repeats=1)
+    ompl_runs, _ = run_ompl(OmplProblem(air), [q], budgets=[0.3], repeats=1, prm_build_s=0.2)
+    runs.update(ompl_runs)
+    solved = {name: r[0][0]["length_m"] for name, r in runs.items() if r[0][0]["exact"]}
+    assert len(solved) >= 3, solved
+    assert all(v >= b for v in solved.values()), (b, solved)
