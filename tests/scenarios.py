@@ -56,6 +56,22 @@ max_chord_m = 9000
 """
 
 
+# SMALL_RULES and SMALL_SIGMA below as a config's [nodes] and [sigma] tables
+SMALL_RULES_TOML = """
+[nodes]
+directions = 16
+grid_spacing_m = 120.0
+contour_offset_m = 30.0
+contour_spacing_m = 120.0
+min_separation_m = 50.0
+compat_distance_m = 10.0
+
+[sigma]
+max_chord_m = 400.0
+max_turn_deg = 70.0
+tangent_margin_deg = 10.0
+"""
+
 SMALL_RULES = NodeRules(directions=16, grid_spacing_m=120.0, contour_offset_m=30.0, contour_spacing_m=120.0,
                         min_separation_m=50.0, compat_distance_m=10.0)
 SMALL_SIGMA = Sigma(max_chord_m=400.0, max_turn_deg=70.0, tangent_margin_deg=10.0)

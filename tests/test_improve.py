@@ -19,7 +19,12 @@ from cpgplan.build import build_graph
 from cpgplan.config import load_config
 from cpgplan.improve import improve
 from cpgplan.query import Planner
+from scenarios import SMALL_RULES_TOML
 
+QUERIES = (("sw-ne", (50.0, 60.0, 45.0), (950.0, 740.0, 0.0)), ("nw-se", (80.0, 700.0, 120.0), (930.0, 80.0, 150.0)),
+           ("w-e", (40.0, 450.0, 90.0), (950.0, 450.0, 90.0)), ("se-nw", (900.0, 80.0, 300.0), (60.0, 740.0, 330.0)),
+           ("s-n", (450.0, 40.0, 0.0), (480.0, 760.0, 0.0)))  # east_m, north_m, compass heading deg
+# the small airspace of tests/scenarios.small_airspace as a config
 CONFIG = """
 [origin]
 lat_deg = 47.3977
@@ -37,45 +42,7 @@ radius_m = 120.0
 [[airspace.polygon]]
 name = "L"
 exterior = [[550.0, 150.0], [800.0, 150.0], [800.0, 300.0], [650.0, 300.0], [650.0, 600.0], [550.0, 600.0]]
-
-[nodes]
-directions = 16
-grid_spacing_m = 120.0
-contour_offset_m = 30.0
-contour_spacing_m = 120.0
-min_separation_m = 50.0
-compat_distance_m = 10.0
-
-[sigma]
-max_chord_m = 400.0
-max_turn_deg = 70.0
-tangent_margin_deg = 10.0
-
-[[query]]
-name = "sw-ne"
-from = [50.0, 60.0, 45.0]
-to = [950.0, 740.0, 0.0]
-
-[[query]]
-name = "nw-se"
-from = [80.0, 700.0, 120.0]
-to = [930.0, 80.0, 150.0]
-
-[[query]]
-name = "w-e"
-from = [40.0, 450.0, 90.0]
-to = [950.0, 450.0, 90.0]
-
-[[query]]
-name = "se-nw"
-from = [900.0, 80.0, 300.0]
-to = [60.0, 740.0, 330.0]
-
-[[query]]
-name = "s-n"
-from = [450.0, 40.0, 0.0]
-to = [480.0, 760.0, 0.0]
-"""
+""" + SMALL_RULES_TOML + "".join(f'\n[[query]]\nname = "{n}"\nfrom = {list(a)}\nto = {list(b)}\n' for n, a, b in QUERIES)
 
 
 @pytest.fixture(scope="module")
