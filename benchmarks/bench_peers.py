@@ -15,8 +15,9 @@ Planners: PRM* (its roadmap grown once per airspace and seed for ``--prm-build``
 then reused by every query: the analogue of a stored CPG), RRT-Connect (stops at its first
 solution), BIT*, each with the CPU budgets ``--budgets`` and ``--repeats`` seeded runs (medians).
 OMPL's states are valid when outside the zones inflated by the margin and inside the domain shrunk
-by it (shapely, prepared), motions checked every ``resolution`` m; every returned path is checked
-again densely (``valid`` in the JSON).
+by it (shapely, prepared), motions checked every ``--resolution`` m; every returned path is checked
+again densely: ``intrusion_m`` in the JSON is how far it reaches into the margin between the
+motion checks (the tables flag it; those paths still count).
 
 Lower bound per query, independent of the CPG: the visibility-graph length L_vis on the inflated
 zones (:mod:`benchmarks.visibility`) and, with a curvature limit, the Dubins distance at R (OMPL's
@@ -88,7 +89,7 @@ def need_ompl():
 
 
 # -- the airspace as OMPL sees it ------------------------------------------------------------
-def free_space(airspace: Airspace, circle_segments: int = 256):
+def free_space(airspace: Airspace, circle_segments: int = 1024):
     """Δ as a prepared shapely geometry: the domain shrunk by the margin minus the zones inflated by it
     (circles as circumscribed polygons, so the free set is never larger than the true one)."""
     m = airspace.margin_m
@@ -103,9 +104,13 @@ def free_space(airspace: Airspace, circle_segments: int = 256):
     return free
 
 
-def path_valid(free, xy: np.ndarray) -> bool:
-    """Whether every point of ``xy`` (n, 2) m is in ``free``."""
-    return bool(shapely.contains_xy(free, xy[:, 0], xy[:, 1]).all())
+def intrusion_m(free, xy: np.ndarray) -> float:
+    """How far (m) the points ``xy`` (n, 2) reach out of ``free`` (into a zone's margin or the
+    domain's): 0 when every point is in it."""
+    out = ~shapely.contains_xy(free, xy[:, 0], xy[:, 1])
+    if not out.any():
+        return 0.0
+    return float(shapely.distance(free, shapely.points(xy[out])).max())
 
 
 def dubins_distance(radius_m: float, start: Pose2D, goal: Pose2D) -> float:
@@ -184,18 +189,18 @@ class OmplProblem:
 
 
 def solve_once(prob: OmplProblem, planner, start: Pose2D, goal: Pose2D, budget_s: float) -> dict:
-    """One solve call → {length_m, ms, exact, valid, xy}; length inf without an exact solution."""
+    """One solve call → {length_m, ms, exact, intrusion_m, xy}; length inf without an exact solution."""
     pdef = prob.problem(start, goal)
     planner.setProblemDefinition(pdef)
     t = time.perf_counter()
     planner.solve(budget_s)
     ms = (time.perf_counter() - t) * 1e3
     if not pdef.hasExactSolution():
-        return {"length_m": math.inf, "ms": ms, "exact": False, "valid": False, "xy": None}
+        return {"length_m": math.inf, "ms": ms, "exact": False, "intrusion_m": 0.0, "xy": None}
     path = pdef.getSolutionPath()
     length = float(path.length())
     xy = prob.xy(path, spacing_m=max(prob.airspace.margin_m / 10.0, 0.25))
-    return {"length_m": length, "ms": ms, "exact": True, "valid": path_valid(prob.free, xy), "xy": xy}
+    return {"length_m": length, "ms": ms, "exact": True, "intrusion_m": intrusion_m(prob.free, xy), "xy": xy}
 
 
 def run_ompl(prob: OmplProblem, queries, budgets, repeats: int, prm_build_s: float) -> dict:
@@ -225,47 +230,55 @@ def run_ompl(prob: OmplProblem, queries, budgets, repeats: int, prm_build_s: flo
 
 
 # -- the CPG side ------------------------------------------------------------------------------
-def cpg_runs(graph, queries, repeats: int) -> dict:
-    """{"CPG": [...], "CPG+improve": [...]} per query and repeat, like :func:`run_ompl`'s."""
-    from cpgplan.improve import improve
+def cpg_runs(graph, queries, repeats: int, improve_ms: float | None = None, free=None) -> dict:
+    """{"CPG": [...], "CPG+improve": [...]} per query and repeat, like :func:`run_ompl`'s
+    (``improve_ms``: the improvement's time budget, default :data:`cpgplan.improve.BUDGET_MS`; the
+    paths are re-checked against ``free`` like OMPL's, when given)."""
+    from cpgplan.improve import BUDGET_MS, improve
     from cpgplan.query import Planner
 
+    budget = improve_ms or BUDGET_MS
     out = {"CPG": [[] for _ in queries], "CPG+improve": [[] for _ in queries]}
     for k, q in enumerate(queries):
         for _ in range(repeats + 1):  # the first call warms caches up; dropped
             planner = Planner(graph)
             r = planner.plan(q.start, q.goal, improve=False)
             t = time.perf_counter()
-            ri = improve(planner, r, q.start, q.goal)
+            ri = improve(planner, r, q.start, q.goal, budget_ms=budget)
             imp_ms = (time.perf_counter() - t) * 1e3
             for name, res in (("CPG", r), ("CPG+improve", ri)):
                 xy = res.trajectory.sample(max(graph.airspace.margin_m / 10.0, 0.25)) if res else None
                 out[name][k].append({"length_m": res.length_m, "ms": r.query_ms + (imp_ms if res is ri else 0.0),
-                                     "improve_ms": imp_ms, "exact": bool(res), "valid": bool(res), "xy": xy})
+                                     "improve_ms": imp_ms, "exact": bool(res), "xy": xy,
+                                     "intrusion_m": intrusion_m(free, xy) if free is not None and res else 0.0})
         for name in out:
             out[name][k] = out[name][k][1:]
     return out
 
 
-def improve_timing(graph, queries, n: int = 50) -> dict:
+def improve_timing(graph, queries, n: int = 50, improve_ms: float | None = None) -> dict:
     """Median and p99 (ms) of :func:`cpgplan.improve.improve` alone on the graph's queries."""
-    from cpgplan.improve import improve
+    from cpgplan.improve import BUDGET_MS, improve
     from cpgplan.query import Planner
 
+    budget = improve_ms or BUDGET_MS
     planner = Planner(graph)
     ts = []
     for q in queries:
         r = planner.plan(q.start, q.goal, improve=False)
         for _ in range(n):
             t = time.perf_counter()
-            improve(planner, r, q.start, q.goal)
+            improve(planner, r, q.start, q.goal, budget_ms=budget)
             ts.append((time.perf_counter() - t) * 1e3)
-    return {"median_ms": float(np.median(ts)), "p99_ms": float(np.percentile(ts, 99)), "calls": len(ts)}
+    return {"median_ms": float(np.median(ts)), "p99_ms": float(np.percentile(ts, 99)), "calls": len(ts),
+            "budget_ms": budget}
 
 
 # -- the airspaces -------------------------------------------------------------------------------
 def airspaces(graphs_dir: Path, shared: Path) -> list[dict]:
-    """[{name, cfg, graph, radius_m}] for the four airspaces (graphs built once and cached)."""
+    """[{name, cfg, graph, radius_m, improve_ms}] for the four airspaces (graphs built once and cached).
+    The order-6 graph's improvement solves QPs: it gets 40 ms (the issue asks ≤ 1/100 of BIT*@5 s
+    for the whole query there; ≤ 5 ms only of the cubic paper_2d and urban)."""
     from benchmarks.table1 import case_graph
     from cpgplan.build import cached_graph
     from cpgplan.config import load_config
@@ -274,7 +287,7 @@ def airspaces(graphs_dir: Path, shared: Path) -> list[dict]:
     urban = load_config(ROOT / "configs" / "urban.toml")
     out = [{"name": "paper_2d cubic", "cfg": paper, "graph": case_graph(1, graphs_dir, paper)[0], "radius_m": 0.0},
            {"name": "paper_2d l=6 R=300 m", "cfg": paper, "graph": case_graph(2, graphs_dir, paper)[0],
-            "radius_m": 300.0},
+            "radius_m": 300.0, "improve_ms": 40.0},
            {"name": "urban", "cfg": urban, "graph": cached_graph(urban, graphs_dir / "urban.cpg.npz", progress=False),
             "radius_m": 0.0}]
     zones = shared / "geojson" / OPENAIP
@@ -295,7 +308,8 @@ def summarize(runs: list[dict], bound_m: float) -> dict:
     lengths = np.array([r["length_m"] for r in runs])
     return {"ratio": float(np.median(lengths)) / bound_m, "length_m": float(np.median(lengths)),
             "ms": float(np.median([r["ms"] for r in runs])), "solved": int(sum(r["exact"] for r in runs)),
-            "valid": int(sum(r["valid"] for r in runs)), "runs": len(runs),
+            "cut_margin": int(sum(r["intrusion_m"] > 0 for r in runs)),
+            "max_intrusion_m": float(max(r["intrusion_m"] for r in runs)), "runs": len(runs),
             "lengths_m": [float(v) for v in lengths]}
 
 
@@ -308,7 +322,7 @@ def markdown(name: str, queries, bounds, table: dict) -> str:
         for s in per_q:
             ratio = f"{s['ratio']:.4f}" if np.isfinite(s["ratio"]) else "—"
             flag = "" if s["solved"] == s["runs"] else f" ({s['solved']}/{s['runs']} solved)"
-            flag += "" if s["valid"] == s["solved"] else f" ({s['solved'] - s['valid']} invalid)"
+            flag += f" ({s['cut_margin']} cut the margin ≤ {s['max_intrusion_m']:.2f} m)" if s["cut_margin"] else ""
             cells.append(f"{ratio}{flag} | {s['ms']:.1f}")
         lines.append(f"| {planner} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -318,8 +332,12 @@ def figure(results: list[dict], out: Path) -> Path:
     from cpgplan.plotting import _plt, draw_airspace
 
     plt = _plt()
-    fig, axes = plt.subplots(1, len(results), figsize=(5.2 * len(results), 5.4))
-    axes = np.atleast_1d(axes)
+    cols = min(2, len(results))
+    rows = (len(results) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(7.0 * cols, 6.4 * rows), squeeze=False)
+    axes = axes.ravel()
+    for ax in axes[len(results):]:
+        ax.set_axis_off()
     colors = {"CPG": "0.45", "CPG+improve": "k", "PRMstar": "tab:blue", "RRTConnect": "tab:orange",
               "BITstar": "tab:green"}
     for ax, res in zip(axes, results):
@@ -354,7 +372,8 @@ def bench(item: dict, budgets, repeats: int, prm_build_s: float, resolution_m: f
     queries = list(cfg.queries)
     bounds = [lower_bound(cfg.airspace, q.start, q.goal, R) for q in queries]
     prob = OmplProblem(cfg.airspace, R, resolution_m)
-    runs = cpg_runs(graph, queries, repeats)
+    imp = item.get("improve_ms")
+    runs = cpg_runs(graph, queries, repeats, imp, prob.free)
     ompl_runs, builds = run_ompl(prob, queries, budgets, repeats, prm_build_s)
     runs.update(ompl_runs)
     table = {p: [summarize(r, b["bound_m"]) for r, b in zip(per_q, bounds)] for p, per_q in runs.items()}
@@ -365,7 +384,7 @@ def bench(item: dict, budgets, repeats: int, prm_build_s: float, resolution_m: f
         if p.startswith("CPG") or p.endswith(top):
             paths[p] = [sorted(r, key=lambda d: d["length_m"])[len(r) // 2]["xy"] for r in per_q]
     return {"name": item["name"], "airspace": cfg.airspace, "queries": queries, "bounds": bounds, "table": table,
-            "paths": paths, "prm_build": builds, "improve": improve_timing(graph, queries),
+            "paths": paths, "prm_build": builds, "improve": improve_timing(graph, queries, improve_ms=imp),
             "graph": {"nodes": graph.n_nodes, "arcs": graph.n_arcs, "order": graph.settings["arcs"]["order"],
                       "min_radius_m": graph.settings["arcs"]["min_radius_m"]}}
 
@@ -396,7 +415,8 @@ def main(argv=None) -> int:
         print(markdown(res["name"], res["queries"], res["bounds"], res["table"]))
         imp = res["improve"]
         builds = ", ".join(f"{b['s']:.1f} s ({b['milestones']} milestones)" for b in res["prm_build"])
-        print(f"\nimprove alone: median {imp['median_ms']:.2f} ms, p99 {imp['p99_ms']:.2f} ms over {imp['calls']} "
+        print(f"\nimprove alone (budget {imp['budget_ms']:g} ms): median {imp['median_ms']:.2f} ms, "
+              f"p99 {imp['p99_ms']:.2f} ms over {imp['calls']} "
               f"calls; PRM* roadmap builds: {builds}; {time.perf_counter() - t:.0f} s\n", flush=True)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
