@@ -50,7 +50,7 @@ from cpgplan.sigma import compatible
 from cpgplan.trajectory import Trajectory
 
 # Descent rounds: (position step as a fraction of the pose's shorter arc, ψ step in degrees)
-DESCENT_ROUNDS = ((0.06, 6.0), (0.03, 3.0), (0.015, 1.5), (0.0075, 0.75), (0.004, 0.4))
+DESCENT_ROUNDS = ((0.15, 10.0), (0.08, 6.0), (0.04, 3.0), (0.015, 1.5))  # coarse first: the budget cuts the fine end
 BUDGET_MS = 3.5  # improve()'s default time bound, ms (the issue: <= 5 ms per query)
 CERTIFY_RESERVE_MS = 1.5  # of it, kept for the final certification
 SCREEN_SAMPLES = 24  # points per arc of the clearance screen
