@@ -322,7 +322,7 @@ def markdown(name: str, queries, bounds, table: dict) -> str:
         for s in per_q:
             ratio = f"{s['ratio']:.4f}" if np.isfinite(s["ratio"]) else "—"
             flag = "" if s["solved"] == s["runs"] else f" ({s['solved']}/{s['runs']} solved)"
-            flag += f" ({s['cut_margin']} cut the margin ≤ {s['max_intrusion_m']:.2f} m)" if s["cut_margin"] else ""
+            flag += f" ({s['cut_margin']} cut the margin ≤ {s['max_intrusion_m']:.3f} m)" if s["cut_margin"] else ""
             cells.append(f"{ratio}{flag} | {s['ms']:.1f}")
         lines.append(f"| {planner} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

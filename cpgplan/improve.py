@@ -38,6 +38,7 @@ Frames and units: local ENU metres; ψ in radians from east, counter-clockwise
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,11 +53,12 @@ from cpgplan.trajectory import Trajectory
 # Descent rounds: (position step as a fraction of the pose's shorter arc, ψ step in degrees)
 DESCENT_ROUNDS = ((0.15, 10.0), (0.08, 6.0), (0.04, 3.0), (0.015, 1.5))  # coarse first: the budget cuts the fine end
 BUDGET_MS = 3.5  # improve()'s default time bound, ms (the issue: <= 5 ms per query)
-CERTIFY_RESERVE_MS = 1.5  # of it, kept for the final certification
+CERTIFY_RESERVE_MS = 1.5  # of it, kept for the final certification (at least; see _CERTIFY_MS)
 SCREEN_SAMPLES = 24  # points per arc of the clearance screen
 SCREEN_PAD = 0.05  # the screen asks for this fraction of the airspace margin (m) of interpolated clearance
 SPLIT_CHORD = 0.25  # arcs whose chord exceeds this fraction of Σ's max chord are cut in two before the descent
 _SCREEN_U = np.linspace(0.0, 1.0, SCREEN_SAMPLES)
+_CERTIFY_MS = weakref.WeakKeyDictionary()  # planner → its last certification's time, ms (the next reserve)
 
 
 @dataclass(frozen=True, eq=False)
@@ -287,8 +289,9 @@ def improve(planner, result, start: Pose2D, goal: Pose2D, rounds=DESCENT_ROUNDS,
     for ``start`` → ``goal``. The returned result's ``nodes`` are the graph nodes the route was
     made from (their poses may have moved: ``rounds`` are the descent's steps, ``()`` none);
     ``query_ms`` adds the improvement's time. ``budget_ms`` bounds the time: no descent batch
-    starts once less than ``CERTIFY_RESERVE_MS`` of it is left; the route then depends on the
-    machine's speed. None: every round runs (deterministic).
+    starts once less than a certification's time is left (``CERTIFY_RESERVE_MS``, or what the
+    planner's last one took if more); the route then depends on the machine's speed. None: every
+    round runs (deterministic).
     """
     from cpgplan.query import QueryResult
 
@@ -301,9 +304,12 @@ def improve(planner, result, start: Pose2D, goal: Pose2D, rounds=DESCENT_ROUNDS,
         ch = split(planner, ch, SPLIT_CHORD * planner.sigma.max_chord_m)
     poses = (ch.x, ch.y, ch.psi)
     if rounds and len(ch.x) > 2:
-        deadline = t0 + (budget_ms - CERTIFY_RESERVE_MS) / 1e3 if budget_ms is not None else np.inf
+        reserve = max(CERTIFY_RESERVE_MS, 1.2 * _CERTIFY_MS.get(planner, 0.0))
+        deadline = t0 + (budget_ms - reserve) / 1e3 if budget_ms is not None else np.inf
         poses = descend(planner, ch, rounds, deadline)
+    t1 = time.perf_counter()
     ch = certify(planner, ch, *poses)
+    _CERTIFY_MS[planner] = (time.perf_counter() - t1) * 1e3
     if ch is None or not ch.length.sum() < route.length.sum():
         return result
     traj = Trajectory(ch.x[:-1], ch.y[:-1], ch.theta, ch.chord, ch.coef)
