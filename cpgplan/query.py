@@ -610,9 +610,19 @@ class Planner:
         nodes = tuple(path.tolist())
         return done(QueryStatus.OK, trajectory=self._route(arcs, int(best), nodes), nodes=nodes, cost=float(cost))
 
-    def plan(self, start: Pose2D, goal: Pose2D) -> QueryResult:
-        """Full query: enlarge with both poses, then A* (goal-directed) for the cheapest path."""
+    def plan(self, start: Pose2D, goal: Pose2D, improve: bool = True) -> QueryResult:
+        """Full query: enlarge with both poses, then A* (goal-directed) for the cheapest path on the
+        graph; with ``improve``, that route then shortened by :func:`cpgplan.improve.improve` (issue
+        14; not while pop-up restrictions are active: the improvement's arcs would not see them)."""
         t0 = time.perf_counter()
+        r = self._plan(start, goal, t0)
+        if improve and r and not self._restrictions:
+            from cpgplan.improve import improve as improve_route
+
+            r = improve_route(self, r, start, goal)
+        return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3, r.cost)
+
+    def _plan(self, start: Pose2D, goal: Pose2D, t0: float) -> QueryResult:
         _check_2d(start, "start")
         _check_2d(goal, "goal")
         if self._lazy():

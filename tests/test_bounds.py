@@ -107,7 +107,7 @@ def test_lazy_full_query_on_a_qp_graph_equals_the_full_enlargement():
     for _ in range(30):
         a, b = rng.uniform([20, 20], [980, 780], (2, 2))
         start, goal = Pose2D(*a, rng.uniform(-np.pi, np.pi)), Pose2D(*b, rng.uniform(-np.pi, np.pi))
-        r = lazy.plan(start, goal)
+        r = lazy.plan(start, goal, improve=False)
         full = Planner(g)
         full.set_goal(goal)
         f = full.replan(start)

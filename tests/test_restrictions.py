@@ -53,7 +53,7 @@ def _zone_across(traj, size=60.0):
 
 def test_a_zone_across_the_route_is_flown_around_and_its_expiry_restores_the_route(stored):
     pl = Planner(stored)
-    before = pl.plan(START, GOAL)
+    before = pl.plan(START, GOAL, improve=False)
     assert before
     zone = _zone_across(before.trajectory)
     assert _grown(zone).intersects(Polygon(_route_samples(before.trajectory)).exterior) or \
@@ -66,7 +66,7 @@ def test_a_zone_across_the_route_is_flown_around_and_its_expiry_restores_the_rou
     replanned = pl.replan(START)  # the cached-goal path, on distances made under the zone
     assert replanned.cost == pytest.approx(after.cost, rel=1e-12)
     assert pl.lift("tfr") and not pl.lift("tfr")
-    again = pl.plan(START, GOAL)
+    again = pl.plan(START, GOAL, improve=False)
     assert again.cost == pytest.approx(before.cost, rel=1e-12)
 
 
