@@ -8,8 +8,8 @@ Dijkstra a query used to cost (scipy, for reference), cached-goal replan p50/p99
 zone latency (zone given → new path). Prints a table, writes ``benchmarks/results/scale.json``
 and a log-log plot ``benchmarks/results/scale.png`` of each cost against the number of arcs.
 
-    python -m benchmarks.bench_scale                 # 1, 2, 5 (and --sizes) blocks a side + the real city
-    python -m benchmarks.bench_scale --sizes 2 5 7 --dask
+    python -m benchmarks.bench_scale                 # 2, 4, 7 blocks a side, the real city, the R = 300 m graph
+    python -m benchmarks.bench_scale --sizes 2 5 7 10 --dask
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ REAL_CITY = "osm_buildings_bucaramanga_heights.geojson"
 QUERIES = 30  # random full queries per graph
 REPLANS = 200  # cached-goal replans per graph
 POPUPS = 8  # pop-up zones per graph
+DASK_MAX_CANDIDATES = 60_000_000  # --dask builds a second time only graphs up to this (time)
 
 
 def real_city(shared: Path):
@@ -79,7 +80,7 @@ def measure(name: str, air, cfg, dask: bool, workdir: Path) -> dict:
     g, rep = build_graph(air, cfg.nodes, cfg.sigma, cfg.arcs, progress=True)
     row["build_s"] = time.perf_counter() - t
     row.update(nodes=g.n_nodes, arcs=g.n_arcs, build_split_s=rep.seconds)
-    if dask:
+    if dask and rep.n_candidates < DASK_MAX_CANDIDATES:
         t = time.perf_counter()
         g2, _ = build_graph(air, cfg.nodes, cfg.sigma, cfg.arcs, dask="local")
         row["build_dask_s"] = time.perf_counter() - t
@@ -101,12 +102,14 @@ def measure(name: str, air, cfg, dask: bool, workdir: Path) -> dict:
     row["open_first_query_s"] = time.perf_counter() - t
     graph.verify()
     row["verified_s"] = time.perf_counter() - t
-    ms, ok = [], 0
+    ms, ms_i, ok = [], [], 0
     for a, b in zip(poses[2::2], poses[3::2]):
-        r = pl.plan(a, b)
+        r = pl.plan(a, b, improve=False)
         ms.append(r.query_ms)
         ok += bool(r)
+        ms_i.append(pl.plan(a, b).query_ms)
     row["query_ms_p50"], row["query_ms_p90"], row["queries_ok"] = float(np.median(ms)), float(np.percentile(ms, 90)), ok
+    row["query_improve_ms_p50"] = float(np.median(ms_i))
     from scipy.sparse.csgraph import dijkstra
 
     wt = graph.weights().T.tocsr()
@@ -115,21 +118,22 @@ def measure(name: str, air, cfg, dask: bool, workdir: Path) -> dict:
     row["scipy_dijkstra_ms"] = (time.perf_counter() - t) * 1e3
     del wt
     # cached-goal replans from poses near a route, as the companion makes them
-    goal = next(b for a, b in zip(poses[2::2], poses[3::2]) if pl.plan(a, b))
+    goal = next(b for a, b in zip(poses[2::2], poses[3::2]) if pl.plan(a, b, improve=False))
     route_start = next(a for a, b in zip(poses[2::2], poses[3::2]) if b == goal)
     pl.set_goal(goal)
     t = time.perf_counter()
     pl.distances()
     row["distances_ms"] = (time.perf_counter() - t) * 1e3
     base = pl.replan(route_start)
-    pts = base.trajectory.sample(10.0)
+    s_at = base.trajectory.sample_s(10.0)
+    pts, psi = base.trajectory.position(s_at), base.trajectory.psi(s_at)
     rms = []
-    for i in range(REPLANS):
-        p = pts[rng.integers(len(pts))] + rng.normal(0, 3.0, 2)
-        from cpgplan.poses import Pose2D
+    from cpgplan.poses import Pose2D
 
-        r = pl.replan(Pose2D(float(p[0]), float(p[1]), float(base.trajectory.psi([0.0])[0]) + rng.normal(0, 0.2)))
-        rms.append(r.query_ms)
+    for i in range(REPLANS):  # from poses near the route, heading along it: the companion's replans
+        k = rng.integers(len(pts))
+        p = pts[k] + rng.normal(0, 3.0, 2)
+        rms.append(pl.replan(Pose2D(float(p[0]), float(p[1]), float(psi[k] + rng.normal(0, 0.2)))).query_ms)
     row["replan_ms_p50"], row["replan_ms_p99"] = float(np.median(rms)), float(np.percentile(rms, 99))
     # pop-up zones across the route: zone given → closed arcs → new path (A*: the distances are stale)
     lat, closed = [], []
@@ -152,9 +156,45 @@ def measure(name: str, air, cfg, dask: bool, workdir: Path) -> dict:
     return row
 
 
+def qp_case(repeats: int = 5) -> dict:
+    """The R = 300 m, order-6 ``paper_2d`` graph: full queries (lazy end QPs) and cached-goal replans."""
+    from cpgplan.arcs import ArcSettings
+    from cpgplan.build import build_graph
+    from cpgplan.config import load_config
+    from cpgplan.poses import Pose2D
+    from cpgplan.query import Planner
+
+    cfg = load_config(Path(__file__).resolve().parent.parent / "configs" / "paper_2d.toml")
+    t = time.perf_counter()
+    g, _ = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, ArcSettings(order=6, min_radius_m=300.0), progress=True)
+    row = {"graph": "paper_2d l=6 R=300", "arcs": g.n_arcs, "nodes": g.n_nodes, "build_s": time.perf_counter() - t}
+    pl = Planner(g)
+    pl.plan(cfg.queries[0].start, cfg.queries[0].goal)  # warm: compiled search, OSQP templates
+    full, full_i = [], []
+    for _ in range(repeats):
+        for q in cfg.queries:
+            full.append(pl.plan(q.start, q.goal, improve=False).query_ms)
+            full_i.append(pl.plan(q.start, q.goal).query_ms)
+    row["query_ms_p50"], row["query_ms_p90"] = float(np.median(full)), float(np.percentile(full, 90))
+    row["query_improve_ms_p50"] = float(np.median(full_i))
+    rng, rms = np.random.default_rng(2), []
+    for q in cfg.queries:
+        pl.set_goal(q.goal)
+        base = pl.replan(q.start)
+        s_at = base.trajectory.sample_s(100.0)
+        pts, psi = base.trajectory.position(s_at), base.trajectory.psi(s_at)
+        for _ in range(REPLANS // len(cfg.queries)):
+            k = rng.integers(len(pts))
+            p = pts[k] + rng.normal(0, 20.0, 2)
+            rms.append(pl.replan(Pose2D(float(p[0]), float(p[1]), float(psi[k] + rng.normal(0, 0.1)))).query_ms)
+    row["replan_ms_p50"], row["replan_ms_p99"] = float(np.median(rms)), float(np.percentile(rms, 99))
+    return row
+
+
 COLUMNS = [("graph", "graph", "{}"), ("arcs", "arcs", "{:,}"), ("nodes", "nodes", "{:,}"), ("build_s", "build s", "{:.1f}"),
            ("build_dask_s", "dask s", "{:.1f}"), ("bytes_per_arc", "B/arc", "{:.1f}"), ("open_s", "open s", "{:.3f}"),
            ("open_first_query_s", "open+q s", "{:.3f}"), ("query_ms_p50", "query p50 ms", "{:.1f}"),
+           ("query_improve_ms_p50", "+improve p50", "{:.1f}"),
            ("scipy_dijkstra_ms", "Dijkstra ms", "{:.0f}"), ("replan_ms_p50", "replan p50", "{:.2f}"),
            ("replan_ms_p99", "replan p99", "{:.2f}"), ("popup_ms_p50", "pop-up p50 ms", "{:.1f}"),
            ("popup_ms_max", "pop-up max", "{:.1f}")]
@@ -199,10 +239,11 @@ def main(argv=None) -> int:
     from benchmarks.cityblocks import city
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 2, 5], help="blocks per side of the generated cities")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 7], help="blocks per side of the generated cities")
     ap.add_argument("--lots", type=int, default=1, help="buildings per block side (1: one building a block)")
     ap.add_argument("--dask", action="store_true", help="also build each graph on a dask.distributed LocalCluster")
     ap.add_argument("--no-real", action="store_true", help="leave out the real city")
+    ap.add_argument("--no-qp", action="store_true", help="leave out the order-6, R = 300 m paper_2d graph")
     ap.add_argument("--out", default=str(RESULTS), help="folder for scale.json and scale.png")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -217,7 +258,10 @@ def main(argv=None) -> int:
             rows.append(measure(name, air, cfg, args.dask, Path(tmp)))
             print(table(rows[-1:]).splitlines()[-1], flush=True)
     print(table(rows))
-    (out / "scale.json").write_text(json.dumps(rows, indent=1))
+    qp = None if args.no_qp else qp_case()
+    if qp is not None:
+        print("\n" + table([qp]))
+    (out / "scale.json").write_text(json.dumps({"cities": rows, "qp": qp}, indent=1))
     print(f"wrote {out / 'scale.json'} and {plot(rows, out / 'scale.png')}")
     return 0
 

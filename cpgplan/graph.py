@@ -220,25 +220,45 @@ class CoreGraph(Weighted):
 
     def boxes(self, ids: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Boxes (lo (k, 2), hi (k, 2)) m, ENU, that contain arcs ``ids`` (all: None): the stored
-        quantized ones rounded outwards, or the exact ones when the graph holds none."""
+        quantized ones, rounded outwards (made once for a graph built in memory)."""
         ids = np.arange(self.n_arcs) if ids is None else np.asarray(ids, np.int64)
         box = self._given["box"]
-        if box is None:
-            return arc_boxes(*self.arc_columns(ids))
+        if box is None:  # a graph made in memory: its boxes once, as the file would hold them
+            box, self.box_quantum_m, self.box_reach_m = self._quantized_boxes()
+            box.setflags(write=False)
+            self._given["box"] = box
         xy = self.nodes.positions[self.nodes.pos[self.src_of(ids)]]
         q = self.box_quantum_m
         b = np.asarray(box[ids], np.float64) * q
         return xy + b[:, :2], xy + b[:, 2:]
 
+    def arcs_meeting(self, nodes: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+        """Ids (int64, ascending) of the arcs leaving ``nodes`` (ascending) whose stored box meets the
+        rectangle [x0, x1] × [y0, y1] (ENU m): per node, the rectangle in box quanta; per arc, four
+        int16 comparisons (no per-arc float work: a pop-up zone tests millions of arcs this way)."""
+        nodes = np.asarray(nodes, np.int64)
+        if len(nodes) == 0:
+            return np.zeros(0, np.int64)
+        self.boxes(np.zeros(0, np.int64))  # (made once for a graph built in memory)
+        box, q = self._given["box"], self.box_quantum_m
+        xy = self.nodes.positions[self.nodes.pos[nodes]]
+        # box lo ≤ x1 ⟺ b0 ≤ (x1 − x_src)/q, box hi ≥ x0 ⟺ b2 ≥ (x0 − x_src)/q (and in y)
+        lim = np.column_stack([(x1 - xy[:, 0]) / q, (y1 - xy[:, 1]) / q, (x0 - xy[:, 0]) / q, (y0 - xy[:, 1]) / q])
+        lim = np.clip(np.column_stack([np.floor(lim[:, :2]), np.ceil(lim[:, 2:])]), -32768, 32767).astype(np.int16)
+        ip = self.indptr
+        a, b = ip[nodes], ip[nodes + 1]
+        n = b - a
+        ids = np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+        bx = box[ids]
+        lim = np.repeat(lim, n, axis=0)
+        hit = (bx[:, 0] <= lim[:, 0]) & (bx[:, 1] <= lim[:, 1]) & (bx[:, 2] >= lim[:, 2]) & (bx[:, 3] >= lim[:, 3])
+        return ids[hit]
+
     @cached_property
     def box_reach_m(self) -> float:
         """How far (m) any arc's box reaches from its source node (stored with the boxes)."""
-        if self.n_arcs == 0:
-            return 0.0
-        lo, hi = self.boxes()
-        xy = self.nodes.positions[self.nodes.pos[self.src]]
-        return float(np.hypot(np.maximum(np.abs(lo - xy), np.abs(hi - xy))[:, 0],
-                              np.maximum(np.abs(lo - xy), np.abs(hi - xy))[:, 1]).max())
+        self.boxes(np.zeros(0, np.int64))  # made with the boxes
+        return self.__dict__["box_reach_m"]
 
     @property
     def fingerprint(self) -> str:

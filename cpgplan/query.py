@@ -342,8 +342,7 @@ class Planner:
             self.lift(name)
         g = self.graph
         ids = arcs_near(g, self._tree, self._pos_start, polygon, g.airspace.margin_m, g.box_reach_m)
-        lo, hi = g.boxes(ids) if len(ids) else (np.zeros((0, 2)), np.zeros((0, 2)))
-        proof = proof_airspace(g.airspace, polygon, name, lo, hi)
+        proof = proof_airspace(g.airspace, polygon, name, 2 * g.box_reach_m)
         r = Restriction(name, polygon, ids, proof, ClearanceGrid.build(proof, max_nodes=PROOF_GRID_NODES))
         self._closed[ids] += 1
         self._enabled[ids] = False

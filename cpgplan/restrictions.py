@@ -31,7 +31,7 @@ from cpgplan.airspace import Airspace, PolygonZone
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.errors import CpgError
 
-PROOF_GRID_NODES = 20_000  # clearance grid of a zone's proof airspace: coarse (fast to make), the proof refines
+PROOF_GRID_NODES = 4_096  # clearance grid of a zone's proof airspace: coarse (fast to make), the proof refines
 
 
 @dataclass
@@ -72,27 +72,19 @@ def arcs_near(graph, tree, pos_start: np.ndarray, polygon: Polygon, margin_m: fl
     x0, y0, x1, y1 = polygon.bounds
     x0, y0, x1, y1 = x0 - margin_m, y0 - margin_m, x1 + margin_m, y1 + margin_m
     centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-    near = nodes_within(tree, pos_start, centre, reach_m + 0.5 * np.hypot(x1 - x0, y1 - y0))
-    if len(near) == 0:
-        return np.zeros(0, np.int64)
-    ip = graph.indptr
-    a, b = ip[near], ip[near + 1]
-    n = b - a
-    ids = np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
-    lo, hi = graph.boxes(ids)
-    hit = (lo[:, 0] <= x1) & (hi[:, 0] >= x0) & (lo[:, 1] <= y1) & (hi[:, 1] >= y0)
-    return np.sort(ids[hit])
+    near = np.sort(nodes_within(tree, pos_start, centre, reach_m + 0.5 * np.hypot(x1 - x0, y1 - y0)))
+    return graph.arcs_meeting(near, x0, y0, x1, y1)
 
 
-def proof_airspace(template: Airspace, polygon: Polygon, name: str, lo: np.ndarray, hi: np.ndarray) -> Airspace:
-    """The zone alone, with ``template``'s origin and margin, over a domain holding the boxes lo..hi (m)
-    with room for the margin, so only the zone can make an arc inadmissible."""
-    pad = template.margin_m + 10.0
-    x0 = min(float(lo[:, 0].min(initial=np.inf)), polygon.bounds[0]) - pad
-    y0 = min(float(lo[:, 1].min(initial=np.inf)), polygon.bounds[1]) - pad
-    x1 = max(float(hi[:, 0].max(initial=-np.inf)), polygon.bounds[2]) + pad
-    y1 = max(float(hi[:, 1].max(initial=-np.inf)), polygon.bounds[3]) + pad
-    return Airspace(template.origin, box(x0, y0, x1, y1), (PolygonZone(polygon, name),), (), template.margin_m)
+def proof_airspace(template: Airspace, polygon: Polygon, name: str, reach_m: float) -> Airspace:
+    """The zone alone, with ``template``'s origin and margin, over a domain reaching ``reach_m`` (m)
+    beyond the zone's box plus room for the margin: every arc whose box meets the zone grown by the
+    margin lies inside it (its box is within reach of a source node that is itself within reach), so
+    only the zone can make such an arc inadmissible."""
+    pad = reach_m + template.margin_m + 10.0
+    x0, y0, x1, y1 = polygon.bounds
+    return Airspace(template.origin, box(x0 - pad, y0 - pad, x1 + pad, y1 + pad), (PolygonZone(polygon, name),), (),
+                    template.margin_m)
 
 
 def proven_clear(graph, r: Restriction, ids: np.ndarray) -> np.ndarray:

@@ -174,8 +174,15 @@ def _fly_with_popup(graph, airspace, tmp_path, zone_at, duration_s):
     assert len(taken) == 1 and taken[0].data["closed_arcs"] > 0
     t_taken = taken[0].t_ns
     assert t_taken <= 6.5e9  # read within a poll or two of the write
-    # MAV_FRAME_LOCAL_NED: x north, y east of the EKF origin, which the simulator puts at the airspace's origin
-    pts = np.array([(m.y, m.x) for t, m in sent if t > t_taken and isinstance(m, M.SetPositionTargetLocalNed)])
+    # MAV_FRAME_LOCAL_NED: x north, y east of the EKF origin (the simulator puts it at the airspace's origin),
+    # as ArduPilot reads them (Location::offset: 1e-7 deg per LOCATION_SCALING_FACTOR m, east scaled by the
+    # cosine of the mid latitude), then ENU with pymap3d
+    ned = np.array([(m.x, m.y) for t, m in sent if t > t_taken and isinstance(m, M.SetPositionTargetLocalNed)])
+    lsf = 0.011131884502145034  # m per 1e-7 deg (ArduPilot's LOCATION_SCALING_FACTOR)
+    lat = o.lat_deg + ned[:, 0] / lsf * 1e-7
+    lon = o.lon_deg + ned[:, 1] / (lsf * np.maximum(np.cos(np.radians((lat + o.lat_deg) / 2)), 0.01)) * 1e-7
+    e, n, _ = pymap3d.geodetic2enu(lat, lon, o.alt_m, o.lat_deg, o.lon_deg, o.alt_m)
+    pts = np.column_stack([e, n])
     flown = np.array([(e, n) for t, e, n in track if t > t_taken])
     return comp, zone[0], pts, flown
 
