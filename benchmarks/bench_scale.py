@@ -110,17 +110,19 @@ def measure(name: str, air, cfg, dask: bool, workdir: Path) -> dict:
         ms_i.append(pl.plan(a, b).query_ms)
     row["query_ms_p50"], row["query_ms_p90"], row["queries_ok"] = float(np.median(ms)), float(np.percentile(ms, 90)), ok
     row["query_improve_ms_p50"] = float(np.median(ms_i))
-    from scipy.sparse.csgraph import dijkstra
-
-    wt = graph.weights().T.tocsr()
-    t = time.perf_counter()
-    dijkstra(wt, indices=0)
-    row["scipy_dijkstra_ms"] = (time.perf_counter() - t) * 1e3
-    del wt
     # cached-goal replans from poses near a route, as the companion makes them
     goal = next(b for a, b in zip(poses[2::2], poses[3::2]) if pl.plan(a, b, improve=False))
     route_start = next(a for a, b in zip(poses[2::2], poses[3::2]) if b == goal)
     pl.set_goal(goal)
+    # the whole-graph search a query used to make (scipy's Dijkstra on the transposed graph, from a
+    # node with an arc into the goal), for reference
+    from scipy.sparse.csgraph import dijkstra
+
+    wt = graph.weights().T.tocsr()
+    t = time.perf_counter()
+    dijkstra(wt, indices=int(pl._goal.arcs.node[0]))
+    row["scipy_dijkstra_ms"] = (time.perf_counter() - t) * 1e3
+    del wt
     t = time.perf_counter()
     pl.distances()
     row["distances_ms"] = (time.perf_counter() - t) * 1e3
@@ -195,7 +197,8 @@ COLUMNS = [("graph", "graph", "{}"), ("arcs", "arcs", "{:,}"), ("nodes", "nodes"
            ("build_dask_s", "dask s", "{:.1f}"), ("bytes_per_arc", "B/arc", "{:.1f}"), ("open_s", "open s", "{:.3f}"),
            ("open_first_query_s", "open+q s", "{:.3f}"), ("query_ms_p50", "query p50 ms", "{:.1f}"),
            ("query_improve_ms_p50", "+improve p50", "{:.1f}"),
-           ("scipy_dijkstra_ms", "Dijkstra ms", "{:.0f}"), ("replan_ms_p50", "replan p50", "{:.2f}"),
+           ("scipy_dijkstra_ms", "scipy Dijkstra ms", "{:.0f}"), ("distances_ms", "goal table ms", "{:.0f}"),
+           ("replan_ms_p50", "replan p50", "{:.2f}"),
            ("replan_ms_p99", "replan p99", "{:.2f}"), ("popup_ms_p50", "pop-up p50 ms", "{:.1f}"),
            ("popup_ms_max", "pop-up max", "{:.1f}")]
 
@@ -218,7 +221,8 @@ def plot(rows, out: Path) -> Path:
     arcs = np.array([r["arcs"] for r in rows], float)
     fig, ax = plt.subplots(figsize=(7.5, 5))
     for key, label in (("build_s", "build (s)"), ("open_first_query_s", "open + first query (s)"),
-                       ("query_ms_p50", "full query p50 (ms)"), ("scipy_dijkstra_ms", "whole-graph Dijkstra (ms)"),
+                       ("query_ms_p50", "full query p50 (ms)"), ("scipy_dijkstra_ms", "whole-graph Dijkstra, scipy (ms)"),
+                       ("distances_ms", "a goal's distance table (ms)"),
                        ("replan_ms_p99", "replan p99 (ms)"), ("popup_ms_p50", "pop-up zone → path p50 (ms)"),
                        ("bytes_per_arc", "bytes per arc")):
         y = np.array([r.get(key, np.nan) for r in rows], float)

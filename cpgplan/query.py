@@ -150,14 +150,23 @@ class GoalSearch:
     step 1). The row is allocated once, so a new goal costs its arcs and one search, not a copy of
     the arc table."""
 
-    def __init__(self, weights):
-        wt = weights.T.tocsr()
-        wt.sort_indices()
-        n, nnz = wt.shape[0], wt.nnz
+    def __init__(self, weights=None, transposed: tuple | None = None):
+        """``weights``: the CSR weight matrix; or ``transposed`` = (indptr_t, indices_t, data_t), its
+        transpose's arrays (rows sorted), as :func:`cpgplan.search.transpose` gives them."""
+        if transposed is None:
+            wt = weights.T.tocsr()
+            wt.sort_indices()
+            transposed = (wt.indptr, wt.indices, wt.data)
+        indptr, indices, data = transposed
+        n, nnz = len(indptr) - 1, len(indices)
         self.n, self._nnz = n, nnz
-        self._indptr = np.concatenate([wt.indptr, [nnz]]).astype(wt.indptr.dtype)
-        self._indices = np.concatenate([wt.indices, np.zeros(n, wt.indices.dtype)])
-        self._data = np.concatenate([wt.data, np.zeros(n)])
+        self._indptr = np.concatenate([indptr, [nnz]]).astype(np.int64 if nnz >= 2**31 else np.int32)
+        self._indices = np.concatenate([indices, np.zeros(n, indices.dtype)])
+        self._data = np.concatenate([data, np.zeros(n)])
+
+    def mask(self, closed: np.ndarray, data: np.ndarray) -> None:
+        """Give the entries ``closed`` (bool over the table) an infinite weight, the others ``data``."""
+        self._data[:self._nnz] = np.where(closed, np.inf, data)
 
     def distances(self, nodes: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(dist (n,) m to the goal, succ (n,) next node towards it; n = the goal itself) for goal
@@ -222,7 +231,7 @@ class Planner:
         self._closed = np.zeros(graph.n_arcs, np.uint8)  # how many active restrictions close each arc
         self._restrictions: dict[str, Restriction] = {}
         self._version = 0  # bumped by every change of ``_enabled``
-        self._transposed = None  # (indptr_t, src_t, arc_t), made by the first Dijkstra
+        self._transposed = None  # (GoalSearch on the transpose, arc_t, its weights, masked version), at first use
         self._goal: _Goal | None = None
         self._dist: _Distances | None = None
         self._cost = graph.cost_settings if graph.cost is not None else CostSettings()
@@ -530,11 +539,15 @@ class Planner:
         version = self._version
         if d is not None and d.goal == g.pose and d.version == version:
             return d
-        if self._transposed is None:
-            self._transposed = search.transpose(self.graph.indptr, self.graph.dst)
-        it, st, at = self._transposed
-        dist, succ = search.dijkstra_to(it, st, at, self._weight, self._enabled, g.arcs.node.astype(np.int64),
-                                        g.arcs.weight)
+        if self._transposed is None:  # scipy's Dijkstra on the transpose, made once (a counting sort)
+            it, st, at = search.transpose(self.graph.indptr, self.graph.dst)
+            wt = self._weight[at]
+            self._transposed = (GoalSearch(transposed=(it, st, wt)), at, wt, -1)
+        gs, at, wt, masked = self._transposed
+        if masked != self._version:  # closed arcs weigh inf in the search
+            gs.mask(~self._enabled[at], wt)
+            self._transposed = (gs, at, wt, self._version)
+        dist, succ = gs.distances(g.arcs.node, g.arcs.weight)
         d = _Distances(g.pose, version, dist, succ)
         if self._goal is g and self._version == version:  # (a thread's result for a moved goal is dropped)
             self._dist = d

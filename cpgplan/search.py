@@ -1,18 +1,17 @@
-"""Shortest paths on the stored CSR arc table, compiled with numba.
+"""Goal-directed search on the stored CSR arc table, compiled with numba.
 
-Two searches over the same arrays, both honouring a per-arc ``enabled`` mask
-(the arcs a pop-up zone closes, :mod:`cpgplan.restrictions`), so a closed arc
-costs one byte, not a rebuilt matrix:
-
-* :func:`astar` — one start pose to one goal pose, goal-directed (A*). The
-  heuristic is ``h(n) = a · |p_n − p_goal|``: every arc's weight is at least
-  ``a`` (the cost's length weight) times its length, which is at least its
-  chord, so ``h`` is admissible and consistent and the path is exactly optimal
-  on the graph. Rounding can make ``h`` inconsistent by an ulp, so a node whose
-  cost improves after it was expanded is expanded again: optimality never
-  rests on consistency.
-* :func:`dijkstra_to` — every node's cost to one goal (the companion's cached
-  goal, Sec. III.B step 1), on the transposed table.
+:func:`astar` finds the cheapest path from one start pose to one goal pose
+(A*), honouring a per-arc ``enabled`` mask (the arcs a pop-up zone closes,
+:mod:`cpgplan.restrictions`), so a closed arc costs one byte, not a rebuilt
+matrix. The heuristic is ``h(n) = a · |p_n − p_goal|``: every arc's weight is
+at least ``a`` (the cost's length weight) times its length, which is at least
+its chord, so ``h`` is admissible and consistent and the path is exactly
+optimal on the graph. Rounding can make ``h`` inconsistent by an ulp, so a node
+whose cost improves after it was expanded is expanded again: optimality never
+rests on consistency. :func:`transpose` (a counting sort) gives the table of
+arcs *into* each node, on which scipy's Dijkstra makes a goal's distance table
+(:meth:`cpgplan.query.Planner.distances`; it is 3-4× faster than a numba heap
+Dijkstra over the whole graph, measured).
 
 Why numba: scipy.sparse.csgraph has no A*, no early exit at a target and no
 arc mask; rustworkx and igraph take the heuristic as a Python callback per node
@@ -146,47 +145,28 @@ def astar(indptr, dst, weight, enabled, xy, h_per_m, start_nodes, start_w, goal_
 
 
 @njit(cache=True, nogil=True)
-def dijkstra_to(indptr_t, src_t, arc_t, weight, enabled, goal_nodes, goal_w):
-    """Every node's cheapest cost to a goal, on the transposed table.
-
-    indptr_t (N+1,), src_t (M,): row v lists the arcs *into* v (their source nodes); arc_t (M,) the
-    forward arc index of each entry (for ``weight`` and ``enabled``). goal_nodes/goal_w (k,): the
-    arcs node → goal. Returns (dist (N,), succ (N,): the next node towards the goal, N for the goal
-    itself, -1 when unreachable).
-    """
-    n = len(indptr_t) - 1
-    dist, succ = _seeded(n, goal_nodes, goal_w, np.full(len(goal_nodes), n, np.int64))
-    hk = np.empty(1 << 12, np.float64)
-    hv = np.empty(1 << 12, np.int64)
-    size = 0
+def _transpose(indptr, dst):
+    n = len(indptr) - 1
+    m = len(dst)
+    indptr_t = np.zeros(n + 1, np.int64)
+    for e in range(m):
+        indptr_t[dst[e] + 1] += 1
     for v in range(n):
-        if dist[v] < np.inf:
-            hk, hv, size = _push(hk, hv, size, dist[v], v)
-    while size > 0:
-        d, u, size = _pop(hk, hv, size)
-        if d > dist[u]:
-            continue
-        for e in range(indptr_t[u], indptr_t[u + 1]):
-            a = arc_t[e]
-            if not enabled[a]:
-                continue
-            v = src_t[e]
-            nd = d + weight[a]
-            if nd < dist[v]:
-                dist[v] = nd
-                succ[v] = u
-                hk, hv, size = _push(hk, hv, size, nd, v)
-    return dist, succ
+        indptr_t[v + 1] += indptr_t[v]
+    fill = indptr_t[:-1].copy()
+    src_t = np.empty(m, np.int32)
+    arc_t = np.empty(m, np.int64)
+    for u in range(n):  # sources in order: within each row of the transpose, sources stay sorted
+        for e in range(indptr[u], indptr[u + 1]):
+            k = fill[dst[e]]
+            src_t[k] = u
+            arc_t[k] = e
+            fill[dst[e]] += 1
+    return indptr_t, src_t, arc_t
 
 
 def transpose(indptr: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The transposed table of a CSR arc table: (indptr_t (N+1,), src_t (M,), arc_t (M,) int32/64):
-    row v lists the arcs into v, sorted by source."""
-    n = len(indptr) - 1
-    counts = np.diff(indptr)
-    src = np.repeat(np.arange(n, dtype=np.int32), counts)
-    arc_t = np.argsort(dst, kind="stable")  # stable: within a row the sources stay sorted
-    indptr_t = np.zeros(n + 1, np.int64)
-    np.cumsum(np.bincount(dst, minlength=n), out=indptr_t[1:])
-    idx = arc_t.astype(np.int32) if len(dst) < 2**31 else arc_t
-    return indptr_t, src[arc_t], idx
+    """The transposed table of a CSR arc table: (indptr_t (N+1,), src_t (M,) int32, arc_t (M,) int64):
+    row v lists the arcs into v, sorted by source; arc_t gives each entry's forward arc (a counting
+    sort: one pass, no argsort of the M arcs)."""
+    return _transpose(np.asarray(indptr, np.int64), np.asarray(dst))

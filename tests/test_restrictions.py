@@ -11,7 +11,7 @@ from cpgplan.errors import CpgError
 from cpgplan.graph import CoreGraph
 from cpgplan.poses import Pose2D
 from cpgplan.query import Planner, QueryStatus
-from cpgplan.search import astar, dijkstra_to, transpose
+from cpgplan.search import astar, transpose
 
 MARGIN = 10.0  # the small airspace's (tests/scenarios.small_airspace)
 START, GOAL = Pose2D.from_compass(50, 60, 45), Pose2D.from_compass(950, 740, 0)
@@ -117,9 +117,16 @@ def test_astar_equals_dijkstra_on_random_queries(stored):
     ip, dst, w, xy = stored.indptr, stored.dst, stored.length, stored.nodes.xy
     enabled = rng.random(stored.n_arcs) > 0.2
     it, st, at = transpose(ip, dst)
+    order = np.argsort(dst, kind="stable")  # the transpose by its definition: arcs grouped by end node, in order
+    assert (at == order).all() and (st == stored.src[order]).all() and (it[1:] == np.cumsum(np.bincount(dst))).all()
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    # the oracle: scipy's Dijkstra on the transposed graph of the open arcs only, made here from (src, dst)
+    masked = csr_matrix((w[enabled], (dst[enabled], stored.src[enabled])), shape=(stored.n_nodes,) * 2)
     for _ in range(30):
         s, t = rng.integers(0, stored.n_nodes, 2)
-        dist, _ = dijkstra_to(it, st, at, w, enabled, np.array([t]), np.array([0.0]))
+        dist = dijkstra(masked, indices=t)  # scipy's, on the transpose with closed arcs removed
         goal_w = np.full(stored.n_nodes, np.inf)
         goal_w[t] = 0.0
         cost, k, path, _ = astar(ip, dst, w, enabled, xy, 1.0, np.array([s]), np.array([0.0]), goal_w,
