@@ -38,6 +38,7 @@ from cpgplan.arcs import ArcSettings
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.connect import connect, connect_best
 from cpgplan.cost import CostSettings, arc_costs
+from cpgplan.polynomials import arc_length, cubic_coef
 from cpgplan.bounds import arc_length_lower_bound, zone_disks
 from cpgplan.errors import CpgError
 from cpgplan.graph import CoreGraph
@@ -412,14 +413,22 @@ class Planner:
 
     # -- full queries on QP graphs: lazy enlargement ------------------------------
     def _lazy(self) -> bool:
-        """Whether full queries solve their start and goal QPs lazily (orders > 3, pure-length weights)."""
-        return self.arc_settings.order > 3 and not self._cost.active
+        """Whether full queries solve and check their start and goal arcs lazily (pure-length weights:
+        a lower bound of each arc's weight is known before it is solved)."""
+        return not self._cost.active
+
+    def _weight_bounds(self, c: _Cands) -> np.ndarray:
+        """Lower bounds (k,) m of candidates' lengths: the exact closed-form length for cubic arcs
+        (only their admissibility is left to check), else :func:`cpgplan.bounds.arc_length_lower_bound`."""
+        if self.arc_settings.order == 3:
+            return arc_length(c.chord, cubic_coef(c.chord, c.m0, c.m1)) * (1 - 1e-12)
+        return arc_length_lower_bound(c.chord, c.m0, c.m1, self.arc_settings.min_radius_m, _ends(c), self._disks)
 
     def _plan_lazy(self, start: Pose2D, goal: Pose2D, t0: float) -> QueryResult:
-        """A full query on a QP graph posing only the start and goal QPs that can still win.
+        """A full query solving (QP graphs) and checking only the start and goal arcs that can win.
 
         Unsolved enlargement arcs enter A* with a lower bound of their length
-        (:func:`cpgplan.bounds.arc_length_lower_bound`); whenever the best path begins or ends on
+        (:meth:`_weight_bounds`: exact for cubic arcs); whenever the best path begins or ends on
         an unsolved arc, that arc (and the next few most promising of its side) is solved — its
         exact length, or removed if the pipeline finds no admissible arc — and A* runs again. A
         path whose end arcs are both solved is optimal: every other path is at least its bound."""
@@ -430,10 +439,9 @@ class Planner:
         ok, why = self._pose_ok(start)
         if not ok:
             return done(QueryStatus.START_BLOCKED, reason=why)
-        R = self.arc_settings.min_radius_m
         sides = [self._candidates(self._near_nodes(start), start, True, goal=goal),
                  self._candidates(self._near_nodes(goal), goal, False)]
-        w = [arc_length_lower_bound(c.chord, c.m0, c.m1, R, _ends(c), self._disks) for c in sides]
+        w = [self._weight_bounds(c) for c in sides]
         solved = [np.zeros(len(c.node), bool) for c in sides]
         arcs: list[dict] = [{}, {}]  # candidate index → (coef, length)
         S, G = sides

@@ -35,7 +35,7 @@ def crowd(cost_per_m: float) -> CostSettings:
 
 def plan(cost: CostSettings | None, airspace=None):
     g, _ = build_graph(airspace or small_airspace(), SMALL_RULES, SMALL_SIGMA, workers=1, cost=cost)
-    return g, Planner(g).plan(START, GOAL)
+    return g, Planner(g).plan(START, GOAL, improve=False)  # the search's optimum (improve is time-budgeted)
 
 
 def inside_m(traj) -> float:
