@@ -177,6 +177,8 @@ class Companion:
         self._next_popup_poll_ns = 0
         self._popup_worker: threading.Thread | None = None
         self._popup_replan = False  # the replan of a pop-up zone's arrival is running
+        if hasattr(planner, "prepare"):  # the distance tables' transpose, beside the start-up (~1 s at 15 M arcs)
+            threading.Thread(target=planner.prepare, name="planner prepare", daemon=True).start()
         for pose in reversed(self.legs):  # every leg end must be plannable; the first one is left the goal
             if planner.set_goal(pose) is not QueryStatus.OK:
                 raise ValueError(f"target {pose} cannot be planned to: {planner.goal_reason}")

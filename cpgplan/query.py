@@ -24,6 +24,7 @@ kept for programmer errors.
 from __future__ import annotations
 
 import enum
+import threading
 import time
 from dataclasses import dataclass
 
@@ -38,7 +39,6 @@ from cpgplan.arcs import ArcSettings
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.connect import connect, connect_best
 from cpgplan.cost import CostSettings, arc_costs
-from cpgplan.polynomials import arc_length, cubic_coef
 from cpgplan.bounds import arc_length_lower_bound, zone_disks
 from cpgplan.errors import CpgError
 from cpgplan.graph import CoreGraph
@@ -232,7 +232,8 @@ class Planner:
         self._closed = np.zeros(graph.n_arcs, np.uint8)  # how many active restrictions close each arc
         self._restrictions: dict[str, Restriction] = {}
         self._version = 0  # bumped by every change of ``_enabled``
-        self._transposed = None  # (GoalSearch on the transpose, arc_t, its weights, masked version), at first use
+        self._transposed = None  # (GoalSearch on the transpose, arc_t, its weights, masked version): prepare()
+        self._prepare_lock = threading.Lock()
         self._goal: _Goal | None = None
         self._dist: _Distances | None = None
         self._cost = graph.cost_settings if graph.cost is not None else CostSettings()
@@ -413,22 +414,20 @@ class Planner:
 
     # -- full queries on QP graphs: lazy enlargement ------------------------------
     def _lazy(self) -> bool:
-        """Whether full queries solve and check their start and goal arcs lazily (pure-length weights:
-        a lower bound of each arc's weight is known before it is solved)."""
-        return not self._cost.active
+        """Whether full queries solve their start and goal arcs lazily: QP graphs (orders > 3) with
+        pure-length weights. (Cubic arcs cost a closed form and a proof each: on a city, checking them
+        all and searching once took 18.5 ms; lazily, in rounds of A* between the buildings, 142 ms.)"""
+        return self.arc_settings.order > 3 and not self._cost.active
 
     def _weight_bounds(self, c: _Cands) -> np.ndarray:
-        """Lower bounds (k,) m of candidates' lengths: the exact closed-form length for cubic arcs
-        (only their admissibility is left to check), else :func:`cpgplan.bounds.arc_length_lower_bound`."""
-        if self.arc_settings.order == 3:
-            return arc_length(c.chord, cubic_coef(c.chord, c.m0, c.m1)) * (1 - 1e-12)
+        """Lower bounds (k,) m of candidates' lengths (:func:`cpgplan.bounds.arc_length_lower_bound`)."""
         return arc_length_lower_bound(c.chord, c.m0, c.m1, self.arc_settings.min_radius_m, _ends(c), self._disks)
 
     def _plan_lazy(self, start: Pose2D, goal: Pose2D, t0: float) -> QueryResult:
         """A full query solving (QP graphs) and checking only the start and goal arcs that can win.
 
         Unsolved enlargement arcs enter A* with a lower bound of their length
-        (:meth:`_weight_bounds`: exact for cubic arcs); whenever the best path begins or ends on
+        (:meth:`_weight_bounds`); whenever the best path begins or ends on
         an unsolved arc, that arc (and the next few most promising of its side) is solved — its
         exact length, or removed if the pipeline finds no admissible arc — and A* runs again. A
         path whose end arcs are both solved is optimal: every other path is at least its bound."""
@@ -547,11 +546,7 @@ class Planner:
         version = self._version
         if d is not None and d.goal == g.pose and d.version == version:
             return d
-        if self._transposed is None:  # scipy's Dijkstra on the transpose, made once (a counting sort)
-            it, st, at = search.transpose(self.graph.indptr, self.graph.dst)
-            wt = self._weight[at]
-            self._transposed = (GoalSearch(transposed=(it, st, wt)), at, wt, -1)
-        gs, at, wt, masked = self._transposed
+        gs, at, wt, masked = self.prepare()
         if masked != self._version:  # closed arcs weigh inf in the search
             gs.mask(~self._enabled[at], wt)
             self._transposed = (gs, at, wt, self._version)
@@ -560,6 +555,17 @@ class Planner:
         if self._goal is g and self._version == version:  # (a thread's result for a moved goal is dropped)
             self._dist = d
         return d
+
+    def prepare(self) -> tuple:
+        """Make the transposed table the distance tables are searched on (a counting sort and a copy
+        of the weights: ~1 s at 15 M arcs), once; :meth:`distances` calls it, a caller may do so
+        earlier in a thread (the companion does, at start)."""
+        with self._prepare_lock:
+            if self._transposed is None:  # scipy's Dijkstra on the transpose
+                it, st, at = search.transpose(self.graph.indptr, self.graph.dst)
+                wt = self._weight[at]
+                self._transposed = (GoalSearch(transposed=(it, st, wt)), at, wt, -1)
+            return self._transposed
 
     @property
     def distances_ready(self) -> bool:
