@@ -234,6 +234,7 @@ class Planner:
         self._version = 0  # bumped by every change of ``_enabled``
         self._transposed = None  # (GoalSearch on the transpose, arc_t, its weights, masked version): prepare()
         self._prepare_lock = threading.Lock()
+        self._components: np.ndarray | None = None  # weakly connected component of each node (first query)
         self._goal: _Goal | None = None
         self._dist: _Distances | None = None
         self._cost = graph.cost_settings if graph.cost is not None else CostSettings()
@@ -440,10 +441,13 @@ class Planner:
             return done(QueryStatus.START_BLOCKED, reason=why)
         sides = [self._candidates(self._near_nodes(start), start, True, goal=goal),
                  self._candidates(self._near_nodes(goal), goal, False)]
+        S, G = sides
+        if not (S.node < 0).any() and not self._may_join(S.node, G.node):
+            return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {goal} "
+                                                        "(they are in parts of the graph that no arc links)")
         w = [self._weight_bounds(c) for c in sides]
         solved = [np.zeros(len(c.node), bool) for c in sides]
         arcs: list[dict] = [{}, {}]  # candidate index → (coef, length)
-        S, G = sides
         N = self.graph.n_nodes
         g_of_node = np.full(N, -1, np.int64)
         g_of_node[G.node] = np.arange(len(G.node))
@@ -608,6 +612,17 @@ class Planner:
         cost = float(arcs.weight[best] + d.dist[arcs.node[best]])
         return done(QueryStatus.OK, trajectory=self._route(arcs, best, path), nodes=tuple(path), cost=cost)
 
+    def _may_join(self, start_nodes: np.ndarray, goal_nodes: np.ndarray) -> bool:
+        """False when no start node shares a weakly connected component of the graph with a goal
+        node: then no path joins them (restrictions only remove arcs), and A* need not explore every
+        node it can reach to find that out. The components are labelled at the first query."""
+        if self._components is None:
+            from scipy.sparse.csgraph import connected_components
+
+            self._components = connected_components(self.graph.weights(), directed=True, connection="weak")[1]
+        c = self._components
+        return bool(np.isin(c[np.asarray(start_nodes, np.int64)], c[np.asarray(goal_nodes, np.int64)]).any())
+
     def _route(self, arcs: _Arcs, best: int, path) -> Trajectory:
         """The trajectory: start arc ``best`` → graph nodes ``path`` → the goal's arc."""
         path_arr = np.asarray(path)
@@ -626,6 +641,9 @@ class Planner:
         arcs, direct = both.select(~is_direct), both.select(is_direct)
         if len(arcs.node) == 0 and len(direct.node) == 0:
             return done(QueryStatus.START_BLOCKED, reason=f"no admissible arc leaves the start {start}")
+        if len(direct.node) == 0 and not self._may_join(arcs.node, g.arcs.node):
+            return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {g.pose} "
+                                                        "(they are in parts of the graph that no arc links)")
         cost, best, path, _ = search.astar(self.graph.indptr, self.graph.dst, self._weight, self._enabled, self._xy,
                                            self._h_per_m, arcs.node.astype(np.int64), arcs.weight, g.weight_in,
                                            g.pose.east_m, g.pose.north_m)

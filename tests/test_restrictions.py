@@ -225,3 +225,30 @@ def test_a_zone_popping_up_on_the_vehicle_is_left_by_the_nearest_way_and_the_fli
     assert comp.state.name == "ARRIVED", [e.text for e in comp.events if e.kind != "param"][-25:]
     inside = shapely.contains_xy(poly, pts[:, 0], pts[:, 1])
     assert not inside[int(0.2 * len(pts)):].any()
+
+
+def test_the_component_shortcut_never_calls_a_joined_pair_unreachable(stored):
+    """Planner._may_join (weak components, labelled once) may only say False when no path exists:
+    on a graph whose east part is cut off (every arc touching it removed), it says False exactly for
+    the pairs the test's own Dijkstra (scipy, on a matrix built here) finds no path between, and a
+    query from the west to the isolated east is answered unreachable without a search."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    g = stored
+    east = g.nodes.xy[:, 0] > 700.0
+    keep = ~(east[g.src] | east[g.dst])
+    cut = CoreGraph(g.airspace, g.nodes, g.dst[keep], g.length[keep], g.grid, g.settings, src=g.src[keep],
+                    coef=g.coef[keep])
+    pl = Planner(cut)
+    m = csr_matrix((cut.length, (cut.src, cut.dst)), shape=(g.n_nodes, g.n_nodes))
+    rng = np.random.default_rng(8)
+    a = rng.integers(0, g.n_nodes, 40)
+    b = rng.integers(0, g.n_nodes, 40)
+    reach = np.isfinite(dijkstra(m, indices=a)[:, b])  # (40, 40)
+    for i in range(40):
+        for j in range(40):
+            if not pl._may_join(a[i:i + 1], b[j:j + 1]):
+                assert not reach[i, j]
+    assert not pl._may_join(np.nonzero(~east)[0][:50], np.nonzero(east)[0][:50])
+    assert pl._may_join(np.nonzero(~east)[0][:50], np.nonzero(~east)[0][-50:])
