@@ -183,11 +183,16 @@ class CoreGraph(Weighted):
             return self._given["src"][ids].astype(np.int64)
         return np.searchsorted(self.indptr, ids, side="right") - 1
 
-    def _all(self, k: int):
+    @cached_property
+    def _columns_all(self) -> tuple:
+        """(x0, y0, θ, L, coef) of every arc, derived once (the whole-graph properties share it)."""
         cols = self.arc_columns(np.arange(self.n_arcs))
         for a in cols:
             a.setflags(write=False)
-        return cols[k]
+        return cols
+
+    def _all(self, k: int):
+        return self._columns_all[k]
 
     @cached_property
     def theta(self) -> np.ndarray:

@@ -227,7 +227,7 @@ class Planner:
         self._pos_start = np.searchsorted(graph.nodes.pos, np.arange(len(graph.nodes.positions) + 1))
         self._xy = graph.nodes.xy
         self._psi = graph.nodes.psi
-        self._weight = graph.length if graph.cost is None else graph.cost
+        self._weight = graph.weight
         self._enabled = np.ones(graph.n_arcs, bool)  # False: closed by a restriction
         self._closed = np.zeros(graph.n_arcs, np.uint8)  # how many active restrictions close each arc
         self._restrictions: dict[str, Restriction] = {}

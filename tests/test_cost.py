@@ -21,7 +21,7 @@ from cpgplan.errors import AirspaceMismatchError, ConfigError
 from cpgplan.graph import CoreGraph
 from cpgplan.poses import Pose2D
 from cpgplan.query import Planner
-from scenarios import SMALL_RULES, SMALL_SIGMA, small_airspace
+from scenarios import SMALL_RULES, SMALL_RULES_TOML, SMALL_SIGMA, small_airspace
 
 # Along the top of small_airspace (the L-building's margin ends at 610 m, the domain's at 790 m),
 # a crowd of 40 m radius sits on the straight line between the two poses.
@@ -114,17 +114,7 @@ lon_deg = 8.5456
 margin_m = 10.0
 domain = [[0, 0], [1000, 0], [1000, 800], [0, 800]]
 
-[nodes]
-directions = 16
-grid_spacing_m = 120.0
-contour_offset_m = 30.0
-contour_spacing_m = 120.0
-min_separation_m = 50.0
-compat_distance_m = 10.0
-
-[sigma]
-max_chord_m = 400.0
-
+""" + SMALL_RULES_TOML + """
 {cost}
 """
 

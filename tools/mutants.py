@@ -138,8 +138,8 @@ MUTANTS = (
            ("tests/test_companion_3d.py::test_a_vehicle_above_the_altitude_limits_holds_and_says_why",)),
     # issue 15, the general cost
     Mutant("Q-cost-weights", "the stored costs left out of the search: every weight the arc's length",
-           (Edit("cpgplan/query.py", "self._weight = graph.length if graph.cost is None else graph.cost",
-                 "self._weight = graph.length"),),
+           (Edit("cpgplan/graph.py", "return self.length if self.cost is None else self.cost",
+                 "return self.length"),),
            ("tests/test_cost.py",)),
     Mutant("R-cost-refusal", "a graph built with other [cost] settings accepted",
            (Edit("cpgplan/graph.py", "        if mine != theirs:\n            raise AirspaceMismatchError(self.settings.get",
