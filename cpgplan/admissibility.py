@@ -31,13 +31,11 @@ pieces at once.
 
 from __future__ import annotations
 
-from math import factorial
-
 import numpy as np
 
 from cpgplan.airspace import Airspace
 from cpgplan.clearance import ClearanceGrid
-from cpgplan.polynomials import polyder
+from cpgplan.polynomials import abs_bound, polyder
 
 N_INITIAL_PIECES = 8
 MIN_PIECE_M = 0.01
@@ -70,17 +68,6 @@ def _polyval_rows(coef, u):
         out *= u
         out += coef[:, k]
     return out
-
-
-def _abs_bound_rows(c2, a, b):
-    """Rigorous bound of |p(u)| on [a, b] row-wise, as :func:`abs_bound` (Taylor at the midpoint)."""
-    mid, half = (a + b) / 2, (b - a) / 2
-    total = np.zeros_like(mid)
-    c = c2
-    for k in range(c2.shape[1]):
-        total += np.abs(_polyval_rows(c, mid)) * half**k / factorial(k)
-        c = polyder(c)
-    return _guarded(total)
 
 
 def _horner_scalar(rows, u: float):
@@ -153,8 +140,9 @@ def _first_round(grid, x0, y0, theta, chord, coef, n_initial, linear_d2):
         d2 = _guarded(np.abs(D0 + D1 * u[:, None]))  # (k+1, na); the guard is monotone
         d2max = np.maximum(d2[:-1], d2[1:])
     else:
-        d2max = np.stack([_abs_bound_rows(C2r.T, np.full(na, u[j]), np.full(na, u[j + 1]))
-                          for j in range(n_initial)])
+        # every first-round piece of every arc in one call: rows piece-major, like the samples
+        d2max = abs_bound(np.tile(C2r.T, (n_initial, 1)), np.repeat(u[:-1], na),
+                          np.repeat(u[1:], na)).reshape(n_initial, na)
     seg = _dist(px[1:] - px[:-1], py[1:] - py[:-1])
     open_ = ~(lo[:-1] + lo[1:] > seg + 2 * (h * h / 8) * d2max) & ~dead
     piece, ai = np.nonzero(open_)  # pieces refer to arcs by their column in the survivors' tables
@@ -283,8 +271,8 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
             d2r = np.maximum(dm, T[DB])
         else:
             c2 = C2r[:, ai].T
-            d2l = _abs_bound_rows(c2, T[UA], um)
-            d2r = _abs_bound_rows(c2, um, um + h)
+            d2l = abs_bound(c2, T[UA], um)
+            d2r = abs_bound(c2, um, um + h)
         k = h * h / 4  # 2·dev = 2·h²/8·max|y''|
         live = ~blocked_a.take(ai)
         ol = ~(T[CA] + cm > _dist(mx - T[AX], my - T[AY]) + k * d2l) & live

@@ -17,9 +17,10 @@ is the certified Σ1 check (true curvature ≤ 1/R on all of [0, 1]).
 
 from __future__ import annotations
 
-from math import comb, factorial
+from math import comb
 
 import numpy as np
+from numba import njit
 
 # Composite Gauss–Legendre rule on [0, 1]: 4 panels × 8 nodes.
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
@@ -66,15 +67,39 @@ def arc_length(chord: np.ndarray, coef: np.ndarray) -> np.ndarray:
 def abs_bound(coef: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rigorous upper bound of |p(u)| for u ∈ [a, b], row-wise (Taylor about the midpoint).
 
-    |p(m + t)| ≤ Σ_k |p^(k)(m)| (h/2)^k / k!  for |t| ≤ h/2, exact arithmetic aside.
+    |p(m + t)| ≤ Σ_k |p^(k)(m)| (h/2)^k / k!  for |t| ≤ h/2, exact arithmetic aside; the result
+    is widened by a relative and an absolute 1e-12 for the rounding of that sum. Compiled: the
+    proofs call it on a few arcs at a time in flight, where numpy's per-call cost dominated.
     """
-    mid, half = (a + b) / 2, (b - a) / 2
-    total = np.zeros_like(mid)
-    c = coef
-    for k in range(coef.shape[1]):
-        total += np.abs(polyval(c, mid[:, None])[:, 0]) * half**k / factorial(k)
-        c = polyder(c)
-    return total * (1 + 1e-12) + 1e-12
+    coef = np.ascontiguousarray(coef, dtype=np.float64)
+    a, b = np.broadcast_arrays(np.asarray(a, np.float64), np.asarray(b, np.float64))
+    return _abs_bound_rows(coef, np.ascontiguousarray(a), np.ascontiguousarray(b))
+
+
+@njit(cache=True, nogil=True)
+def _abs_bound_rows(coef, a, b):  # pragma: no cover - compiled
+    n, d1 = coef.shape
+    out = np.empty(n)
+    c = np.empty(d1)
+    for i in range(n):
+        mid = (a[i] + b[i]) / 2
+        half = (b[i] - a[i]) / 2
+        for j in range(d1):
+            c[j] = coef[i, j]
+        total = 0.0
+        weight = 1.0  # half^k / k!
+        m = d1  # coefficients of the k-th derivative
+        for k in range(d1):
+            v = c[m - 1]
+            for j in range(m - 2, -1, -1):
+                v = v * mid + c[j]
+            total += abs(v) * weight
+            for j in range(m - 1):
+                c[j] = c[j + 1] * (j + 1)
+            m -= 1
+            weight = weight * half / (k + 1)
+        out[i] = total * (1 + 1e-12) + 1e-12
+    return out
 
 
 def cubic_coef(chord: np.ndarray, m0: np.ndarray, m1: np.ndarray) -> np.ndarray:

@@ -1,9 +1,14 @@
 """Cubic arcs (eq. 14, l = 3), arc length and curvature against independent references."""
 
+from math import factorial
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
-from cpgplan.polynomials import arc_length, cubic_coef, curvature, polyder, polyval, to_world
+from cpgplan.polynomials import abs_bound, arc_length, cubic_coef, curvature, polyder, polyval, to_world
 
 
 def test_cubic_meets_its_four_boundary_conditions():
@@ -67,3 +72,19 @@ def test_curvature_of_a_near_circle_matches_its_radius():
     c = cubic_coef(np.array([L]), np.array([slope]), np.array([-slope]))
     k = curvature(np.array([L]), c, np.array([0.5]))[0]
     assert k == pytest.approx(-1 / R, rel=2e-3)
+
+
+@settings(max_examples=300, deadline=None)
+@given(coef=arrays(np.float64, st.integers(1, 8), elements=st.floats(-1e3, 1e3)),
+       a=st.floats(0, 1), w=st.floats(0, 1))
+def test_abs_bound_is_never_below_the_polynomials_size_on_the_interval(coef, a, w):
+    """The proofs' bound of |p| on [a, b] (compiled) against numpy.polynomial on 2001 points of it,
+    and it is no looser than the sum of the Taylor terms' sizes allows (Σ |p^(k)(m)| (h/2)^k / k!)."""
+    b = min(1.0, a + w)
+    got = abs_bound(coef[None, :], np.array([a]), np.array([b]))[0]
+    u = np.linspace(a, b, 2001)
+    p = np.polynomial.Polynomial(coef)
+    assert got >= np.abs(p(u)).max()
+    m, h = (a + b) / 2, (b - a) / 2
+    taylor = sum(abs(p.deriv(k)(m)) * h**k / factorial(k) for k in range(len(coef)))
+    assert got <= taylor * (1 + 1e-9) + 1e-9
