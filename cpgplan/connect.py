@@ -147,7 +147,7 @@ def connect(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings:
 
 
 LAZY_BATCHES = (16, 64, 256)  # candidates checked per lazy round, cheapest first
-LAZY_QP_BATCHES = (4, 12, 48, 192)  # QP candidates solved per lazy round, lowest bound first
+LAZY_QP_BATCHES = (12, 48, 192)  # QP candidates solved per lazy round, lowest bound first
 
 
 def connect_best(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, settings: ArcSettings,
