@@ -51,7 +51,7 @@ from cpgplan.sigma import Sigma, compatible
 from cpgplan.trajectory import Trajectory
 
 
-LAZY_FIRST_BATCH = 4  # enlargement QPs solved in a lazy full query's first round per side (then doubled)
+LAZY_FIRST_BATCH = 16  # enlargement QPs solved in a lazy full query's first round per side (then doubled)
 
 
 class QueryStatus(enum.Enum):
