@@ -239,9 +239,9 @@ def cpg_runs(graph, queries, repeats: int, improve_ms: float | None = None, free
 
     budget = improve_ms or BUDGET_MS
     out = {"CPG": [[] for _ in queries], "CPG+improve": [[] for _ in queries]}
+    planner = Planner(graph)  # one per graph, as PRM* keeps its roadmap: its first-query set-up is not timed
     for k, q in enumerate(queries):
         for _ in range(repeats + 1):  # the first call warms caches up; dropped
-            planner = Planner(graph)
             r = planner.plan(q.start, q.goal, improve=False)
             t = time.perf_counter()
             ri = improve(planner, r, q.start, q.goal, budget_ms=budget)
@@ -277,7 +277,7 @@ def improve_timing(graph, queries, n: int = 50, improve_ms: float | None = None)
 # -- the airspaces -------------------------------------------------------------------------------
 def airspaces(graphs_dir: Path, shared: Path) -> list[dict]:
     """[{name, cfg, graph, radius_m, improve_ms}] for the four airspaces (graphs built once and cached).
-    The order-6 graph's improvement solves QPs: it gets 40 ms (the issue asks ≤ 1/100 of BIT*@5 s
+    The order-6 graph's improvement solves QPs: it gets 10 ms (the issue asks ≤ 1/100 of BIT*@5 s, i.e. ≤ 50 ms
     for the whole query there; ≤ 5 ms only of the cubic paper_2d and urban)."""
     from benchmarks.table1 import case_graph
     from cpgplan.build import cached_graph
@@ -287,7 +287,7 @@ def airspaces(graphs_dir: Path, shared: Path) -> list[dict]:
     urban = load_config(ROOT / "configs" / "urban.toml")
     out = [{"name": "paper_2d cubic", "cfg": paper, "graph": case_graph(1, graphs_dir, paper)[0], "radius_m": 0.0},
            {"name": "paper_2d l=6 R=300 m", "cfg": paper, "graph": case_graph(2, graphs_dir, paper)[0],
-            "radius_m": 300.0, "improve_ms": 40.0},
+            "radius_m": 300.0, "improve_ms": 10.0},
            {"name": "urban", "cfg": urban, "graph": cached_graph(urban, graphs_dir / "urban.cpg.npz", progress=False),
             "radius_m": 0.0}]
     zones = shared / "geojson" / OPENAIP

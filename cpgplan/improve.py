@@ -125,15 +125,21 @@ def _screen(planner) -> float:
     return SCREEN_PAD * planner.graph.airspace.margin_m
 
 
-def _route(planner, result, start: Pose2D, goal: Pose2D) -> _Chain:
-    """The search's route as a chain: start, its nodes (stored position and ψ), goal."""
+def _route(planner, result, start: Pose2D, goal: Pose2D) -> tuple[_Chain, np.ndarray]:
+    """The search's route as a chain: start, its fan poses if it turned through a fan (the arcs'
+    start points and tangents), its nodes (stored position and ψ), goal; and the graph node of each
+    pose (-1 for the start, fan poses and goal)."""
     nodes = np.asarray(result.nodes, np.intp)
-    xy = planner.graph.nodes.xy[nodes]
-    x = np.concatenate([[start.east_m], xy[:, 0], [goal.east_m]])
-    y = np.concatenate([[start.north_m], xy[:, 1], [goal.north_m]])
-    psi = np.concatenate([[start.psi], planner.graph.nodes.psi[nodes], [goal.psi]])
     t = result.trajectory
-    return _Chain(x, y, psi, t.theta, t.chord, t.coef, arc_length(t.chord, t.coef), np.ones(len(t.chord), bool))
+    lead = len(t.chord) - len(nodes) - 1  # fan chain arcs before the first node
+    xy = planner.graph.nodes.xy[nodes]
+    fan_psi = t.theta[1:lead + 1] + np.arctan(polyval(polyder(t.coef[1:lead + 1]), np.zeros(1))[:, 0] / t.chord[1:lead + 1])
+    x = np.concatenate([t.x0[:lead + 1], xy[:, 0], [goal.east_m]])
+    y = np.concatenate([t.y0[:lead + 1], xy[:, 1], [goal.north_m]])
+    psi = np.concatenate([[start.psi], fan_psi, planner.graph.nodes.psi[nodes], [goal.psi]])
+    node_of_pose = np.concatenate([np.full(lead + 1, -1), nodes, [-1]])
+    ch = _Chain(x, y, psi, t.theta, t.chord, t.coef, arc_length(t.chord, t.coef), np.ones(len(t.chord), bool))
+    return ch, node_of_pose
 
 
 def shortcut(planner, ch: _Chain) -> tuple[_Chain, np.ndarray]:
@@ -298,7 +304,7 @@ def improve(planner, result, start: Pose2D, goal: Pose2D, rounds=DESCENT_ROUNDS,
     t0 = time.perf_counter()
     if not result or not result.nodes or planner.graph.cost is not None:
         return result
-    route = _route(planner, result, start, goal)
+    route, node_of_pose = _route(planner, result, start, goal)
     ch, keep = shortcut(planner, route)
     if SPLIT_CHORD > 0:
         ch = split(planner, ch, SPLIT_CHORD * planner.sigma.max_chord_m)
@@ -315,6 +321,6 @@ def improve(planner, result, start: Pose2D, goal: Pose2D, rounds=DESCENT_ROUNDS,
     traj = Trajectory(ch.x[:-1], ch.y[:-1], ch.theta, ch.chord, ch.coef)
     if not traj.length_m < result.length_m:
         return result
-    nodes = tuple(int(result.nodes[k - 1]) for k in keep[1:-1])
+    nodes = tuple(int(node_of_pose[k]) for k in keep[1:-1] if node_of_pose[k] >= 0)
     ms = result.query_ms + (time.perf_counter() - t0) * 1e3
     return QueryResult(result.status, traj, nodes, result.reason, ms, float(ch.length.sum()))

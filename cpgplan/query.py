@@ -13,6 +13,11 @@ enlargement: arcs from every Σ-controllable node into the goal Ef (step 1).
 
       cost(E0 → Ef) = min( W(E0 → Ef),  min_j W(E0 → E_j) + dist(E_j → Ef) ).
 
+Starts may also leave through a *turning fan* (:mod:`cpgplan.fans`): poses on the vehicle's
+tightest left and right turns, reached by a chain of certified arcs, from which the search may
+leave as from the start; a route whose start heading points away from the goal then turns where
+the vehicle can, not only where nodes are (``Planner(graph, fans=False)``: without).
+
 Arcs closed by pop-up restrictions (:meth:`Planner.restrict`) are masked in
 both searches; a change of the restrictions drops the cached distances, and
 replans use A* until they are made again.
@@ -35,14 +40,17 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from cpgplan import search
-from cpgplan.arcs import ArcSettings
+from cpgplan.admissibility import admissible
+from cpgplan.arcs import ArcSettings, solve_arcs
 from cpgplan.clearance import ClearanceGrid
 from cpgplan.connect import connect, connect_best
 from cpgplan.cost import CostSettings, arc_costs
 from cpgplan.bounds import arc_length_lower_bound, zone_disks
 from cpgplan.errors import CpgError
+from cpgplan.fans import FAN_CANDIDATES, FAN_REACH, chain_lengths, chain_of, fan_poses, fan_radius, fan_steps
 from cpgplan.graph import CoreGraph
 from cpgplan.nodes import segment_clear
+from cpgplan.polynomials import arc_length
 from cpgplan.poses import Pose2D
 from cpgplan.restrictions import (PROOF_GRID_NODES, Restriction, arcs_near, check_polygon, proof_airspace, proven_clear,
                                   proven_clear_columns)
@@ -91,11 +99,17 @@ class _Arcs:
     chord: np.ndarray
     coef: np.ndarray
     length: np.ndarray
-    weight: np.ndarray  # eq. (5) cost; the length on a pure-length graph
+    weight: np.ndarray  # eq. (5) cost, plus the fan chain's before it; the length on a pure-length graph
+    origin: np.ndarray  # (k,) int: 0 the pose itself, k > 0 its fan pose k - 1 (see _Fan)
 
     def select(self, mask: np.ndarray) -> "_Arcs":
         return _Arcs(self.node[mask], self.x0[mask], self.y0[mask], self.theta[mask], self.chord[mask],
-                     self.coef[mask], self.length[mask], self.weight[mask])
+                     self.coef[mask], self.length[mask], self.weight[mask], self.origin[mask])
+
+    def cheapest_direct(self) -> "_Arcs":
+        """The direct arcs (node -1) reduced to the cheapest one (empty if none)."""
+        d = np.nonzero(self.node < 0)[0]
+        return self.select(d[np.argmin(self.weight[d])][None] if len(d) else d)
 
     def columns(self, k: int) -> tuple:
         sl = slice(k, k + 1)
@@ -113,6 +127,39 @@ class _Cands:
     chord: np.ndarray
     m0: np.ndarray
     m1: np.ndarray
+    pre: np.ndarray  # (k,) weight before the arc: its fan chain's (0 from the pose itself)
+    origin: np.ndarray  # (k,) int: 0 the pose itself, k > 0 fan pose k - 1
+
+    def __add__(self, other: "_Cands") -> "_Cands":
+        return _Cands(*(np.concatenate([a, b]) for a, b in zip(self.columns(), other.columns())))
+
+    def columns(self) -> tuple:
+        return self.node, self.x0, self.y0, self.theta, self.chord, self.m0, self.m1, self.pre, self.origin
+
+    def take(self, idx: np.ndarray) -> "_Cands":
+        return _Cands(*(a[idx] for a in self.columns()))
+
+
+@dataclass(frozen=True, eq=False)
+class _Fan:
+    """A start's turning fan (:mod:`cpgplan.fans`): its poses and their certified chains."""
+
+    x: np.ndarray  # (n,) fan pose east, m
+    y: np.ndarray  # (n,) north, m
+    psi: np.ndarray  # (n,) rad
+    prev: np.ndarray  # (n,) the pose each chain arc leaves from (-1: the start)
+    x0: np.ndarray  # (n,) chain arc into pose k: chord origin, angle, length, coefficients
+    y0: np.ndarray
+    theta: np.ndarray
+    chord: np.ndarray
+    coef: np.ndarray  # (n, l+1)
+    pre: np.ndarray  # (n,) weight of the chain start → pose k (inf: a chain arc was refused)
+
+    def columns(self, origin: int) -> tuple:
+        """Trajectory columns of the chain to ``origin`` (0: the start itself, none)."""
+        k = chain_of(self.prev, origin - 1) if origin > 0 else []
+        return self.x0[k], self.y0[k], self.theta[k], self.chord[k], self.coef[k]
+
 
 
 @dataclass(frozen=True)
@@ -138,6 +185,11 @@ class _Distances:
 def _ends(c: "_Cands") -> tuple:
     """Chord ends (ax, ay, bx, by) ENU m of candidates."""
     return c.x0, c.y0, c.x0 + c.chord * np.cos(c.theta), c.y0 + c.chord * np.sin(c.theta)
+
+
+def _joined(parts: list) -> Trajectory:
+    """One trajectory from column tuples (x0, y0, theta, chord, coef) of consecutive arcs."""
+    return Trajectory(*(np.concatenate(col) for col in zip(*parts)))
 
 
 def _check_2d(pose, what: str) -> None:
@@ -184,7 +236,18 @@ class GoalSearch:
 def nodes_within(tree: cKDTree, pos_start: np.ndarray, xy: np.ndarray, radius_m: float) -> np.ndarray:
     """Ids of the nodes whose position is within ``radius_m`` of ``xy`` (nodes sorted by position;
     ``pos_start[p]`` is the first node of position p)."""
-    p = np.asarray(tree.query_ball_point(xy, radius_m), dtype=np.intp)
+    return nodes_at(pos_start, np.asarray(tree.query_ball_point(xy, radius_m), dtype=np.intp))
+
+
+def _best_per_group(group: np.ndarray, score: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the ``k`` lowest ``score`` of each ``group`` (ties by index)."""
+    order = np.lexsort((score, group))
+    g = group[order]
+    return order[np.arange(len(order)) - np.searchsorted(g, g, side="left") < k]
+
+
+def nodes_at(pos_start: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Ids of the nodes at positions ``p`` (see :func:`nodes_within`)."""
     if len(p) == 0:
         return p
     a, b = pos_start[p], pos_start[p + 1]
@@ -214,13 +277,21 @@ def choose_route(arcs, direct, goal, dist, succ, n_nodes: int, start) -> tuple:
 
 
 class Planner:
-    """Queries on one stored graph; cache the goal once, replan from many starts."""
+    """Queries on one stored graph; cache the goal once, replan from many starts. ``fans``: starts
+    may also leave through their turning fans (:mod:`cpgplan.fans`), of turn radius ``fan_radius_m``
+    (m; default :func:`cpgplan.fans.fan_radius`)."""
 
-    def __init__(self, graph: CoreGraph):
+    def __init__(self, graph: CoreGraph, fans: bool = True, fan_radius_m: float | None = None):
         self.graph = graph
+        self.fans = fans
         s = graph.settings
         self.sigma = Sigma(**s["sigma"])
         self.arc_settings = ArcSettings(**s["arcs"])
+        self.fan_radius_m = (fan_radius(self.arc_settings.min_radius_m, self.sigma.max_chord_m)
+                             if fan_radius_m is None else float(fan_radius_m))
+        if not (np.isfinite(self.fan_radius_m) and self.fan_radius_m > 0):
+            raise CpgError(f"fan_radius_m must be > 0 m, got {fan_radius_m}")
+        self._fan_shape = None  # (solved?, coef (2, l+1)): the two shapes of every fan chain arc, made once
         self._zones = SideZones.from_airspace(graph.airspace, self.arc_settings.side_pad_m)
         self.compat_distance_m = float(s["nodes"].get("compat_distance_m", 0.0))
         self._tree = cKDTree(graph.nodes.positions)
@@ -279,7 +350,80 @@ class Planner:
         nodes, theta, chord, m0, m1 = nodes[mask], theta[mask], chord[mask], m0[mask], m1[mask]
         x0 = np.full(len(nodes), px) if outgoing else self._xy[nodes, 0]
         y0 = np.full(len(nodes), py) if outgoing else self._xy[nodes, 1]
-        return _Cands(nodes, x0, y0, theta, chord, m0, m1)
+        return _Cands(nodes, x0, y0, theta, chord, m0, m1, np.zeros(len(nodes)), np.zeros(len(nodes), np.int64))
+
+    def _certified(self, x0, y0, theta, chord, coef) -> np.ndarray:
+        """The admissibility proof and the pop-up zones' of solved arcs → (k,) bool."""
+        g = self.graph
+        ok = admissible(g.airspace, g.grid, x0, y0, theta, chord, coef)
+        for r in self._restrictions.values():
+            ok &= proven_clear_columns(r, x0, y0, theta, chord, coef)
+        return ok
+
+    def _fan(self, start: Pose2D) -> _Fan | None:
+        """The turning fan of ``start`` with its chains certified; None with fans off or none usable."""
+        if not self.fans:
+            return None
+        step, n = fan_steps(self.sigma.max_turn_deg)
+        px, py, ppsi, prev, theta, chord, m0, m1 = fan_poses(start.east_m, start.north_m, start.psi,
+                                                             self.fan_radius_m, step, n)
+        if self._fan_shape is None:  # each chain arc turns one step left or right: two shapes, solved once
+            b = solve_arcs(self.arc_settings, chord[[0, n]], m0[[0, n]], m1[[0, n]])
+            self._fan_shape = (bool(b.ok.all()), b.coef)
+        solved, shape = self._fan_shape
+        if not solved or n == 0:
+            return None
+        coef = np.repeat(shape, n, axis=0)
+        back = np.maximum(prev, 0)
+        x0, y0 = np.where(prev >= 0, px[back], start.east_m), np.where(prev >= 0, py[back], start.north_m)
+        sigma_ok = compatible(self.sigma, x0, y0, np.where(prev >= 0, ppsi[back], start.psi), px, py, ppsi)[0]
+        ok = sigma_ok & self._certified(x0, y0, theta, chord, coef)
+        length = arc_length(chord, coef)
+        pre = chain_lengths(prev, np.where(ok, self._weigh(x0, y0, theta, chord, coef, length), np.inf))
+        if not np.isfinite(pre).any():
+            return None
+        return _Fan(px, py, ppsi, prev, x0, y0, theta, chord, coef, pre)
+
+    def _start_cands(self, start: Pose2D, goal: Pose2D) -> tuple[_Cands, _Fan | None]:
+        """The candidate arcs leaving ``start`` (the direct one to ``goal`` included) and, with a
+        fan, those of its fan poses (:meth:`_fan_cands`)."""
+        c = self._candidates(self._near_nodes(start), start, True, goal=goal)
+        fan = self._fan(start)
+        return (c, None) if fan is None else (c + self._fan_cands(fan, goal), fan)
+
+    def _fan_cands(self, fan: _Fan, goal: Pose2D) -> _Cands:
+        """Candidate arcs from each usable fan pose, its direct one to the goal included: of the
+        Σ-compatible ones within ``FAN_REACH`` of Σ's longest chord, at most one per node position,
+        the ``4·FAN_CANDIDATES`` with the shortest estimate of arc + straight line on to the goal (the
+        cubic's length to second order in its end slopes: it sees the heading each node asks for),
+        and of these the ``FAN_CANDIDATES`` with the lowest bound of arc + line on
+        (:meth:`_weight_bounds`). A ranking only: every arc offered is solved and proven as any other."""
+        ks = np.nonzero(np.isfinite(fan.pre))[0]
+        gx, gy = goal.east_m, goal.north_m
+        reach = FAN_REACH * self.sigma.max_chord_m
+        near = self._tree.query_ball_point(np.column_stack([fan.x[ks], fan.y[ks]]), reach)
+        nodes = [np.append(nodes_at(self._pos_start, np.asarray(p, np.intp)), -1) for p in near]
+        nd = np.concatenate(nodes)
+        o = np.repeat(ks, [len(n) for n in nodes])
+        to = np.maximum(nd, 0)
+        nx, ny = np.where(nd >= 0, self._xy[to, 0], gx), np.where(nd >= 0, self._xy[to, 1], gy)
+        npsi = np.where(nd >= 0, self._psi[to], goal.psi)
+        mask, theta, chord, m0, m1 = compatible(self.sigma, fan.x[o], fan.y[o], fan.psi[o], nx, ny, npsi)
+        c = _Cands(nd, fan.x[o], fan.y[o], theta, chord, m0, m1, fan.pre[o], o + 1).take(mask)
+        on = np.hypot(gx - nx[mask], gy - ny[mask])  # 0 for the direct arcs
+        estimate = c.chord * (1 + (2 * c.m0**2 - c.m0 * c.m1 + 2 * c.m1**2) / 30) + on
+        # (one direction per position first, so that the few kept spread over the positions)
+        where = np.where(c.node >= 0, self.graph.nodes.pos[np.maximum(c.node, 0)], -1)
+        keep = _best_per_group(c.origin * (len(self.graph.nodes.positions) + 1) + where + 1, estimate, 1)
+        c, on, estimate = c.take(keep), on[keep], estimate[keep]
+        keep = _best_per_group(c.origin, estimate, 4 * FAN_CANDIDATES)
+        c, on = c.take(keep), on[keep]
+        return c.take(_best_per_group(c.origin, self._weight_bounds(c) + on, FAN_CANDIDATES))
+
+    @staticmethod
+    def _lead(fan: _Fan | None, origin: int) -> list:
+        """The trajectory columns before an enlargement arc of ``origin``: its fan chain, if any."""
+        return [fan.columns(int(origin))] if fan is not None and origin > 0 else []
 
     def _solve(self, c: _Cands, sel: np.ndarray | None = None) -> tuple[np.ndarray, _Arcs]:
         """Candidates ``sel`` of ``c`` (all: None) through the build's pipeline and the pop-up zones'
@@ -297,7 +441,7 @@ class Planner:
         ok = np.zeros(len(sel), bool)
         ok[k] = True
         return ok, _Arcs(c.node[sel][k], x0[k], y0[k], theta[k], chord[k], coef, length,
-                         self._weigh(x0[k], y0[k], theta[k], chord[k], coef, length))
+                         self._weigh(x0[k], y0[k], theta[k], chord[k], coef, length) + c.pre[sel][k], c.origin[sel][k])
 
     def _arcs(self, nodes: np.ndarray, pose: Pose2D, outgoing: bool, goal: Pose2D | None = None) -> _Arcs:
         """Admissible arcs pose → nodes (``outgoing``) or nodes → pose (see :meth:`_candidates`)."""
@@ -309,31 +453,24 @@ class Planner:
             return length
         return arc_costs(self._cost, self.graph.grid, x0, y0, theta, chord, coef, length)
 
-    def _best_start_arc(self, start: Pose2D, dist: np.ndarray) -> _Arcs | None:
-        """The one start arc (to a node, or straight to the goal as node -1) that minimizes
-        arc length + distance on to the goal; admissibility is checked lazily, cheapest first.
-        (On a graph with costs the start arcs' costs are only known once solved: None, so that the
-        full enlargement weighs them all.)"""
+    def _best_start_arc(self, start: Pose2D, dist: np.ndarray) -> tuple[_Arcs, _Fan | None] | None:
+        """The one start arc (to a node, or straight to the goal as node -1; from the start or one of
+        its fan poses) that minimizes fan chain + arc length + distance on to the goal, with the fan;
+        admissibility is checked lazily, cheapest first. (On a graph with costs the start arcs' costs
+        are only known once solved: None, so that the full enlargement weighs them all.)"""
         if self._cost.active or self._restrictions:  # (start arcs must pass the pop-up zones' proof too)
             return None
-        g = self._goal
-        nodes = np.append(self._near_nodes(start), -1)
-        nx = np.append(self._xy[nodes[:-1], 0], g.pose.east_m)
-        ny = np.append(self._xy[nodes[:-1], 1], g.pose.north_m)
-        npsi = np.append(self._psi[nodes[:-1]], g.pose.psi)
-        mask, theta, chord, m0, m1 = compatible(self.sigma, start.east_m, start.north_m, start.psi, nx, ny, npsi)
-        nodes, theta, chord, m0, m1 = nodes[mask], theta[mask], chord[mask], m0[mask], m1[mask]
-        extra = np.where(nodes >= 0, dist[np.maximum(nodes, 0)], 0.0)
-        x0, y0 = np.full(len(nodes), start.east_m), np.full(len(nodes), start.north_m)
+        c, fan = self._start_cands(start, self._goal.pose)
+        extra = c.pre + np.where(c.node >= 0, dist[np.maximum(c.node, 0)], 0.0)
         gr = self.graph
-        best = connect_best(gr.airspace, gr.grid, self._zones, self.arc_settings, x0, y0, theta, chord, m0, m1,
-                            extra, self._disks)
+        best = connect_best(gr.airspace, gr.grid, self._zones, self.arc_settings, c.x0, c.y0, c.theta, c.chord, c.m0,
+                            c.m1, extra, self._disks)
         if best is None:
             return None
         k, coef, length = best
         sl = slice(k, k + 1)
-        return _Arcs(nodes[sl], x0[sl], y0[sl], theta[sl], chord[sl], coef[None, :], np.array([length]),
-                     np.array([length]))
+        return _Arcs(c.node[sl], c.x0[sl], c.y0[sl], c.theta[sl], c.chord[sl], coef[None, :], np.array([length]),
+                     np.array([length + c.pre[k]]), c.origin[sl]), fan
 
     def _connect(self, x0, y0, theta, chord, m0, m1):
         """The offline build's arc pipeline (solve, Σ1, admissibility, sides, weights)."""
@@ -439,13 +576,13 @@ class Planner:
         ok, why = self._pose_ok(start)
         if not ok:
             return done(QueryStatus.START_BLOCKED, reason=why)
-        sides = [self._candidates(self._near_nodes(start), start, True, goal=goal),
-                 self._candidates(self._near_nodes(goal), goal, False)]
+        S, fan = self._start_cands(start, goal)
+        sides = [S, self._candidates(self._near_nodes(goal), goal, False)]
         S, G = sides
         if not (S.node < 0).any() and not self._may_join(S.node, G.node):
             return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {goal} "
                                                         "(they are in parts of the graph that no arc links)")
-        w = [self._weight_bounds(c) for c in sides]
+        w = [self._weight_bounds(c) + c.pre for c in sides]
         solved = [np.zeros(len(c.node), bool) for c in sides]
         arcs: list[dict] = [{}, {}]  # candidate index → (coef, length)
         N = self.graph.n_nodes
@@ -468,7 +605,7 @@ class Planner:
             ok, got = self._solve(sides[side], open_)
             solved[side][open_] = True
             w[side][open_[~ok]] = np.inf
-            w[side][open_[ok]] = got.length
+            w[side][open_[ok]] = got.weight
             for i, k in enumerate(open_[ok]):
                 arcs[side][int(k)] = (got.coef[i], got.length[i])
 
@@ -478,12 +615,13 @@ class Planner:
             cost, k, path, _ = search.astar(self.graph.indptr, self.graph.dst, self._weight, self._enabled, self._xy,
                                             self._h_per_m, S.node[s_nodes].astype(np.int64), w[0][s_nodes], goal_w,
                                             goal.east_m, goal.north_m)
-            d = int(direct[0]) if len(direct) else -1
+            d = int(direct[np.argmin(w[0][direct])]) if len(direct) else -1
             if d >= 0 and w[0][d] <= cost and np.isfinite(w[0][d]):
                 if not solved[0][d]:
                     solve(0, d)
                     continue
-                return done(QueryStatus.OK, trajectory=Trajectory(*self._columns(S, d, arcs[0][d][0])),
+                parts = [*self._lead(fan, S.origin[d]), self._columns(S, d, arcs[0][d][0])]
+                return done(QueryStatus.OK, trajectory=_joined(parts),
                             cost=float(w[0][d]))
             if not np.isfinite(cost):
                 if not (solved[0].all() and solved[1].all()):  # every candidate solved: then say why
@@ -504,8 +642,9 @@ class Planner:
                 solve(1, kg)
         nodes = path.tolist()
         mid = self.graph.arc_columns(self.graph.arc_ids(path[:-1], path[1:]))
-        parts = [self._columns(S, ks, arcs[0][ks][0]), mid, self._columns(G, kg, arcs[1][kg][0])]
-        traj = Trajectory(*(np.concatenate(col) for col in zip(*parts)))
+        parts = [*self._lead(fan, S.origin[ks]), self._columns(S, ks, arcs[0][ks][0]), mid,
+                 self._columns(G, kg, arcs[1][kg][0])]
+        traj = _joined(parts)
         return done(QueryStatus.OK, trajectory=traj, nodes=tuple(nodes), cost=float(cost))
 
     @staticmethod
@@ -527,7 +666,8 @@ class Planner:
         weight_in = np.full(N, np.inf)
         status = QueryStatus.OK
         if not ok:
-            status, arcs = QueryStatus.GOAL_BLOCKED, _Arcs(*(np.zeros(0),) * 6, np.zeros(0), np.zeros(0))
+            status, arcs = QueryStatus.GOAL_BLOCKED, _Arcs(*(np.zeros(0),) * 6, np.zeros(0), np.zeros(0),
+                                                           np.zeros(0, np.int64))
         elif len(arcs.node) == 0:
             status, why = QueryStatus.GOAL_BLOCKED, f"no admissible arc reaches the goal {goal}"
         else:
@@ -599,18 +739,18 @@ class Planner:
         if search_if_stale and not self.distances_ready:
             return self._search_from(start, t0)
         d = self.distances()
-        both = self._best_start_arc(start, d.dist)
-        if both is None:  # none admissible with a finite cost: the full enlargement says why
-            both = self._arcs(self._near_nodes(start), start, outgoing=True, goal=g.pose)
-        is_direct = both.node < 0
-        arcs, direct = both.select(~is_direct), both.select(is_direct)
+        found = self._best_start_arc(start, d.dist)
+        if found is None:  # none admissible with a finite cost: the full enlargement says why
+            found = self._arcs(self._near_nodes(start), start, outgoing=True, goal=g.pose), None
+        both, fan = found
+        arcs, direct = both.select(both.node >= 0), both.cheapest_direct()
         status, reason, best, path = choose_route(arcs, direct, g, d.dist, d.succ, self.graph.n_nodes, start)
         if status is not QueryStatus.OK:
             return done(status, reason=reason)
         if best < 0:
-            return done(QueryStatus.OK, trajectory=Trajectory(*direct.columns(0)), cost=float(direct.weight[0]))
+            return done(QueryStatus.OK, trajectory=self._direct_route(direct, fan), cost=float(direct.weight[0]))
         cost = float(arcs.weight[best] + d.dist[arcs.node[best]])
-        return done(QueryStatus.OK, trajectory=self._route(arcs, best, path), nodes=tuple(path), cost=cost)
+        return done(QueryStatus.OK, trajectory=self._route(arcs, best, path, fan), nodes=tuple(path), cost=cost)
 
     def _may_join(self, start_nodes: np.ndarray, goal_nodes: np.ndarray) -> bool:
         """False when no start node shares a weakly connected component of the graph with a goal
@@ -623,22 +763,28 @@ class Planner:
         c = self._components
         return bool(np.isin(c[np.asarray(start_nodes, np.int64)], c[np.asarray(goal_nodes, np.int64)]).any())
 
-    def _route(self, arcs: _Arcs, best: int, path) -> Trajectory:
-        """The trajectory: start arc ``best`` → graph nodes ``path`` → the goal's arc."""
+    def _route(self, arcs: _Arcs, best: int, path, fan: _Fan | None = None) -> Trajectory:
+        """The trajectory: (fan chain →) start arc ``best`` → graph nodes ``path`` → the goal's arc."""
         path_arr = np.asarray(path)
         ids = self.graph.arc_ids(path_arr[:-1], path_arr[1:])
         mid = self.graph.arc_columns(ids)
         g = self._goal
-        parts = [arcs.columns(best), mid, g.arcs.columns(int(g.arc_of_node[path[-1]]))]
-        return Trajectory(*(np.concatenate(col) for col in zip(*parts)))
+        parts = [*self._lead(fan, arcs.origin[best]), arcs.columns(best), mid,
+                 g.arcs.columns(int(g.arc_of_node[path[-1]]))]
+        return _joined(parts)
+
+    def _direct_route(self, direct: _Arcs, fan: _Fan | None) -> Trajectory:
+        """The trajectory of direct arc 0 to the goal, after its fan chain if any."""
+        parts = [*self._lead(fan, direct.origin[0]), direct.columns(0)]
+        return _joined(parts)
 
     def _search_from(self, start: Pose2D, t0: float) -> QueryResult:
         """Steps 2–3 by A* from ``start`` (already checked) to the cached goal."""
         g = self._goal
         done = lambda status, **kw: QueryResult(status, query_ms=(time.perf_counter() - t0) * 1e3, **kw)  # noqa: E731
-        both = self._arcs(self._near_nodes(start), start, outgoing=True, goal=g.pose)
-        is_direct = both.node < 0
-        arcs, direct = both.select(~is_direct), both.select(is_direct)
+        cands, fan = self._start_cands(start, g.pose)
+        both = self._solve(cands)[1]
+        arcs, direct = both.select(both.node >= 0), both.cheapest_direct()
         if len(arcs.node) == 0 and len(direct.node) == 0:
             return done(QueryStatus.START_BLOCKED, reason=f"no admissible arc leaves the start {start}")
         if len(direct.node) == 0 and not self._may_join(arcs.node, g.arcs.node):
@@ -648,11 +794,11 @@ class Planner:
                                            self._h_per_m, arcs.node.astype(np.int64), arcs.weight, g.weight_in,
                                            g.pose.east_m, g.pose.north_m)
         if len(direct.node) and direct.weight[0] <= cost:
-            return done(QueryStatus.OK, trajectory=Trajectory(*direct.columns(0)), cost=float(direct.weight[0]))
+            return done(QueryStatus.OK, trajectory=self._direct_route(direct, fan), cost=float(direct.weight[0]))
         if not np.isfinite(cost):
             return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {g.pose}")
         nodes = tuple(path.tolist())
-        return done(QueryStatus.OK, trajectory=self._route(arcs, int(best), nodes), nodes=nodes, cost=float(cost))
+        return done(QueryStatus.OK, trajectory=self._route(arcs, int(best), nodes, fan), nodes=nodes, cost=float(cost))
 
     def plan(self, start: Pose2D, goal: Pose2D, improve: bool = True) -> QueryResult:
         """Full query: enlarge with both poses, then A* (goal-directed) for the cheapest path on the

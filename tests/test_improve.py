@@ -146,8 +146,10 @@ def test_a_mutant_that_accepts_inadmissible_arcs_is_caught(case, monkeypatch):
         return Connected(b.ok, b.coef[b.ok], arc_length(chord[b.ok], b.coef[b.ok]), ArcStats())
 
     planner, plans = case
+    pl = Planner(planner.graph, fans=False)  # (the routes through the graph's nodes, whose shortcuts cut corners)
+    routes = [(q, pl.plan(q.start, q.goal, improve=False)) for q, _, _ in plans]
     monkeypatch.setattr(improve_mod, "connect", accept_all)
-    caught = [zone_violations(improve(planner, r0, q.start, q.goal, budget_ms=None).trajectory) for q, r0, _ in plans]
+    caught = [zone_violations(improve(pl, r0, q.start, q.goal, budget_ms=None).trajectory) for q, r0 in routes]
     assert max(caught) > 0, caught
 
 

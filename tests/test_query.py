@@ -143,14 +143,16 @@ def test_every_returned_path_stays_in_the_domain_and_out_of_every_zone(scn):
     np.testing.assert_allclose(r.trajectory.position([0.0])[0], start.xy, atol=1e-6)
 
 
-def test_lazy_replan_equals_the_full_enlargement(graph):
-    """The replan checks admissibility cheapest-first; its result must be the full search's."""
+@pytest.mark.parametrize("fans", [False, True])
+def test_lazy_replan_equals_the_full_enlargement(graph, fans):
+    """The replan checks admissibility cheapest-first; its start arc must minimize (fan chain +) arc
+    + distance on to the goal over every candidate of the start (and its fan), all solved."""
     rng = np.random.default_rng(5)
-    pl = Planner(graph)
+    pl = Planner(graph, fans=fans, fan_radius_m=30.0)
     goal = Pose2D.from_compass(950, 740, 0)
     pl.set_goal(goal)
     g = pl.distances()
-    n = 0
+    n = through_fan = 0
     while n < 25:
         p = rng.uniform([10, 10], [990, 790])
         if graph.airspace.clearance(p[None])[0] <= 5:
@@ -158,10 +160,13 @@ def test_lazy_replan_equals_the_full_enlargement(graph):
         start = Pose2D(p[0], p[1], rng.uniform(-np.pi, np.pi))
         n += 1
         lazy = pl._best_start_arc(start, g.dist)
-        full = pl._arcs(pl._near_nodes(start), start, outgoing=True, goal=goal)
-        cost = full.length + np.where(full.node >= 0, g.dist[np.maximum(full.node, 0)], 0.0)
+        full = pl._solve(pl._start_cands(start, goal)[0])[1]
+        cost = full.weight + np.where(full.node >= 0, g.dist[np.maximum(full.node, 0)], 0.0)
         if lazy is None:
             assert not np.isfinite(cost).any()
             continue
-        lazy_cost = lazy.length[0] + (g.dist[lazy.node[0]] if lazy.node[0] >= 0 else 0.0)
+        arc = lazy[0]
+        lazy_cost = arc.weight[0] + (g.dist[arc.node[0]] if arc.node[0] >= 0 else 0.0)
         assert lazy_cost == pytest.approx(cost.min(), rel=1e-12)
+        through_fan += int(arc.origin[0] > 0)
+    assert (through_fan > 0) == fans  # some of these random starts do turn through their fan
