@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cpgplan.build3d import build_graph3d
+from cpgplan.graph.build3d import build_graph3d
 from cpgplan.config import load_config
-from cpgplan.graph3d import CoreGraph3D
+from cpgplan.graph.storage3d import CoreGraph3D
 from cpgplan.poses import Pose3D
-from cpgplan.query3d import Planner3D
+from cpgplan.query.planner3d import Planner3D
 
 ROOT = Path(__file__).resolve().parents[1]
 

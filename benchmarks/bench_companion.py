@@ -28,9 +28,9 @@ import numpy as np
 from companion.core import Companion
 from companion.link import open_link
 from companion.runner import run_live
-from cpgplan.build import build_graph, cached_graph
+from cpgplan.graph.build import build_graph, cached_graph
 from cpgplan.config import load_config
-from cpgplan.query3d import planner_for
+from cpgplan.query.planner3d import planner_for
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.visibility import lower_bound
-from cpgplan.build import build_graph
+from cpgplan.graph.build import build_graph
 from cpgplan.config import load_config
-from cpgplan.graph import CoreGraph
+from cpgplan.graph.storage import CoreGraph
 from cpgplan.poses import Pose2D
-from cpgplan.query import Planner
+from cpgplan.query.planner import Planner
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     from companion.recorder import open_recorder
     from companion.replay import read_recording, replay
     from companion.settings import CompanionSettings
-    from cpgplan.build import build_graph
+    from cpgplan.graph.build import build_graph
     from cpgplan.poses import Pose2D
 
     airspace = small_airspace()

@@ -42,7 +42,7 @@ import shapely
 from shapely.geometry import Point
 
 from benchmarks.visibility import lower_bound as visibility_bound
-from cpgplan.airspace import Airspace
+from cpgplan.airspace.planar import Airspace
 from cpgplan.poses import Pose2D
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -232,10 +232,10 @@ def run_ompl(prob: OmplProblem, queries, budgets, repeats: int, prm_build_s: flo
 # -- the CPG side ------------------------------------------------------------------------------
 def cpg_runs(graph, queries, repeats: int, improve_ms: float | None = None, free=None) -> dict:
     """{"CPG": [...], "CPG+improve": [...]} per query and repeat, like :func:`run_ompl`'s
-    (``improve_ms``: the improvement's time budget, default :data:`cpgplan.improve.BUDGET_MS`; the
+    (``improve_ms``: the improvement's time budget, default :data:`cpgplan.query.improve.BUDGET_MS`; the
     paths are re-checked against ``free`` like OMPL's, when given)."""
-    from cpgplan.improve import BUDGET_MS, improve
-    from cpgplan.query import Planner
+    from cpgplan.query.improve import BUDGET_MS, improve
+    from cpgplan.query.planner import Planner
 
     budget = improve_ms or BUDGET_MS
     out = {"CPG": [[] for _ in queries], "CPG+improve": [[] for _ in queries]}
@@ -257,9 +257,9 @@ def cpg_runs(graph, queries, repeats: int, improve_ms: float | None = None, free
 
 
 def improve_timing(graph, queries, n: int = 50, improve_ms: float | None = None) -> dict:
-    """Median and p99 (ms) of :func:`cpgplan.improve.improve` alone on the graph's queries."""
-    from cpgplan.improve import BUDGET_MS, improve
-    from cpgplan.query import Planner
+    """Median and p99 (ms) of :func:`cpgplan.query.improve.improve` alone on the graph's queries."""
+    from cpgplan.query.improve import BUDGET_MS, improve
+    from cpgplan.query.planner import Planner
 
     budget = improve_ms or BUDGET_MS
     planner = Planner(graph)
@@ -280,7 +280,7 @@ def airspaces(graphs_dir: Path, shared: Path) -> list[dict]:
     The order-6 graph's improvement solves QPs: it gets 40 ms (the issue asks ≤ 1/100 of BIT*@5 s
     for the whole query there; ≤ 5 ms only of the cubic paper_2d and urban)."""
     from benchmarks.table1 import case_graph
-    from cpgplan.build import cached_graph
+    from cpgplan.graph.build import cached_graph
     from cpgplan.config import load_config
 
     paper = load_config(ROOT / "configs" / "paper_2d.toml")

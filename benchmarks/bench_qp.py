@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import table1
-from cpgplan.arcs import ArcSettings, solve_arcs
-from cpgplan.build import build_graph, candidate_arcs
+from cpgplan.arcs.cubic import ArcSettings, solve_arcs
+from cpgplan.graph.build import build_graph, candidate_arcs
 from cpgplan.config import load_config
-from cpgplan.nodes import make_nodes
+from cpgplan.graph.nodes import make_nodes
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -36,12 +36,12 @@ def real_city(shared: Path):
     """(airspace, config) of the whole Bucaramanga file: every building a zone, urban.toml's rules."""
     import dataclasses
 
-    from cpgplan.airspace import Airspace
+    from cpgplan.airspace.planar import Airspace
     from cpgplan.config import load_config
     from cpgplan.geodesy import GeoOrigin
     import shapely.geometry
 
-    from cpgplan.geojson import parse_geojson
+    from cpgplan.airspace.geojson import parse_geojson
 
     cfg = load_config(Path(__file__).resolve().parent.parent / "configs" / "urban.toml")
     origin = GeoOrigin(7.1192932, -73.1226577, 960.0)
@@ -71,9 +71,9 @@ def free_poses(graph, n: int, rng, min_clearance_m: float = 6.0):
 
 
 def measure(name: str, air, cfg, dask: bool, workdir: Path) -> dict:
-    from cpgplan.build import build_graph
-    from cpgplan.graph import CoreGraph
-    from cpgplan.query import Planner
+    from cpgplan.graph.build import build_graph
+    from cpgplan.graph.storage import CoreGraph
+    from cpgplan.query.planner import Planner
 
     row = {"graph": name}
     t = time.perf_counter()
@@ -160,11 +160,11 @@ def measure(name: str, air, cfg, dask: bool, workdir: Path) -> dict:
 
 def qp_case(repeats: int = 5) -> dict:
     """The R = 300 m, order-6 ``paper_2d`` graph: full queries (lazy end QPs) and cached-goal replans."""
-    from cpgplan.arcs import ArcSettings
-    from cpgplan.build import build_graph
+    from cpgplan.arcs.cubic import ArcSettings
+    from cpgplan.graph.build import build_graph
     from cpgplan.config import load_config
     from cpgplan.poses import Pose2D
-    from cpgplan.query import Planner
+    from cpgplan.query.planner import Planner
 
     cfg = load_config(Path(__file__).resolve().parent.parent / "configs" / "paper_2d.toml")
     t = time.perf_counter()

@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 from shapely.geometry import Polygon, box
 
-from cpgplan.airspace import Airspace, PolygonZone
+from cpgplan.airspace.planar import Airspace, PolygonZone
 from cpgplan.config import load_config
 
 URBAN = "configs/urban.toml"

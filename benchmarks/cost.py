@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cpgplan.build import build_graph
+from cpgplan.graph.build import build_graph
 from cpgplan.config import load_config
-from cpgplan.cost import CostSettings, circle_zone
-from cpgplan.query import Planner
+from cpgplan.graph.cost import CostSettings, circle_zone
+from cpgplan.query.planner import Planner
 
 ROOT = Path(__file__).resolve().parents[1]
 

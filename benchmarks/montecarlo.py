@@ -45,9 +45,9 @@ from companion.core import HOVER_DEPARTURES, State  # noqa: E402
 from companion.settings import CompanionSettings  # noqa: E402
 from companion.sim import CopterParams, WindConfig  # noqa: E402
 from cpgplan.config import load_config  # noqa: E402
-from cpgplan.graph import CoreGraph  # noqa: E402
+from cpgplan.graph.storage import CoreGraph  # noqa: E402
 from cpgplan.poses import Pose2D  # noqa: E402
-from cpgplan.query import Planner, QueryStatus  # noqa: E402
+from cpgplan.query.planner import Planner, QueryStatus  # noqa: E402
 
 KINDS = ("copter", "plane")
 MAX_WIND_MPS = 6.0

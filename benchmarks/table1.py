@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.visibility import lower_bound
-from cpgplan.arcs import ArcSettings, solve_arcs
-from cpgplan.build import build_graph
+from cpgplan.arcs.cubic import ArcSettings, solve_arcs
+from cpgplan.graph.build import build_graph
 from cpgplan.config import load_config
 from cpgplan.errors import CpgError
-from cpgplan.graph import CoreGraph
-from cpgplan.query import Planner
-from cpgplan.sigma import compatible
+from cpgplan.graph.storage import CoreGraph
+from cpgplan.query.planner import Planner
+from cpgplan.graph.sigma import compatible
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "paper_2d.toml"

@@ -14,7 +14,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Point
 
-from cpgplan.airspace import Airspace
+from cpgplan.airspace.planar import Airspace
 
 
 def obstacles(airspace: Airspace, poly_quad_segs: int = 4, circle_quad_segs: int = 64):

@@ -78,7 +78,7 @@ def _fix_negative_values(argv: list[str], flags=POSE_FLAGS) -> list[str]:
 
 # -- build --------------------------------------------------------------------
 def cmd_build(args) -> int:
-    from cpgplan.build import build_graph
+    from cpgplan.graph.build import build_graph
     from cpgplan.config import load_config
 
     cfg = load_config(args.config, zones_files=args.zones)
@@ -121,7 +121,7 @@ def cmd_build(args) -> int:
 
 
 def _build_3d(cfg, args) -> int:
-    from cpgplan.build3d import build_graph3d
+    from cpgplan.graph.build3d import build_graph3d
 
     v = cfg.vertical
     print(f"3-D: {len(v.layers_m)} layers {v.layers_m[0]:g}..{v.layers_m[-1]:g} m, altitude limits "
@@ -143,7 +143,7 @@ def _apply_overrides(cfg, args):
     """Command-line overrides of the config's [arcs] settings."""
     import dataclasses
 
-    from cpgplan.arcs import ArcSettings
+    from cpgplan.arcs.cubic import ArcSettings
 
     over = {f: getattr(args, a) for a, f in ARC_FLAGS.items() if getattr(args, a, None) is not None}
     if not over:
@@ -166,7 +166,7 @@ def _build_kwargs(args) -> dict:
 
 # -- plan ---------------------------------------------------------------------
 def _plan(args):
-    from cpgplan.graph3d import load_graph
+    from cpgplan.graph.storage3d import load_graph
 
     graph = load_graph(args.graph)
     dims = getattr(graph, "dims", 2)
@@ -190,11 +190,11 @@ def _plan(args):
 def _query(graph, poses):
     """Plan through ``poses`` (one leg per pair) on a 2-D or 3-D graph."""
     if getattr(graph, "dims", 2) == 3:
-        from cpgplan.query3d import Planner3D
+        from cpgplan.query.planner3d import Planner3D
 
         return Planner3D(graph).plan_via(poses)
-    from cpgplan.query import Planner, QueryResult, QueryStatus
-    from cpgplan.trajectory import Trajectory
+    from cpgplan.query.planner import Planner, QueryResult, QueryStatus
+    from cpgplan.query.trajectory import Trajectory
 
     planner = Planner(graph)
     if len(poses) == 2:
@@ -272,9 +272,9 @@ def cmd_plan(args) -> int:
 
 # -- plot ---------------------------------------------------------------------
 def cmd_plot(args) -> int:
-    from cpgplan.graph3d import load_graph
+    from cpgplan.graph.storage3d import load_graph
     from cpgplan.plotting import plot_graph
-    from cpgplan.query import Planner
+    from cpgplan.query.planner import Planner
 
     graph = load_graph(args.graph)
     if getattr(graph, "dims", 2) == 3:
@@ -321,10 +321,10 @@ def _plot_3d(graph, args) -> int:
 # -- demo (the main job until the companion lands) ----------------------------
 def cmd_demo(args) -> int:
     """Build the default graph if missing, plan the config's queries, write a PNG."""
-    from cpgplan.build import cached_graph
+    from cpgplan.graph.build import cached_graph
     from cpgplan.config import load_config
     from cpgplan.plotting import plot_graph
-    from cpgplan.query import Planner
+    from cpgplan.query.planner import Planner
 
     cfg = load_config(args.config)
     out_dir = Path(args.out)

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cpgplan.airspace import Airspace
-from cpgplan.graph import CoreGraph
-from cpgplan.polynomials import to_world
-from cpgplan.trajectory import Trajectory
+from cpgplan.airspace.planar import Airspace
+from cpgplan.graph.storage import CoreGraph
+from cpgplan.arcs.polynomials import to_world
+from cpgplan.query.trajectory import Trajectory
 
 
 def _plt():
@@ -55,7 +55,7 @@ def draw_airspace(ax, airspace: Airspace, km: bool = False) -> None:
 
 
 def draw_soft_zones(ax, cost, km: bool = False) -> None:
-    """The [cost] soft zones (cpgplan.cost), shaded by cost per metre (darker: dearer), labelled."""
+    """The [cost] soft zones (cpgplan.graph.cost), shaded by cost per metre (darker: dearer), labelled."""
     zones = [z for z in cost.soft_zones if z.cost_per_m > 0]
     if not zones:
         return

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from cpgplan.graph3d import CoreGraph3D, Trajectory3D
+from cpgplan.graph.storage3d import CoreGraph3D, Trajectory3D
 from cpgplan.plotting import _plt
 
 

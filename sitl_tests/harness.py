@@ -14,9 +14,9 @@ from companion.link import open_link
 from companion.runner import run_lockstep
 from companion.settings import CompanionSettings
 from companion.sim import CopterParams, SimConfig, Simulator, WindConfig
-from cpgplan.build import build_graph
+from cpgplan.graph.build import build_graph
 from cpgplan.config import load_config
-from cpgplan.query import Planner
+from cpgplan.query.planner import Planner
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -97,8 +97,8 @@ def test_a_graph_for_another_airspace_is_refused(urban, tmp_path, capsys):
 
     cfg, graph = urban
     g = tmp_path / "g.npz"
-    from cpgplan.airspace import Airspace
-    from cpgplan.graph import CoreGraph
+    from cpgplan.airspace.planar import Airspace
+    from cpgplan.graph.storage import CoreGraph
 
     other = Airspace(graph.airspace.origin, graph.airspace.domain, graph.airspace.polygons[1:],
                      graph.airspace.circles, graph.airspace.margin_m)

@@ -10,7 +10,7 @@ import numpy as np
 from companion.core import Companion, State
 from companion.link import open_link
 from companion.runner import run_live
-from cpgplan.query import Planner
+from cpgplan.query.planner import Planner
 
 from harness import ROOT
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cpgplan.build import build_graph
+from cpgplan.graph.build import build_graph
 from scenarios import (BUILDINGS, SHARED_DATA, SMALL_RULES, SMALL_SIGMA, city_airspace, fly_lockstep,
                        generated_airspace, small_airspace)
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 from shapely.geometry import Polygon, box
 
-from cpgplan.airspace import Airspace, CircleZone, PolygonZone
+from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.nodes import NodeRules
-from cpgplan.sigma import Sigma
+from cpgplan.graph.nodes import NodeRules
+from cpgplan.graph.sigma import Sigma
 
 ROOT = Path(__file__).resolve().parents[1]
 # the workplace's real-world files (../shared/data beside the repository; CPG_SHARED_DATA elsewhere)
@@ -95,7 +95,7 @@ def fly_lockstep(graph, airspace, *, observer=None, duration_s: float = FLIGHT_S
     from companion.runner import run_lockstep
     from companion.settings import CompanionSettings
     from cpgplan.poses import Pose2D
-    from cpgplan.query3d import planner_for
+    from cpgplan.query.planner3d import planner_for
 
     settings = settings or CompanionSettings(cruise_speed_mps=15.0)
     target = target or Pose2D.from_compass(900.0, 700.0, 45.0)
@@ -198,7 +198,7 @@ def block_config(folder: Path, ceiling_zone: bool = True, origin: tuple | None =
     import json
 
     from cpgplan.geodesy import GeoOrigin
-    from cpgplan.geojson import local_to_lonlat
+    from cpgplan.airspace.geojson import local_to_lonlat
 
     lat, lon, alt = origin or BLOCK_ORIGIN
     feats = block_features()

@@ -14,21 +14,21 @@ import pytest
 import shapely
 from shapely.geometry import box
 
-from cpgplan.airspace import Airspace, CircleZone, PolygonZone
-from cpgplan.airspace3d import Airspace3D, admissible_3d
-from cpgplan.arcs import ArcSettings
-from cpgplan.build3d import build_graph3d
+from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
+from cpgplan.airspace.volumes import Airspace3D, admissible_3d
+from cpgplan.arcs.cubic import ArcSettings
+from cpgplan.graph.build3d import build_graph3d
 from cpgplan.errors import CpgError, GraphFileError
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.graph import CoreGraph
-from cpgplan.graph3d import CoreGraph3D, load_graph
-from cpgplan.nodes import NodeRules
-from cpgplan.polynomials import cubic_coef, polyval  # polyval: only where it is what is tested
+from cpgplan.graph.storage import CoreGraph
+from cpgplan.graph.storage3d import CoreGraph3D, load_graph
+from cpgplan.graph.nodes import NodeRules
+from cpgplan.arcs.polynomials import cubic_coef, polyval  # polyval: only where it is what is tested
 from cpgplan.poses import Pose2D, Pose3D
-from cpgplan.query import Planner
-from cpgplan.query3d import Planner3D
-from cpgplan.sigma import Sigma
-from cpgplan.vertical import VerticalSettings, poly_range, profile_coef, shift_scale, slope_within
+from cpgplan.query.planner import Planner
+from cpgplan.query.planner3d import Planner3D
+from cpgplan.graph.sigma import Sigma
+from cpgplan.arcs.vertical import VerticalSettings, poly_range, profile_coef, shift_scale, slope_within
 
 from checks import poly
 

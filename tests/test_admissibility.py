@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from shapely.geometry import LineString, Polygon, box
 
-from cpgplan.admissibility import admissible
-from cpgplan.airspace import Airspace, CircleZone, PolygonZone
-from cpgplan.clearance import ClearanceGrid
+from cpgplan.arcs.admissibility import admissible
+from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
+from cpgplan.airspace.clearance import ClearanceGrid
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.polynomials import cubic_coef
+from cpgplan.arcs.polynomials import cubic_coef
 
 from checks import poly, violations, world
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cpgplan.polynomials import arc_length, cubic_coef, curvature, polyder, polyval, to_world
+from cpgplan.arcs.polynomials import arc_length, cubic_coef, curvature, polyder, polyval, to_world
 
 
 def test_cubic_meets_its_four_boundary_conditions():

@@ -10,8 +10,8 @@ import pytest
 
 from companion import link as L
 from companion.bezier import bezier_messages, cubic_pieces
-from cpgplan.polynomials import cubic_coef
-from cpgplan.trajectory import Trajectory
+from cpgplan.arcs.polynomials import cubic_coef
+from cpgplan.query.trajectory import Trajectory
 
 from checks import world
 

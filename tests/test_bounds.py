@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from cpgplan.arcs import ArcSettings, solve_arcs
-from cpgplan.connect import connect, connect_best
-from cpgplan.bounds import arc_length_lower_bound, dubins_length
-from cpgplan.polynomials import arc_length
-from cpgplan.sides import SideZones
-from cpgplan.clearance import ClearanceGrid
+from cpgplan.arcs.cubic import ArcSettings, solve_arcs
+from cpgplan.arcs.connect import connect, connect_best
+from cpgplan.arcs.bounds import arc_length_lower_bound, dubins_length
+from cpgplan.arcs.polynomials import arc_length
+from cpgplan.arcs.sides import SideZones
+from cpgplan.airspace.clearance import ClearanceGrid
 
 
 def test_straight_and_u_turn_lengths():
@@ -54,7 +54,7 @@ def test_lazy_qp_enlargement_equals_the_full_one(seed):
     """connect_best poses QPs only while they can win, and finds the best total of a full connect."""
     from shapely.geometry import Polygon, box
 
-    from cpgplan.airspace import Airspace, CircleZone, PolygonZone
+    from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
     from cpgplan.geodesy import GeoOrigin
 
     ell = Polygon([(550, 150), (800, 150), (800, 300), (650, 300), (650, 600), (550, 600)])
@@ -87,13 +87,13 @@ def test_lazy_full_query_on_a_qp_graph_equals_the_full_enlargement():
     full enlargement (every goal arc solved, then Dijkstra) gives, and are as safe."""
     from shapely.geometry import Polygon, box
 
-    from cpgplan.airspace import Airspace, CircleZone, PolygonZone
-    from cpgplan.build import build_graph
+    from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
+    from cpgplan.graph.build import build_graph
     from cpgplan.geodesy import GeoOrigin
-    from cpgplan.nodes import NodeRules
+    from cpgplan.graph.nodes import NodeRules
     from cpgplan.poses import Pose2D
-    from cpgplan.query import Planner
-    from cpgplan.sigma import Sigma
+    from cpgplan.query.planner import Planner
+    from cpgplan.graph.sigma import Sigma
 
     ell = Polygon([(550, 150), (800, 150), (800, 300), (650, 300), (650, 600), (550, 600)])
     air = Airspace(GeoOrigin(47.4, 8.5, 400), box(0, 0, 1000, 800), polygons=(PolygonZone(ell, "L"),),

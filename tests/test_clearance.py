@@ -7,10 +7,10 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import MultiLineString, Polygon, box
 
-import cpgplan._segments as segments
-from cpgplan._segments import SegmentBuckets, rings_segments
-from cpgplan.airspace import Airspace, CircleZone, PolygonZone
-from cpgplan.clearance import ClearanceGrid
+import cpgplan.airspace._segments as segments
+from cpgplan.airspace._segments import SegmentBuckets, rings_segments
+from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
+from cpgplan.airspace.clearance import ClearanceGrid
 from cpgplan.geodesy import GeoOrigin
 
 O = GeoOrigin(0.0, 0.0, 0.0)

@@ -1,6 +1,6 @@
 """The clearance grid's exact values, computed faster, are the plain evaluation's, bit for bit.
 
-The grid stores :meth:`cpgplan.airspace.Airspace.clearance` at every node, and the admissibility
+The grid stores :meth:`cpgplan.airspace.planar.Airspace.clearance` at every node, and the admissibility
 proof uses those values as exact: they must not change. Two parts of the evaluation were sped up,
 each compared here with the straightforward form it had: the edge-bucket kernel looks only at
 the slots its bucket fills (``ref_bucket_distance``: every slot, padding included), and the
@@ -16,11 +16,11 @@ import pytest
 import shapely
 from shapely.geometry import box
 
-from cpgplan._segments import SegmentBuckets
-from cpgplan.airspace import Airspace, CircleZone
-from cpgplan.clearance import ClearanceGrid
+from cpgplan.airspace._segments import SegmentBuckets
+from cpgplan.airspace.planar import Airspace, CircleZone
+from cpgplan.airspace.clearance import ClearanceGrid
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.nodes import contour_positions
+from cpgplan.graph.nodes import contour_positions
 
 
 # -- the references --------------------------------------------------------------------------------

@@ -24,7 +24,7 @@ def openaip_graph(tmp_path_factory, shared_data):
 
 
 def test_build_with_zones_replaces_the_config_zones(openaip_graph, capsys):
-    from cpgplan.graph import CoreGraph
+    from cpgplan.graph.storage import CoreGraph
 
     cfg, g = openaip_graph
     graph = CoreGraph.load(g)
@@ -35,7 +35,7 @@ def test_build_with_zones_replaces_the_config_zones(openaip_graph, capsys):
 
 def test_plan_json_path_avoids_the_real_restricted_area(openaip_graph, capsys):
     import shapely
-    from cpgplan.graph import CoreGraph
+    from cpgplan.graph.storage import CoreGraph
 
     cfg, g = openaip_graph
     capsys.readouterr()

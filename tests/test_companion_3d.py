@@ -21,7 +21,7 @@ from companion import messages as M
 from companion import sim as S
 from companion.core import State
 from companion.settings import CompanionSettings
-from cpgplan.build import cached_graph
+from cpgplan.graph.build import cached_graph
 from cpgplan.config import load_config
 from cpgplan.poses import Pose3D
 from scenarios import BLOCK_ORIGIN, CEILING_FLOOR_M, CEILING_ZONE, ROOT, block_config, fly_lockstep
@@ -40,7 +40,7 @@ def paper3d_file(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def paper3d(paper3d_file):
-    from cpgplan.graph3d import CoreGraph3D
+    from cpgplan.graph.storage3d import CoreGraph3D
 
     return load_config(PAPER_3D), CoreGraph3D.load(paper3d_file)
 
@@ -183,7 +183,7 @@ def test_a_trajectory_through_a_band_never_reaches_the_vehicle(paper3d):
     """A fault upstream: the trajectory being flown runs through ridge R at 60 m (band 0–100 m). With
     replanning off (nothing else steers it away) it is held at the margin: its setpoints stop there
     (refused by the gate, or the vehicle, a metre behind them, is found at the margin first)."""
-    from cpgplan.graph3d import Trajectory3D
+    from cpgplan.graph.storage3d import Trajectory3D
 
     cfg, graph = paper3d
     zones = Zones3D(PAPER_3D)
@@ -285,7 +285,7 @@ def test_the_gate_refuses_a_setpoint_in_a_band_and_sends_one_outside(paper3d):
     replaced by a hold outside the margin, at the nearest free point (above the band or beside it)."""
     from companion.core import Companion
     from companion.streamer import hold_setpoint
-    from cpgplan.query3d import Planner3D
+    from cpgplan.query.planner3d import Planner3D
 
     cfg, graph = paper3d
     o = cfg.origin
@@ -336,7 +336,7 @@ def test_a_recorded_3d_flight_replays_bit_exactly(block, tmp_path):
 
 def _climb_traj(length_m: float, dz_m: float):
     """A straight arc east of length ``length_m`` climbing ``dz_m`` on a smooth-step z(u) = dz·(3u² − 2u³)."""
-    from cpgplan.graph3d import Trajectory3D
+    from cpgplan.graph.storage3d import Trajectory3D
 
     return Trajectory3D([0.0], [0.0], [0.0], [length_m], np.zeros((1, 4)), np.array([[20.0, 0.0, 3 * dz_m, -2 * dz_m]]))
 
@@ -428,7 +428,7 @@ def test_osm_heights_become_bands_and_bad_ones_are_named(tmp_path, shared_data):
 
     from cpgplan.errors import ConfigError
     from cpgplan.geodesy import GeoOrigin
-    from cpgplan.geojson import read_geojson
+    from cpgplan.airspace.geojson import read_geojson
     from scenarios import block_features
 
     feats = block_features()
@@ -464,7 +464,7 @@ def test_a_missions_altitudes_become_3d_legs(paper3d, shared_data):
     assert len(wps) >= 2
     assert all(w.up_m == pytest.approx(50.0 + home[2] - 400.0) for w in wps)
     cfg, graph = paper3d
-    from cpgplan.query3d import Planner3D
+    from cpgplan.query.planner3d import Planner3D
 
     planner = Planner3D(graph)
     bad = [P.Waypoint(0.0, -2500.0, None, 1, "item 1", None)]

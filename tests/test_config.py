@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from shapely.geometry import Polygon
 
-from cpgplan.airspace import CircleZone
-from cpgplan.arcs import ArcSettings
+from cpgplan.airspace.planar import CircleZone
+from cpgplan.arcs.cubic import ArcSettings
 from cpgplan.config import NamedQuery, PlannerConfig, load_config
 from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.geojson import local_to_lonlat
-from cpgplan.nodes import NodeRules
-from cpgplan.sigma import Sigma
+from cpgplan.airspace.geojson import local_to_lonlat
+from cpgplan.graph.nodes import NodeRules
+from cpgplan.graph.sigma import Sigma
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "geojson"
 

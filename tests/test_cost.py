@@ -15,12 +15,12 @@ import shapely
 from shapely.geometry import Point
 
 from checks import dense_path
-from cpgplan.build import build_graph
-from cpgplan.cost import CostSettings, circle_zone
+from cpgplan.graph.build import build_graph
+from cpgplan.graph.cost import CostSettings, circle_zone
 from cpgplan.errors import AirspaceMismatchError, ConfigError
-from cpgplan.graph import CoreGraph
+from cpgplan.graph.storage import CoreGraph
 from cpgplan.poses import Pose2D
-from cpgplan.query import Planner
+from cpgplan.query.planner import Planner
 from scenarios import SMALL_RULES, SMALL_RULES_TOML, SMALL_SIGMA, small_airspace
 
 # Along the top of small_airspace (the L-building's margin ends at 610 m, the domain's at 790 m),
@@ -180,10 +180,10 @@ def test_a_climb_cost_sends_a_3d_path_round_a_low_building_it_would_fly_over():
     that costs less than the climb would (ascent summed here from the densely evaluated profile)."""
     from shapely.geometry import box
 
-    from cpgplan.arcs import ArcSettings
-    from cpgplan.build3d import build_graph3d
+    from cpgplan.arcs.cubic import ArcSettings
+    from cpgplan.graph.build3d import build_graph3d
     from cpgplan.poses import Pose3D
-    from cpgplan.query3d import Planner3D
+    from cpgplan.query.planner3d import Planner3D
     from test_3d import RULES, SIGMA, dense_xyz, scenario
 
     a3, v = scenario()
@@ -232,10 +232,10 @@ def test_a_preferred_altitude_band_keeps_a_3d_path_in_it(tmp_path):
     """test_3d's scenario from 60 m to 60 m: with 5 per metre flown outside the band [80, 120] m the
     path climbs into it (to the 90 m layer) for most of the way; its cost counts the rest, at least
     what a dense profile says is outside, and the share inside grows."""
-    from cpgplan.arcs import ArcSettings
-    from cpgplan.build3d import build_graph3d
+    from cpgplan.arcs.cubic import ArcSettings
+    from cpgplan.graph.build3d import build_graph3d
     from cpgplan.poses import Pose3D
-    from cpgplan.query3d import Planner3D
+    from cpgplan.query.planner3d import Planner3D
     from test_3d import RULES, SIGMA, dense_xyz, scenario
 
     a3, v = scenario()

@@ -12,11 +12,11 @@ import sys
 import numpy as np
 import pytest
 
-from cpgplan.build import build_graph
+from cpgplan.graph.build import build_graph
 from cpgplan.cli import main
-from cpgplan.cost import CostSettings, circle_zone
+from cpgplan.graph.cost import CostSettings, circle_zone
 from cpgplan.errors import CpgError
-from cpgplan.graph import CoreGraph
+from cpgplan.graph.storage import CoreGraph
 from scenarios import CLI_CONFIG, SMALL_RULES, SMALL_SIGMA, small_airspace
 
 CHUNK = 600  # candidates per task: the small graph's ~10^4 candidates in a few dozen tasks
@@ -25,9 +25,9 @@ COST = CostSettings(soft_zones=(circle_zone(500.0, 730.0, 40.0, 3.0, "crowd"),))
 
 @pytest.fixture
 def quick_timeout(monkeypatch):
-    import cpgplan.build
+    import cpgplan.graph.build
 
-    monkeypatch.setattr(cpgplan.build, "DASK_CONNECT_S", 1)
+    monkeypatch.setattr(cpgplan.graph.build, "DASK_CONNECT_S", 1)
 
 
 @pytest.fixture(scope="module")
@@ -79,10 +79,10 @@ def local_build():
 
 
 def test_dask_build_is_the_local_build_bit_for_bit(cluster, local_build, monkeypatch):
-    import cpgplan.build
+    import cpgplan.graph.build
 
     bar = Bar()
-    monkeypatch.setattr(cpgplan.build, "_progress", lambda total, enabled: bar if enabled else None)
+    monkeypatch.setattr(cpgplan.graph.build, "_progress", lambda total, enabled: bar if enabled else None)
     g1, r1 = local_build
     g2, r2 = build_graph(small_airspace(), SMALL_RULES, SMALL_SIGMA, chunk_arcs=CHUNK, cost=COST, progress=True,
                          dask=cluster.scheduler_address)
@@ -137,9 +137,9 @@ def test_unreachable_scheduler_on_the_command_line(tmp_path, capsys, quick_timeo
 
 def test_scheduler_without_workers_is_a_clear_error(monkeypatch):
     distributed = pytest.importorskip("distributed")
-    import cpgplan.build
+    import cpgplan.graph.build
 
-    monkeypatch.setattr(cpgplan.build, "DASK_WORKERS_S", 1)
+    monkeypatch.setattr(cpgplan.graph.build, "DASK_WORKERS_S", 1)
     with distributed.LocalCluster(n_workers=0, dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"}) as c:
         with pytest.raises(CpgError, match="has had no worker for 1 s; start some with `dask worker tcp://"):
             build_graph(small_airspace(), SMALL_RULES, SMALL_SIGMA, dask=c.scheduler_address)

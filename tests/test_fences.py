@@ -23,10 +23,10 @@ from shapely.geometry import Point, Polygon
 from cpgplan.cli import main
 from cpgplan.config import load_config
 from cpgplan.errors import ConfigError
-from cpgplan.fences import (CIRCLE_TOLERANCE_M, FenceItem, inscribed_polygon, parse_fence_items, read_legacy_fence,
+from cpgplan.airspace.fences import (CIRCLE_TOLERANCE_M, FenceItem, inscribed_polygon, parse_fence_items, read_legacy_fence,
                             read_qgc_plan, read_wpl_fence)
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.geojson import read_zones
+from cpgplan.airspace.geojson import read_zones
 
 EXPECTED_ERRORS = {  # real files that must give exactly this one error line (field, words)
     "malformed_fence_4_of_5_vertices.waypoints":
@@ -239,7 +239,7 @@ def plan_config(tmp_path: Path, o: GeoOrigin, airspace: str = "", name: str = "f
 
 @pytest.mark.parametrize("airspace", ["", "[airspace]\nmargin_m = 0.5\n"], ids=["no airspace table", "margin only"])
 def test_cli_build_from_a_real_plan_uses_its_fence_as_the_airspace(shared_data, tmp_path, capsys, airspace):
-    from cpgplan.graph import CoreGraph
+    from cpgplan.graph.storage import CoreGraph
 
     path = shared_data / "plan" / "qgroundcontrol_custom_ce_geofence_home_base.plan"
     obj = plan_json(path)

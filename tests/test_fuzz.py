@@ -23,7 +23,7 @@ from companion import messages as M
 from companion.core import PARAM_RANGES, Companion, State
 from companion.errors import FrameError
 from companion.settings import CompanionSettings
-from cpgplan.query import Planner
+from cpgplan.query.planner import Planner
 from tools import fuzz as FZ
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,11 +13,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon
 
-from cpgplan.airspace import Airspace, CircleZone, PolygonZone
-from cpgplan.ed269 import parse_ed269, read_ed269
+from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
+from cpgplan.airspace.ed269 import parse_ed269, read_ed269
 from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.geojson import AltitudeBand, parse_geojson, read_geojson, read_zones, write_geojson
+from cpgplan.airspace.geojson import AltitudeBand, parse_geojson, read_geojson, read_zones, write_geojson
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "geojson"
 

@@ -1,6 +1,6 @@
 """The stored graph: round trip, and refusal of mismatched, truncated, corrupted or foreign files.
 
-The file layout is read here from its documented definition (cpgplan.graph's docstring: a magic
+The file layout is read here from its documented definition (cpgplan.graph.storage's docstring: a magic
 line, a little-endian u64 header length, the JSON header, then 64-byte aligned arrays), not with
 cpgplan's reader."""
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
-from cpgplan.graph import CoreGraph
+from cpgplan.graph.storage import CoreGraph
 
 from scenarios import small_airspace
 
@@ -131,7 +131,7 @@ def test_flipped_byte_in_a_node_array_is_refused_at_open(graph, tmp_path):
 
 def test_flipped_byte_in_an_arc_array_is_found_by_the_check_thread(graph, tmp_path, monkeypatch):
     """Arc arrays are hashed beside the first query, not before it: verify() reports the damage."""
-    import cpgplan.graph as G
+    import cpgplan.graph.storage as G
 
     monkeypatch.setattr(G, "EAGER_CHECK_BYTES", 0)  # every array of this small graph is 'large'
     p = graph.save(tmp_path / "g.npz")
@@ -198,7 +198,7 @@ def test_header_airspace_edited_without_its_hash_is_refused(graph, tmp_path):
 def test_a_build_made_in_blocks_of_sources_is_the_one_block_build(airspace, graph):
     """Candidates are made and solved a block of source positions at a time (the build's memory does
     not grow with the city): the graph is the same, array for array, in one block or in many."""
-    from cpgplan.build import build_graph
+    from cpgplan.graph.build import build_graph
     from scenarios import SMALL_RULES, SMALL_SIGMA
 
     blocks, rep = build_graph(airspace, SMALL_RULES, SMALL_SIGMA, workers=2, block_candidates=20_000, chunk_arcs=3_000)

@@ -1,4 +1,4 @@
-"""Online route improvement (cpgplan.improve, issue 14): never longer, C1, out of the zones, and
+"""Online route improvement (cpgplan.query.improve, issue 14): never longer, C1, out of the zones, and
 strictly shorter somewhere; a mutant that accepts inadmissible arcs is caught; bench_peers' lower
 bound is below every planner's length.
 
@@ -14,11 +14,11 @@ import pytest
 import shapely
 from shapely.geometry import Point, Polygon
 
-import cpgplan.improve as improve_mod
-from cpgplan.build import build_graph
+import cpgplan.query.improve as improve_mod
+from cpgplan.graph.build import build_graph
 from cpgplan.config import load_config
-from cpgplan.improve import improve
-from cpgplan.query import Planner
+from cpgplan.query.improve import improve
+from cpgplan.query.planner import Planner
 from scenarios import SMALL_RULES_TOML
 
 QUERIES = (("sw-ne", (50.0, 60.0, 45.0), (950.0, 740.0, 0.0)), ("nw-se", (80.0, 700.0, 120.0), (930.0, 80.0, 150.0)),
@@ -137,9 +137,9 @@ def test_plan_improves_by_default_and_not_when_asked(case):
 def test_a_mutant_that_accepts_inadmissible_arcs_is_caught(case, monkeypatch):
     """Replace the certified pipeline by the bare arc solver (every solved arc accepted): the
     shortcuts then cut through zones, and the zone check above sees it."""
-    from cpgplan.arcs import solve_arcs
-    from cpgplan.connect import ArcStats, Connected
-    from cpgplan.polynomials import arc_length
+    from cpgplan.arcs.cubic import solve_arcs
+    from cpgplan.arcs.connect import ArcStats, Connected
+    from cpgplan.arcs.polynomials import arc_length
 
     def accept_all(airspace, grid, zones, settings, x0, y0, theta, chord, m0, m1):
         b = solve_arcs(settings, chord, m0, m1)

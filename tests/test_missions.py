@@ -21,9 +21,9 @@ from companion import link as L
 from companion import messages as M
 from companion import sim as S
 from companion.mission import DownloadState, MissionDownload
-from cpgplan.fences import FenceItem, parse_fence_items
+from cpgplan.airspace.fences import FenceItem, parse_fence_items
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.geojson import read_zones
+from cpgplan.airspace.geojson import read_zones
 from cpgplan.poses import Pose2D
 
 from scenarios import SHARED_DATA, fly_lockstep
@@ -258,7 +258,7 @@ def test_a_real_qgc_plan_gives_its_nav_waypoints_in_order(shared_data):
 def test_a_mission_waypoint_in_a_zone_is_refused_or_skipped(graph):
     from companion.errors import CompanionError
     from companion.preflight import Waypoint, check_waypoints, route
-    from cpgplan.query import Planner
+    from cpgplan.query.planner import Planner
 
     planner = Planner(graph)
     wps = [Waypoint(450.0, 150.0, None, 1, "item 1"), Waypoint(300.0, 450.0, None, 2, "item 2"),

@@ -1,7 +1,7 @@
 """The vectorized node stage gives the plain one's positions and nodes, bit for bit.
 
 The references below are the straightforward forms the stage had before it was vectorized: one
-clearance call on every sample of every segment (:func:`cpgplan.nodes.segment_clear` now decides
+clearance call on every sample of every segment (:func:`cpgplan.graph.nodes.segment_clear` now decides
 most segments from their start's clearance), a Python loop per zone, ring and edge for the
 contour points. They are compared with ``array_equal`` on real footprints (OpenStreetMap
 buildings in Bucaramanga) and on a generated airspace.
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
-from cpgplan.airspace import Airspace, CircleZone
+from cpgplan.airspace.planar import Airspace, CircleZone
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.nodes import (NodeRules, _clearance, _start_verdicts, contour_positions, direction_set, make_nodes,
+from cpgplan.graph.nodes import (NodeRules, _clearance, _start_verdicts, contour_positions, direction_set, make_nodes,
                            node_positions, segment_clear)
 
 RULES = NodeRules(directions=12, grid_spacing_m=40.0, contour_offset_m=4.0, contour_spacing_m=24.0,

@@ -11,20 +11,20 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon, box
 
-from cpgplan import qp_arcs
-from cpgplan.airspace import Airspace, CircleZone, PolygonZone
-from cpgplan.admissibility import admissible
-from cpgplan.arcs import ArcSettings, ArcStatus, solve_arcs
-from cpgplan.build import build_graph
-from cpgplan.clearance import ClearanceGrid
-from cpgplan.connect import connect, length_lower_bound
+from cpgplan.arcs import qp as qp_arcs
+from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
+from cpgplan.arcs.admissibility import admissible
+from cpgplan.arcs.cubic import ArcSettings, ArcStatus, solve_arcs
+from cpgplan.graph.build import build_graph
+from cpgplan.airspace.clearance import ClearanceGrid
+from cpgplan.arcs.connect import connect, length_lower_bound
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.graph import settings_hash
-from cpgplan.nodes import NodeRules
-from cpgplan.polynomials import (arc_length, bernstein_matrix, bernstein_to_power, cubic_coef, curvature,
+from cpgplan.graph.storage import settings_hash
+from cpgplan.graph.nodes import NodeRules
+from cpgplan.arcs.polynomials import (arc_length, bernstein_matrix, bernstein_to_power, cubic_coef, curvature,
                                  curvature_within, polyder, polyval)
-from cpgplan.sides import SideZones, side_bounds
-from cpgplan.sigma import Sigma
+from cpgplan.arcs.sides import SideZones, side_bounds
+from cpgplan.graph.sigma import Sigma
 
 DATA = Path(__file__).parent / "data"
 U = np.linspace(0.0, 1.0, 4001)  # dense evaluation grid
@@ -331,14 +331,14 @@ def test_arc_settings_are_recorded_in_the_graph_and_its_hash(tmp_path):
     h = settings_hash(g.settings)
     assert h != settings_hash({**g.settings, "arcs": ArcSettings(order=5, min_radius_m=81).as_dict()})
     assert ArcSettings(**g.settings["arcs"]).as_dict() == g.settings["arcs"]
-    from cpgplan.graph import CoreGraph
+    from cpgplan.graph.storage import CoreGraph
     assert CoreGraph.load(g.save(tmp_path / "g.npz")).settings["arcs"] == g.settings["arcs"]
     assert rep.n_candidates == rep.n_solved + rep.n_infeasible + rep.n_not_converged + rep.n_curvature_rejected
 
 
 def test_cli_build_overrides_order_and_radius(tmp_path, capsys):
     from cpgplan.cli import main
-    from cpgplan.graph import CoreGraph
+    from cpgplan.graph.storage import CoreGraph
 
     cfg = tmp_path / "c.toml"
     cfg.write_text("""

@@ -7,13 +7,13 @@ from hypothesis import assume, HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon, box
 
-from cpgplan.airspace import Airspace, CircleZone, PolygonZone
-from cpgplan.build import build_graph
+from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
+from cpgplan.graph.build import build_graph
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.nodes import NodeRules
+from cpgplan.graph.nodes import NodeRules
 from cpgplan.poses import Pose2D, wrap_angle
-from cpgplan.query import Planner, QueryStatus
-from cpgplan.sigma import Sigma
+from cpgplan.query.planner import Planner, QueryStatus
+from cpgplan.graph.sigma import Sigma
 
 from checks import dense_path, joint_errors, violations
 
@@ -72,7 +72,7 @@ def test_dijkstra_equals_brute_force_on_a_tiny_graph():
     g, _ = build_graph(air, rules, Sigma(450, 90, 5))
     pl = Planner(g)
     start, goal = Pose2D.from_compass(40, 200, 90), Pose2D.from_compass(560, 200, 90)
-    res = pl.plan(start, goal, improve=False)  # the search's optimum, before cpgplan.improve
+    res = pl.plan(start, goal, improve=False)  # the search's optimum, before cpgplan.query.improve
     # brute force: every simple path of graph arcs between the enlargement arcs
     sa = pl._arcs(pl._near_nodes(start), start, outgoing=True)
     ga = pl._arcs(pl._near_nodes(goal), goal, outgoing=False)

@@ -8,10 +8,10 @@ import pytest
 from shapely.geometry import Polygon, box
 
 from cpgplan.errors import CpgError
-from cpgplan.graph import CoreGraph
+from cpgplan.graph.storage import CoreGraph
 from cpgplan.poses import Pose2D
-from cpgplan.query import Planner, QueryStatus
-from cpgplan.search import astar, transpose
+from cpgplan.query.planner import Planner, QueryStatus
+from cpgplan.query.search import astar, transpose
 
 MARGIN = 10.0  # the small airspace's (tests/scenarios.small_airspace)
 START, GOAL = Pose2D.from_compass(50, 60, 45), Pose2D.from_compass(950, 740, 0)

@@ -22,8 +22,8 @@ from companion import messages as M
 from companion.core import Companion, State
 from companion.settings import CompanionSettings
 from cpgplan.poses import Pose2D
-from cpgplan.query import Planner
-from cpgplan.trajectory import Trajectory
+from cpgplan.query.planner import Planner
+from cpgplan.query.trajectory import Trajectory
 
 from scenarios import small_airspace
 

@@ -529,7 +529,7 @@ def test_all_interfaces_only_when_given():
 def test_other_systems_and_components_reach_neither_the_link_state_nor_the_companion(graph):
     from companion.core import Companion
     from cpgplan.poses import Pose2D
-    from cpgplan.query import Planner
+    from cpgplan.query.planner import Planner
 
     comp = Companion(Planner(graph), Pose2D.from_compass(900.0, 700.0, 45.0))
     lat, lon, _ = graph.airspace.origin.to_geodetic(100.0, 100.0, 0.0)

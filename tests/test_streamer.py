@@ -1,7 +1,7 @@
 """The speed profile and the setpoint streamer, against their own definitions.
 
 Curvature and arc length are computed here from the polynomial (numpy.polynomial,
-trapezoidal arc length on a fine grid), not through cpgplan.trajectory.
+trapezoidal arc length on a fine grid), not through cpgplan.query.trajectory.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from companion.profile import SpeedLimits, speed_profile
 from companion.streamer import MAX_LEAD_M, Streamer
-from cpgplan.trajectory import Trajectory
+from cpgplan.query.trajectory import Trajectory
 
 from checks import poly, world
 

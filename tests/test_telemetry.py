@@ -17,7 +17,7 @@ from companion.settings import CompanionSettings
 from companion.sim import SimConfig, Simulator
 from companion.telemetry import TelemetryRequests
 from cpgplan.poses import Pose2D
-from cpgplan.query import Planner
+from cpgplan.query.planner import Planner
 
 AP = L.AutopilotState(system_id=1, component_id=1)
 S = 1_000_000_000  # ns

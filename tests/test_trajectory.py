@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cpgplan.poses import Pose2D
-from cpgplan.query import Planner
+from cpgplan.query.planner import Planner
 
 from checks import dense_path
 

@@ -157,10 +157,10 @@ from companion import messages as M
 from companion.core import Companion, State
 from companion.settings import CompanionSettings
 from companion.sim import SimConfig, Simulator
-from cpgplan.build import build_graph
+from cpgplan.graph.build import build_graph
 from cpgplan.config import load_config
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.query import Planner
+from cpgplan.query.planner import Planner
 from pymavlink.dialects.v10 import ardupilotmega as mav1
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 

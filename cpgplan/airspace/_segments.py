@@ -1,6 +1,6 @@
 """Exact point-to-segment-set distances near the segments, with a bucket grid.
 
-A private kernel of :meth:`cpgplan.airspace.Airspace.clearance`. The plane is
+A private kernel of :meth:`cpgplan.airspace.planar.Airspace.clearance`. The plane is
 cut into square buckets of side ``bucket_m``; a bucket lists every segment that
 comes within ``reach_m`` of it. For a point in a bucket, the nearest listed
 segment is therefore the nearest of *all* segments whenever its distance is

@@ -1,6 +1,6 @@
 """An exact clearance grid: certified lower and upper bounds of the clearance.
 
-The clearance c(p) of :meth:`cpgplan.airspace.Airspace.clearance` is a
+The clearance c(p) of :meth:`cpgplan.airspace.planar.Airspace.clearance` is a
 1-Lipschitz function of the position. Stored exactly at the nodes g of a
 regular grid, it bounds the clearance anywhere:
 
@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cpgplan.airspace import Airspace
+from cpgplan.airspace.planar import Airspace
 
 DEFAULT_MAX_NODES = 400_000
 

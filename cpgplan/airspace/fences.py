@@ -12,7 +12,7 @@ What an autopilot enforces as its fence becomes what the planner plans in:
   :class:`CircleZone`;
 * the return point, the rally points and (in Mission Planner exports) the
   home position are kept as metadata (:class:`FenceInfo` on
-  :attr:`GeoZones.fence <cpgplan.geojson.GeoZones.fence>`); they change no
+  :attr:`GeoZones.fence <cpgplan.airspace.geojson.GeoZones.fence>`); they change no
   geometry.
 
 An inclusion **circle** cannot be the domain exactly (a domain is a polygon):
@@ -60,11 +60,11 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from cpgplan.airspace import CircleZone, PolygonZone
+from cpgplan.airspace.planar import CircleZone, PolygonZone
 from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.geojson import GeoZones, _Reader, _show, load_json
-from cpgplan.shapecheck import polygon_problem, ring_problem
+from cpgplan.airspace.geojson import GeoZones, _Reader, _show, load_json
+from cpgplan.airspace.shapecheck import polygon_problem, ring_problem
 from cpgplan.textfile import read_text
 
 # -- the mission-protocol vocabulary (MAVLink common.xml) -------------------------------

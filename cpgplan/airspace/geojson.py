@@ -19,7 +19,7 @@ Convention for features:
 * ``name`` names the zone; ``floor_m`` / ``ceiling_m`` (numbers, floor <
   ceiling; metres above the origin's altitude, the local ENU up axis) are
   kept as an :class:`AltitudeBand` per zone: 3-D graphs use them
-  (:mod:`cpgplan.airspace3d`), 2-D graphs ignore them. Without them, OpenStreetMap's
+  (:mod:`cpgplan.airspace.volumes`), 2-D graphs ignore them. Without them, OpenStreetMap's
   ``height`` / ``min_height`` (m above the ground; numbers or strings like ``"12 m"``) give
   the band [min_height or 0, height], read as metres above the origin's altitude, which
   assumes flat ground at the origin. Other properties are ignored.
@@ -40,14 +40,14 @@ import numpy as np
 from shapely.geometry import Polygon
 from shapely.geometry.polygon import orient
 
-from cpgplan.airspace import Airspace, CircleZone, PolygonZone
+from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
 from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.shapecheck import polygon_problem, ring_problem
+from cpgplan.airspace.shapecheck import polygon_problem, ring_problem
 from cpgplan.textfile import read_text
 
 if TYPE_CHECKING:
-    from cpgplan.fences import FenceInfo
+    from cpgplan.airspace.fences import FenceInfo
 
 #: Vertices farther than this (3-D, m) from the origin are refused: the local
 #: tangent plane folds the far side of the Earth onto the near side, and a
@@ -76,7 +76,7 @@ class GeoZones:
 
     ``polygon_bands[i]`` belongs to ``polygons[i]`` and ``circle_bands[j]`` to
     ``circles[j]`` (None when the file gave no altitude band). ``fence`` is
-    set when the file was a geofence (:mod:`cpgplan.fences`): its format,
+    set when the file was a geofence (:mod:`cpgplan.airspace.fences`): its format,
     return point, rally points; the domain is then its inclusion zone(s).
     """
 
@@ -111,18 +111,18 @@ def read_zones(path, origin: GeoOrigin) -> GeoZones:
     The format is told by the content, not the file name:
 
     * text whose first line is ``QGC WPL ...``: a fence export (Mission
-      Planner, MAVProxy), :func:`cpgplan.fences.read_wpl_fence`;
+      Planner, MAVProxy), :func:`cpgplan.airspace.fences.read_wpl_fence`;
     * lines of two numbers ``lat lon``: a legacy ArduPilot fence list,
-      :func:`cpgplan.fences.read_legacy_fence`;
+      :func:`cpgplan.airspace.fences.read_legacy_fence`;
     * JSON with ``"fileType": "Plan"``: a QGroundControl plan, whose geofence
-      is read by :func:`cpgplan.fences.read_qgc_plan`;
-    * JSON with ``UASZoneList``: EUROCAE ED-269 (:mod:`cpgplan.ed269`);
+      is read by :func:`cpgplan.airspace.fences.read_qgc_plan`;
+    * JSON with ``UASZoneList``: EUROCAE ED-269 (:mod:`cpgplan.airspace.ed269`);
     * other JSON: GeoJSON.
     """
     src = str(path)
     text = read_text(path)
     if text.strip() and not text.lstrip().startswith(("{", "[")):
-        from cpgplan import fences
+        from cpgplan.airspace import fences
 
         kind = fences.sniff_text(text)
         if kind == "wpl":
@@ -135,11 +135,11 @@ def read_zones(path, origin: GeoOrigin) -> GeoZones:
                                             "export; or a legacy fence list of 'lat lon' lines)")
     obj = parse_json_text(text, src, _ZONES_FILE)
     if isinstance(obj, dict) and "fileType" in obj and "type" not in obj:
-        from cpgplan.fences import parse_qgc_plan
+        from cpgplan.airspace.fences import parse_qgc_plan
 
         return parse_qgc_plan(obj, origin, src)
     if isinstance(obj, dict) and "UASZoneList" in obj and "type" not in obj:
-        from cpgplan.ed269 import parse_ed269
+        from cpgplan.airspace.ed269 import parse_ed269
 
         return parse_ed269(obj, origin, src)
     return parse_geojson(obj, origin, src)
@@ -217,7 +217,7 @@ class _Reader:
         if "type" not in obj:
             if "UASZoneList" in obj:
                 self.fail("UASZoneList", "this is a EUROCAE ED-269 UAS geographical zone file, not GeoJSON; "
-                                         "read it with cpgplan.ed269.read_ed269 (read_zones and --zones accept both)")
+                                         "read it with cpgplan.airspace.ed269.read_ed269 (read_zones and --zones accept both)")
             self.fail("type", "missing: not a GeoJSON object (expected a FeatureCollection, a Feature or a geometry)")
         t = obj["type"]
         if t == "FeatureCollection":

@@ -13,7 +13,7 @@ Here Δ = domain \\ ⋃ zones ⊕ margin, where
 
 The central quantity is the signed *clearance* of a point (m): the distance
 to the nearest forbidden point when free, ≤ 0 otherwise. It is 1-Lipschitz,
-which is what lets :mod:`cpgplan.admissibility` certify whole arc stretches.
+which is what lets :mod:`cpgplan.arcs.admissibility` certify whole arc stretches.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 from shapely.geometry import Point, Polygon, mapping, shape
 from shapely.validation import explain_validity
 
-from cpgplan._segments import SegmentBuckets, rings_segments
+from cpgplan.airspace._segments import SegmentBuckets, rings_segments
 from cpgplan.errors import CpgError
 from cpgplan.geodesy import GeoOrigin
 
@@ -111,7 +111,7 @@ class Airspace:
         negative: not free.
 
         Distances to the domain boundary and to the zones are computed from
-        the few polygon edges near each point (:mod:`cpgplan._segments`)
+        the few polygon edges near each point (:mod:`cpgplan.airspace._segments`)
         wherever that decides the minimum exactly; the other points (far from
         every edge, outside the domain, or few calls) go through shapely.
         """

@@ -1,7 +1,7 @@
 """Geometry checks that return a problem sentence instead of raising.
 
-The file readers (:mod:`cpgplan.config`, :mod:`cpgplan.geojson`) call these
-*before* building an :class:`~cpgplan.airspace.Airspace`, so that the error
+The file readers (:mod:`cpgplan.config`, :mod:`cpgplan.airspace.geojson`) call these
+*before* building an :class:`~cpgplan.airspace.planar.Airspace`, so that the error
 they raise can name the offending field (``airspace.polygon[2].exterior``,
 ``features[4].geometry``) rather than the zone's position in a list.
 """

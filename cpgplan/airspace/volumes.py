@@ -1,6 +1,6 @@
 """The 3-D operational space: zones with altitude bands, domain altitude limits (paper Sec. II n = 3, Sec. V.C).
 
-A 3-D airspace is the 2-D :class:`~cpgplan.airspace.Airspace` (domain, all
+A 3-D airspace is the 2-D :class:`~cpgplan.airspace.planar.Airspace` (domain, all
 zones, margin, origin) plus, per zone, an altitude band [floor, ceiling] in
 metres above the origin's altitude (``None``: the zone extends over all
 altitudes: a cylinder or an infinite prism), and the domain's altitude limits.
@@ -13,10 +13,10 @@ inflated by the margin too, which contains the 3-D Minkowski inflation (safe sid
 
 Admissibility of a 3-D arc (:func:`admissible_3d`) reuses the certified 2-D
 machinery: the arc is cut into pieces in u; on each piece the altitude range
-is exact (:func:`cpgplan.vertical.poly_range`), the zones whose band meets that
+is exact (:func:`cpgplan.arcs.vertical.poly_range`), the zones whose band meets that
 range form a 2-D airspace (built once per zone subset, with its clearance
 grid) and the horizontal piece must be provably clear of it
-(:func:`cpgplan.admissibility.admissible`). A piece that fails while some
+(:func:`cpgplan.arcs.admissibility.admissible`). A piece that fails while some
 zone's band covers only part of its altitude range is bisected (up to
 ``max_depth`` times), so an arc that climbs over a low zone is not refused
 for the altitudes it had before reaching it.
@@ -30,11 +30,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
-from cpgplan.admissibility import admissible
-from cpgplan.airspace import Airspace, canonical_json
-from cpgplan.clearance import DEFAULT_MAX_NODES, ClearanceGrid
+from cpgplan.arcs.admissibility import admissible
+from cpgplan.airspace.planar import Airspace, canonical_json
+from cpgplan.airspace.clearance import DEFAULT_MAX_NODES, ClearanceGrid
 from cpgplan.errors import CpgError
-from cpgplan.vertical import poly_range, shift_scale
+from cpgplan.arcs.vertical import poly_range, shift_scale
 
 Band = tuple  # (floor_m | None, ceiling_m | None)
 LIMIT_TOL_M = 1e-6

@@ -35,9 +35,9 @@ from math import factorial
 
 import numpy as np
 
-from cpgplan.airspace import Airspace
-from cpgplan.clearance import ClearanceGrid
-from cpgplan.polynomials import polyder
+from cpgplan.airspace.planar import Airspace
+from cpgplan.airspace.clearance import ClearanceGrid
+from cpgplan.arcs.polynomials import polyder
 
 N_INITIAL_PIECES = 8
 MIN_PIECE_M = 0.01
@@ -52,7 +52,7 @@ UA, AX, AY, BX, BY, CA, CB, DA, DB = range(9)
 
 
 def _guarded(b):
-    """The rounding guard of :func:`cpgplan.polynomials.abs_bound`, for bounds computed here."""
+    """The rounding guard of :func:`cpgplan.arcs.polynomials.abs_bound`, for bounds computed here."""
     return b * (1 + 1e-12) + 1e-12
 
 

@@ -24,13 +24,13 @@ from itertools import product
 
 import numpy as np
 
-from cpgplan.admissibility import admissible
-from cpgplan.airspace import Airspace
-from cpgplan.arcs import ArcBatch, ArcSettings, ArcStatus, obstacle_nodes, solve_arcs
-from cpgplan.clearance import ClearanceGrid
-from cpgplan.bounds import arc_length_lower_bound
-from cpgplan.polynomials import arc_length
-from cpgplan.sides import SideZones, side_bounds
+from cpgplan.arcs.admissibility import admissible
+from cpgplan.airspace.planar import Airspace
+from cpgplan.arcs.cubic import ArcBatch, ArcSettings, ArcStatus, obstacle_nodes, solve_arcs
+from cpgplan.airspace.clearance import ClearanceGrid
+from cpgplan.arcs.bounds import arc_length_lower_bound
+from cpgplan.arcs.polynomials import arc_length
+from cpgplan.arcs.sides import SideZones, side_bounds
 
 _STATUS_NAMES = [s.name.lower() for s in ArcStatus]
 SIDE_ROUNDS = 2  # round 2 adds the zones that round-1 side solutions ran into

@@ -4,8 +4,8 @@
 online enlargement. For ``order == 3`` without inequality constraints the
 problem (20) degenerates into the linear system (14) with a closed-form
 solution (case 1 of Sec. V.A); orders 4–10 are the QPs of
-:mod:`cpgplan.qp_arcs` (cases 2 and 3). The solver knows no airspace: obstacle
-sides arrive as bounds on y' (see :mod:`cpgplan.sides`).
+:mod:`cpgplan.arcs.qp` (cases 2 and 3). The solver knows no airspace: obstacle
+sides arrive as bounds on y' (see :mod:`cpgplan.arcs.sides`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cpgplan.errors import CpgError
-from cpgplan.qp_arcs import MAX_ORDER, MIN_ORDER, ArcBatch, ArcStatus, obstacle_nodes, solve_qp_arcs
+from cpgplan.arcs.qp import MAX_ORDER, MIN_ORDER, ArcBatch, ArcStatus, obstacle_nodes, solve_qp_arcs
 
 __all__ = ["ArcSettings", "ArcBatch", "ArcStatus", "solve_arcs", "obstacle_nodes"]
 

@@ -10,7 +10,7 @@ with ``coef`` in metres on the *normalized* abscissa u (a power basis on
 [0, 1]; well conditioned up to order 10 and shared by every solver). Every
 function takes all arcs at once: ``coef`` is (n_arcs, l+1).
 
-The QP solver (:mod:`cpgplan.qp_arcs`) works in the Bernstein basis on the
+The QP solver (:mod:`cpgplan.arcs.qp`) works in the Bernstein basis on the
 same u and converts once (:func:`bernstein_to_power`); :func:`curvature_within`
 is the certified Σ1 check (true curvature ≤ 1/R on all of [0, 1]).
 """
@@ -96,7 +96,7 @@ def curvature(chord, coef, u) -> np.ndarray:
     return d2 / (1 + d1**2) ** 1.5
 
 
-# -- Bernstein basis on [0, 1] (the QP solver's basis, see cpgplan.qp_arcs) ------------
+# -- Bernstein basis on [0, 1] (the QP solver's basis, see cpgplan.arcs.qp) ------------
 def bernstein_matrix(degree: int, u: np.ndarray) -> np.ndarray:
     """Bernstein basis B_k^d(u) = C(d,k) u^k (1-u)^(d-k) at ``u`` (k,) → (k, d+1)."""
     u = np.asarray(u, float)[:, None]

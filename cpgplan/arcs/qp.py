@@ -71,7 +71,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from cpgplan.polynomials import bernstein_matrix, bernstein_to_power, cubic_coef, curvature_within
+from cpgplan.arcs.polynomials import bernstein_matrix, bernstein_to_power, cubic_coef, curvature_within
 
 MIN_ORDER, MAX_ORDER = 3, 10
 RHO0 = 1.0  # initial ADMM step, reset before every solve (tuned on paper_2d candidates)

@@ -1,7 +1,7 @@
 """Vertical profiles of 3-D CPG arcs and the certified climb/descent bound (paper eq. 21, Sec. V.C).
 
 A 3-D arc is a 2-D arc (the chord-frame polynomial y'(u) of
-:mod:`cpgplan.polynomials`) plus an altitude profile on the *same* abscissa,
+:mod:`cpgplan.arcs.polynomials`) plus an altitude profile on the *same* abscissa,
 
     z(u) = Σ_k zcoef[k] · u^k,   u = x'/L ∈ [0, 1],   zcoef (n, 4), metres,
 
@@ -18,7 +18,7 @@ Two profiles (``VerticalSettings.profile``):
 The flight-path angle γ is measured against the *horizontal* arc length s_h:
 tan γ = dz/ds_h = z_u / sqrt(L² + y_u²). :func:`slope_within` certifies
 |tan γ| ≤ tan γmax on all of [0, 1] (rigorous bounds and bisection, as
-:func:`cpgplan.polynomials.curvature_within` does for Σ1); arcs that it cannot
+:func:`cpgplan.arcs.polynomials.curvature_within` does for Σ1); arcs that it cannot
 certify are not built.
 """
 
@@ -30,7 +30,7 @@ from math import comb
 import numpy as np
 
 from cpgplan.errors import CpgError
-from cpgplan.polynomials import GL_U, GL_W, abs_bound, polyder, polyval
+from cpgplan.arcs.polynomials import GL_U, GL_W, abs_bound, polyder, polyval
 
 PROFILES = ("cubic", "linear")
 

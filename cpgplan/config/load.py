@@ -10,7 +10,7 @@ with 0-based indices for arrays::
     configs/x.toml: airspace.circle[1].radius_m: must be a number > 0, got -5
 
 Geometry (rings, polygons, the domain) and the example queries are checked
-before the :class:`~cpgplan.airspace.Airspace` is built, so that the error
+before the :class:`~cpgplan.airspace.planar.Airspace` is built, so that the error
 names the field rather than the zone's rank.
 
 Units: positions are local ENU metres about ``[origin]``; query headings are
@@ -35,19 +35,19 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-from cpgplan.airspace import Airspace, CircleZone, PolygonZone
-from cpgplan.airspace3d import Airspace3D
-from cpgplan.arcs import ArcSettings
-from cpgplan.cost import CostSettings, SoftZone, circle_zone
+from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
+from cpgplan.airspace.volumes import Airspace3D
+from cpgplan.arcs.cubic import ArcSettings
+from cpgplan.graph.cost import CostSettings, SoftZone, circle_zone
 from cpgplan.errors import ConfigError, CpgError
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.geojson import GeoZones, read_zones
-from cpgplan.nodes import NodeRules
+from cpgplan.airspace.geojson import GeoZones, read_zones
+from cpgplan.graph.nodes import NodeRules
 from cpgplan.poses import Pose2D, Pose3D
-from cpgplan.shapecheck import polygon_problem, ring_problem
-from cpgplan.sigma import Sigma
+from cpgplan.airspace.shapecheck import polygon_problem, ring_problem
+from cpgplan.graph.sigma import Sigma
 from cpgplan.textfile import read_text
-from cpgplan.vertical import PROFILES, VerticalSettings
+from cpgplan.arcs.vertical import PROFILES, VerticalSettings
 
 # -- the result ---------------------------------------------------------------------------
 
@@ -340,7 +340,7 @@ SECTIONS: dict[str, Key] = {
         "margin_m": Key(Num(0), default=0.0),
         "domain": Key(Ring()),
         # Airspace files (GeoJSON, ED-269, QGroundControl .plan, QGC WPL 110 or legacy fences; see
-        # cpgplan.geojson.read_zones): domain_geojson / zones_geojson are the older names of the same keys.
+        # cpgplan.airspace.geojson.read_zones): domain_geojson / zones_geojson are the older names of the same keys.
         "domain_file": Key(Str()),
         "domain_geojson": Key(Str()),
         "zones_files": Key(_FILES),
@@ -372,7 +372,7 @@ SECTIONS: dict[str, Key] = {
         "max_turn_deg": Key(Num(0, 180, lo_open=True), default=70.0),
         "tangent_margin_deg": Key(Num(0, 90, hi_open=True), default=10.0),
     }), required=True),
-    "arcs": Key(Table({  # see cpgplan.arcs.ArcSettings (units in the names)
+    "arcs": Key(Table({  # see cpgplan.arcs.cubic.ArcSettings (units in the names)
         "order": Key(Int(3, 10), default=3),
         "min_radius_m": Key(Num(0), default=0.0),
         "curvature_samples": Key(Int(2)),  # default: 3 * order
@@ -402,7 +402,7 @@ SECTIONS: dict[str, Key] = {
         "min_alt_m": Key(Num()),
         "max_alt_m": Key(Num()),
     })),
-    # The paper's general cost (eq. 5), cpgplan.cost: the weights besides length (all optional).
+    # The paper's general cost (eq. 5), cpgplan.graph.cost: the weights besides length (all optional).
     "cost": Key(Table({
         "length_per_m": Key(Num(0, lo_open=True), default=1.0),
         "proximity_m": Key(Num(0), default=0.0),  # penalty where the clearance to hard zones is below this
@@ -492,7 +492,7 @@ def load_config(path, zones_files=()) -> PlannerConfig:
 
 
 def _cost(c: dict, origin: GeoOrigin, cfg: Path, ctx: _Ctx) -> CostSettings:
-    """The [cost] table: its soft zones from the config and from GeoJSON files (cpgplan.cost)."""
+    """The [cost] table: its soft zones from the config and from GeoJSON files (cpgplan.graph.cost)."""
     zones = [SoftZone(Polygon(p["exterior"], p["holes"]), p["cost_per_m"], p["name"]) for p in c["polygon"]]
     zones += [circle_zone(*ci["center"], ci["radius_m"], ci["cost_per_m"], ci["name"]) for ci in c["circle"]]
     for i, name in enumerate(c["zones_files"]):
@@ -516,7 +516,7 @@ def soft_zones_file(path: Path, origin: GeoOrigin, at: str, ctx: _Ctx) -> list:
     """Soft zones of a GeoJSON file: Polygon / MultiPolygon features (a Point with radius_m: a circle)
     with a numeric ``cost_per_m`` >= 0 in their properties; a feature with a ``role`` is refused
     (a soft zone is neither a domain nor a no-fly zone)."""
-    from cpgplan.geojson import load_json
+    from cpgplan.airspace.geojson import load_json
 
     if not path.is_file():
         ctx.fail(at, f"no such file {path}")

@@ -1,6 +1,6 @@
 """Offline CPG construction (paper Sec. III.A): nodes → Σ pairs → arcs → admissibility → graph.
 
-Arcs are made by :func:`cpgplan.connect.connect` (QP or closed form, Σ1
+Arcs are made by :func:`cpgplan.arcs.connect.connect` (QP or closed form, Σ1
 check, certified admissibility, obstacle sides, true-length weights) in
 chunks of consecutive *source nodes*. The chunks depend on the candidates only,
 never on the number of workers, and every arc is a pure function of its own
@@ -23,17 +23,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cpgplan.airspace import Airspace, canonical_json
-from cpgplan.arcs import ArcSettings
-from cpgplan.clearance import ClearanceGrid
-from cpgplan.connect import ArcStats, connect
-from cpgplan.cost import CostSettings, arc_costs
+from cpgplan.airspace.planar import Airspace, canonical_json
+from cpgplan.arcs.cubic import ArcSettings
+from cpgplan.airspace.clearance import ClearanceGrid
+from cpgplan.arcs.connect import ArcStats, connect
+from cpgplan.graph.cost import CostSettings, arc_costs
 from cpgplan.errors import CpgError
-from cpgplan.graph import CoreGraph
-from cpgplan.nodes import NodeRules, Nodes, direction_set, make_nodes
+from cpgplan.graph.storage import CoreGraph
+from cpgplan.graph.nodes import NodeRules, Nodes, direction_set, make_nodes
 from cpgplan.poses import wrap_angle
-from cpgplan.sides import SideZones
-from cpgplan.sigma import Sigma, position_pairs
+from cpgplan.arcs.sides import SideZones
+from cpgplan.graph.sigma import Sigma, position_pairs
 
 _BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 CHUNK_ARCS = 25_000  # target candidates per work unit (cut at source-node boundaries)
@@ -136,7 +136,7 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
                 block_candidates: int = BLOCK_CANDIDATES) -> tuple[CoreGraph, BuildReport]:
     """Build the CPG for ``airspace``; returns the graph and a report.
 
-    ``cost``: the eq. (5) terms besides length (:mod:`cpgplan.cost`); when they change the weights,
+    ``cost``: the eq. (5) terms besides length (:mod:`cpgplan.graph.cost`); when they change the weights,
     the graph stores each arc's cost beside its length and records the settings.
 
     ``workers``: processes for the arc stage (default ``os.cpu_count()``; 1 =
@@ -446,7 +446,7 @@ def cached_graph(cfg, path, progress: bool = True, log=print) -> CoreGraph:
 
     from cpgplan.errors import CpgError
 
-    from cpgplan.graph3d import load_graph
+    from cpgplan.graph.storage3d import load_graph
 
     path = Path(path)
     three_d = cfg.dims == 3
@@ -469,7 +469,7 @@ def cached_graph(cfg, path, progress: bool = True, log=print) -> CoreGraph:
             log(f"rebuilding {path}: {e}")
     t = time.perf_counter()
     if three_d:
-        from cpgplan.build3d import build_graph3d
+        from cpgplan.graph.build3d import build_graph3d
 
         graph, rep = build_graph3d(airspace, cfg.nodes, cfg.sigma, cfg.arcs, cfg.vertical, cost=cfg.cost)
         counts = f"{rep.n_nodes} 3-D nodes, {rep.n_arcs} 3-D arcs"

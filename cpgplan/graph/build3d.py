@@ -4,14 +4,14 @@
    explicit points over the area free of the zones that block at *every*
    altitude (so there are nodes above low zones); × K directions = 2-D nodes;
    a 2-D node exists on a layer when it is Δ-compatible at that altitude;
-2. horizontal arcs: the 2-D pipeline (:func:`cpgplan.connect.connect`: cubic or
+2. horizontal arcs: the 2-D pipeline (:func:`cpgplan.arcs.connect.connect`: cubic or
    QP, Σ1, obstacle sides, certified admissibility) against the zones that
    block at every altitude, once per 2-D node pair, in parallel chunks;
 3. layer pairs: for every horizontal arc and every pair of layers at which
    its ends exist, the mean-slope prefilter |Δz| ≤ S_h·tan γmax, then the
-   certified climb/descent check (:func:`cpgplan.vertical.slope_within`, once
+   certified climb/descent check (:func:`cpgplan.arcs.vertical.slope_within`, once
    per (arc, Δz)), then, for arcs that cross a banded zone's footprint, the
-   banded admissibility (:func:`cpgplan.airspace3d.admissible_3d`);
+   banded admissibility (:func:`cpgplan.airspace.volumes.admissible_3d`);
 4. weights: 3-D lengths.
 """
 
@@ -25,17 +25,17 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from cpgplan.admissibility import admissible
-from cpgplan.airspace3d import Airspace3D, admissible_3d
-from cpgplan.arcs import ArcSettings
-from cpgplan.build import CHUNK_ARCS, _context_key, _run_chunk, build_settings, candidate_arcs, source_chunks
-from cpgplan.connect import ArcStats
-from cpgplan.cost import CostSettings, arc_costs, cost_3d
-from cpgplan.graph3d import CoreGraph3D
-from cpgplan.nodes import NodeRules, Nodes, contour_positions, direction_set, grid_positions, merge_close, segment_clear
-from cpgplan.polynomials import arc_length
-from cpgplan.sigma import Sigma
-from cpgplan.vertical import VerticalSettings, arc_length_3d, profile_coef, slope_lower_bound_ok, slope_within
+from cpgplan.arcs.admissibility import admissible
+from cpgplan.airspace.volumes import Airspace3D, admissible_3d
+from cpgplan.arcs.cubic import ArcSettings
+from cpgplan.graph.build import CHUNK_ARCS, _context_key, _run_chunk, build_settings, candidate_arcs, source_chunks
+from cpgplan.arcs.connect import ArcStats
+from cpgplan.graph.cost import CostSettings, arc_costs, cost_3d
+from cpgplan.graph.storage3d import CoreGraph3D
+from cpgplan.graph.nodes import NodeRules, Nodes, contour_positions, direction_set, grid_positions, merge_close, segment_clear
+from cpgplan.arcs.polynomials import arc_length
+from cpgplan.graph.sigma import Sigma
+from cpgplan.arcs.vertical import VerticalSettings, arc_length_3d, profile_coef, slope_lower_bound_ok, slope_within
 
 
 @dataclass
@@ -90,7 +90,7 @@ def build_graph3d(a3: Airspace3D, rules: NodeRules, sigma: Sigma, arc_settings: 
                   vertical: VerticalSettings, workers: int | None = None, extra_settings: dict | None = None,
                   chunk_arcs: int = CHUNK_ARCS, cost: CostSettings | None = None) -> tuple[CoreGraph3D, BuildReport3D]:
     """Build the 3-D CPG; returns the graph and a report (see the module docstring). ``cost``: the
-    eq. (5) terms besides length (cpgplan.cost), stored as each arc's cost when they change the weights."""
+    eq. (5) terms besides length (cpgplan.graph.cost), stored as each arc's cost when they change the weights."""
     workers = max(1, int(workers or os.cpu_count() or 1))
     rep = BuildReport3D(workers=workers)
     t = time.perf_counter()

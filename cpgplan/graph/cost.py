@@ -33,8 +33,8 @@ import numpy as np
 import shapely
 from shapely.geometry import Point, Polygon
 
-from cpgplan.clearance import ClearanceGrid
-from cpgplan.polynomials import arc_boxes, to_world
+from cpgplan.airspace.clearance import ClearanceGrid
+from cpgplan.arcs.polynomials import arc_boxes, to_world
 
 SEGMENTS = 32  # chords per arc for the soft-zone length
 PROXIMITY_SEGMENTS = 16  # and for the proximity integral (midpoint rule)
@@ -113,7 +113,7 @@ def grid_clearance(grid: ClearanceGrid, xy: np.ndarray) -> np.ndarray:
 
 def arc_costs(cost: CostSettings, grid: ClearanceGrid, x0, y0, theta, chord, coef, length,
               batch: int = 20_000) -> np.ndarray:
-    """Cost J (n,) of horizontal arcs (chord frame as in :mod:`cpgplan.polynomials`; ``length`` (n,) m)."""
+    """Cost J (n,) of horizontal arcs (chord frame as in :mod:`cpgplan.arcs.polynomials`; ``length`` (n,) m)."""
     x0, y0, theta, chord = (np.asarray(v, float) for v in (x0, y0, theta, chord))
     coef, length = np.asarray(coef, float), np.asarray(length, float)
     out = cost.length_per_m * length

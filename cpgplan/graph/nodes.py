@@ -22,7 +22,7 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
-from cpgplan.airspace import _KERNEL_MIN_POINTS, Airspace
+from cpgplan.airspace.planar import _KERNEL_MIN_POINTS, Airspace
 from cpgplan.poses import wrap_angle
 
 

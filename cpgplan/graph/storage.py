@@ -21,7 +21,7 @@ grow with the file. Nothing is pickled. Only what cannot be derived is kept:
   nodes' ψ). On the machine that built the graph these are bit-identical to the build's
   (tested); elsewhere a libm may round θ and L differently by an ulp or two, which moves
   an arc by < 1e-12 m over 5 km — below the admissibility proof's rounding guard (which
-  is ≥ 1e-9 m, see :mod:`cpgplan.clearance`) by three orders, so the proof stands.
+  is ≥ 1e-9 m, see :mod:`cpgplan.airspace.clearance`) by three orders, so the proof stands.
 
 **Integrity**: the header and the node-sized arrays are checked at open; the arc arrays
 (hundreds of MB at city scale) by a thread started at open, so the first query does not
@@ -40,12 +40,12 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
-from cpgplan.airspace import Airspace, canonical_json
-from cpgplan.clearance import ClearanceGrid
-from cpgplan.cost import CostSettings
+from cpgplan.airspace.planar import Airspace, canonical_json
+from cpgplan.airspace.clearance import ClearanceGrid
+from cpgplan.graph.cost import CostSettings
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
-from cpgplan.nodes import Nodes
-from cpgplan.polynomials import arc_boxes, cubic_coef
+from cpgplan.graph.nodes import Nodes
+from cpgplan.arcs.polynomials import arc_boxes, cubic_coef
 from cpgplan.poses import wrap_angle
 
 FORMAT = "cpg-graph"
@@ -94,7 +94,7 @@ class Weighted:
 
 def arc_geometry(positions: np.ndarray, pos: np.ndarray, src: np.ndarray, dst: np.ndarray):
     """Chord angle θ (rad from east, CCW) and length L (m) of arcs src → dst, by the build's own
-    expressions (:func:`cpgplan.build.candidate_arcs`)."""
+    expressions (:func:`cpgplan.graph.build.candidate_arcs`)."""
     d = positions[pos[dst]] - positions[pos[src]]
     return np.arctan2(d[:, 1], d[:, 0]), np.hypot(d[:, 0], d[:, 1])
 
@@ -107,7 +107,7 @@ def end_slopes(psi_src: np.ndarray, psi_dst: np.ndarray, theta: np.ndarray):
 class CoreGraph(Weighted):
     """A read-only CPG. Arc arrays are (n_arcs,) unless noted; lengths in metres.
 
-    Made by :func:`cpgplan.build.build_graph` (with θ, L and the coefficients in memory) or
+    Made by :func:`cpgplan.graph.build.build_graph` (with θ, L and the coefficients in memory) or
     opened by :meth:`load` (memory-mapped; θ, L, src and cubic coefficients derived when asked
     for, per arc by :meth:`arc_columns` or whole by the properties)."""
 
@@ -162,7 +162,7 @@ class CoreGraph(Weighted):
 
     def arc_columns(self, ids: np.ndarray) -> tuple:
         """(x0, y0, θ, L, coef) of arcs ``ids``: chord origin (m, ENU), angle (rad), length (m) and the
-        chord-frame polynomial (k, l+1) — the columns of a :class:`~cpgplan.trajectory.Trajectory`."""
+        chord-frame polynomial (k, l+1) — the columns of a :class:`~cpgplan.query.trajectory.Trajectory`."""
         ids = np.asarray(ids, np.int64)
         s = self.src_of(ids)
         xy = self.nodes.positions[self.nodes.pos[s]]
@@ -441,7 +441,7 @@ def _not_mapped(path: Path, magic: bytes) -> str:
         except Exception:  # noqa: BLE001 - any failure: it is no graph of ours
             header = {}
         if header.get("format") == FORMAT and header.get("dims", 2) == 3:
-            return "is a 3-D graph: load it with cpgplan.graph3d.load_graph and plan with E,N,U,HDG poses"
+            return "is a 3-D graph: load it with cpgplan.graph.storage3d.load_graph and plan with E,N,U,HDG poses"
         if header.get("format") == FORMAT:
             return (f"is a 2-D graph of format version {header.get('version')} (this cpgplan reads version "
                     f"{FORMAT_VERSION}); rebuild it with `cpgplan build CONFIG -o GRAPH`")
@@ -489,7 +489,7 @@ def open_mapped(path: Path):
     return header, arrays, verifier, sink
 
 
-# -- the .npz container (3-D graphs, cpgplan.graph3d) ---------------------------------------
+# -- the .npz container (3-D graphs, cpgplan.graph.storage3d) ---------------------------------------
 def write_graph_file(path: Path, header: dict, arrays: dict, names) -> Path:
     """Write ``arrays`` and the JSON ``header`` (plus the checksum of ``names``) atomically as .npz."""
     header = dict(header, checksum=array_checksum(arrays, names))

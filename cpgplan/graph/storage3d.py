@@ -1,14 +1,14 @@
 """The stored 3-D Core Paths Graph (paper Sec. V.C) and 3-D trajectories.
 
-A 3-D node is a 2-D node (position × direction, :class:`~cpgplan.nodes.Nodes`)
+A 3-D node is a 2-D node (position × direction, :class:`~cpgplan.graph.nodes.Nodes`)
 on an altitude layer: node id = layer · N2 + 2-D node id. A 3-D arc is a 2-D
 *horizontal arc* (stored once, shared by every layer pair it serves) plus the
-altitude profile between the two nodes' layers (:mod:`cpgplan.vertical`; it is a
+altitude profile between the two nodes' layers (:mod:`cpgplan.arcs.vertical`; it is a
 function of the two altitudes and the profile, so it is not stored). Arc
 arrays are columns: ``src``, ``dst``, ``harc`` (index into the horizontal
 table) and ``length`` (the 3-D length, the weight), sorted by (src, dst).
 
-Storage: the same ``.npz`` + JSON header as :class:`~cpgplan.graph.CoreGraph`
+Storage: the same ``.npz`` + JSON header as :class:`~cpgplan.graph.storage.CoreGraph`
 (no pickle, SHA-256 of every array), with ``"dims": 3``, the 3-D airspace
 (bands, altitude limits) and the vertical settings in the header.
 :func:`load_graph` opens either kind.
@@ -24,15 +24,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cpgplan.airspace3d import Airspace3D
-from cpgplan.clearance import ClearanceGrid
+from cpgplan.airspace.volumes import Airspace3D
+from cpgplan.airspace.clearance import ClearanceGrid
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
-from cpgplan.graph import FORMAT, FORMAT_VERSION, Weighted, array_checksum, settings_hash, write_graph_file
-from cpgplan.graph import MAGIC as MAPPED_MAGIC
-from cpgplan.nodes import Nodes
-from cpgplan.polynomials import polyder, polyval
-from cpgplan.trajectory import Trajectory
-from cpgplan.vertical import VerticalSettings, arc_length_3d, profile_coef
+from cpgplan.graph.storage import FORMAT, FORMAT_VERSION, Weighted, array_checksum, settings_hash, write_graph_file
+from cpgplan.graph.storage import MAGIC as MAPPED_MAGIC
+from cpgplan.graph.nodes import Nodes
+from cpgplan.arcs.polynomials import polyder, polyval
+from cpgplan.query.trajectory import Trajectory
+from cpgplan.arcs.vertical import VerticalSettings, arc_length_3d, profile_coef
 
 _ARRAYS = ("positions", "pos", "psi", "node_ok", "h_src", "h_dst", "h_theta", "h_chord", "h_length", "h_coef",
            "src", "dst", "harc", "length", "grid_values")
@@ -58,7 +58,7 @@ class CoreGraph3D(Weighted):
     length: np.ndarray  # (n_arcs,) 3-D arc length (the weight), m
     grid: ClearanceGrid  # clearance grid of the zones that block at every altitude
     settings: dict
-    cost: np.ndarray | None = None  # (n_arcs,) eq. (5) cost of each 3-D arc (cpgplan.cost); None: the length
+    cost: np.ndarray | None = None  # (n_arcs,) eq. (5) cost of each 3-D arc (cpgplan.graph.cost); None: the length
 
     dims = 3
 
@@ -215,17 +215,17 @@ def graph_dims(path) -> int:
 
 
 def load_graph(path):
-    """A :class:`~cpgplan.graph.CoreGraph` or a :class:`CoreGraph3D`, whichever the file holds."""
+    """A :class:`~cpgplan.graph.storage.CoreGraph` or a :class:`CoreGraph3D`, whichever the file holds."""
     if graph_dims(path) == 3:
         return CoreGraph3D.load(path)
-    from cpgplan.graph import CoreGraph
+    from cpgplan.graph.storage import CoreGraph
 
     return CoreGraph.load(path)
 
 
 # -- 3-D trajectories ------------------------------------------------------------------
 class Trajectory3D:
-    """A horizontal :class:`~cpgplan.trajectory.Trajectory` plus an altitude polynomial per arc.
+    """A horizontal :class:`~cpgplan.query.trajectory.Trajectory` plus an altitude polynomial per arc.
 
     Functions of ``s`` take the *horizontal* arc length (m) from the start;
     ``length_m`` is the 3-D length. ``zcoef`` (k, 4): z(u) per arc, m.

@@ -18,7 +18,7 @@ class:
    arcs get shorter;
 4. **certification**: every arc of the result that is not one of the
    search's goes through the build's own pipeline in ONE batch
-   (:func:`cpgplan.sigma.compatible` for Σ2–Σ4, :func:`cpgplan.connect.connect`:
+   (:func:`cpgplan.graph.sigma.compatible` for Σ2–Σ4, :func:`cpgplan.arcs.connect.connect`:
    Σ1, certified admissibility, obstacle sides). Steps 1–3 judge arcs by a cheap
    screen (the same solver, and the interpolated clearance of a few samples);
    poses at an arc that fails certification go back, and if that does not
@@ -43,12 +43,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cpgplan.arcs import solve_arcs
-from cpgplan.connect import connect
-from cpgplan.polynomials import arc_length, polyder, polyval, to_world
+from cpgplan.arcs.cubic import solve_arcs
+from cpgplan.arcs.connect import connect
+from cpgplan.arcs.polynomials import arc_length, polyder, polyval, to_world
 from cpgplan.poses import Pose2D, wrap_angle
-from cpgplan.sigma import compatible
-from cpgplan.trajectory import Trajectory
+from cpgplan.graph.sigma import compatible
+from cpgplan.query.trajectory import Trajectory
 
 # Descent rounds: (position step as a fraction of the pose's shorter arc, ψ step in degrees)
 DESCENT_ROUNDS = ((0.15, 10.0), (0.08, 6.0), (0.04, 3.0), (0.015, 1.5))  # coarse first: the budget cuts the fine end
@@ -285,7 +285,7 @@ def improve(planner, result, start: Pose2D, goal: Pose2D, rounds=DESCENT_ROUNDS,
     """A shorter C1, admissible, Σ-compatible route than ``result``, or ``result`` itself when none
     is found (and on a graph with [cost] weights).
 
-    ``planner`` is the :class:`cpgplan.query.Planner` that produced ``result`` (a QueryResult)
+    ``planner`` is the :class:`cpgplan.query.planner.Planner` that produced ``result`` (a QueryResult)
     for ``start`` → ``goal``. The returned result's ``nodes`` are the graph nodes the route was
     made from (their poses may have moved: ``rounds`` are the descent's steps, ``()`` none);
     ``query_ms`` adds the improvement's time. ``budget_ms`` bounds the time: no descent batch
@@ -293,7 +293,7 @@ def improve(planner, result, start: Pose2D, goal: Pose2D, rounds=DESCENT_ROUNDS,
     planner's last one took if more); the route then depends on the machine's speed. None: every
     round runs (deterministic).
     """
-    from cpgplan.query import QueryResult
+    from cpgplan.query.planner import QueryResult
 
     t0 = time.perf_counter()
     if not result or not result.nodes or planner.graph.cost is not None:

@@ -34,21 +34,21 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from cpgplan import search
-from cpgplan.arcs import ArcSettings
-from cpgplan.clearance import ClearanceGrid
-from cpgplan.connect import connect, connect_best
-from cpgplan.cost import CostSettings, arc_costs
-from cpgplan.bounds import arc_length_lower_bound, zone_disks
+from cpgplan.query import search
+from cpgplan.arcs.cubic import ArcSettings
+from cpgplan.airspace.clearance import ClearanceGrid
+from cpgplan.arcs.connect import connect, connect_best
+from cpgplan.graph.cost import CostSettings, arc_costs
+from cpgplan.arcs.bounds import arc_length_lower_bound, zone_disks
 from cpgplan.errors import CpgError
-from cpgplan.graph import CoreGraph
-from cpgplan.nodes import segment_clear
+from cpgplan.graph.storage import CoreGraph
+from cpgplan.graph.nodes import segment_clear
 from cpgplan.poses import Pose2D
-from cpgplan.restrictions import (PROOF_GRID_NODES, Restriction, arcs_near, check_polygon, proof_airspace, proven_clear,
+from cpgplan.query.restrictions import (PROOF_GRID_NODES, Restriction, arcs_near, check_polygon, proof_airspace, proven_clear,
                                   proven_clear_columns)
-from cpgplan.sides import SideZones
-from cpgplan.sigma import Sigma, compatible
-from cpgplan.trajectory import Trajectory
+from cpgplan.arcs.sides import SideZones
+from cpgplan.graph.sigma import Sigma, compatible
+from cpgplan.query.trajectory import Trajectory
 
 
 LAZY_FIRST_BATCH = 4  # enlargement QPs solved in a lazy full query's first round per side (then doubled)
@@ -661,7 +661,7 @@ class Planner:
         t0 = time.perf_counter()
         r = self._plan(start, goal, t0)
         if improve and r and not self._restrictions:
-            from cpgplan.improve import improve as improve_route
+            from cpgplan.query.improve import improve as improve_route
 
             r = improve_route(self, r, start, goal)
         return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3, r.cost)

@@ -1,6 +1,6 @@
 """Online 3-D queries (paper Sec. III.B, Sec. V.C): enlargement with 3-D poses, Dijkstra, waypoints.
 
-As :class:`cpgplan.query.Planner`, with 3-D nodes: a pose (E, N, U, ψ, γ) is
+As :class:`cpgplan.query.planner.Planner`, with 3-D nodes: a pose (E, N, U, ψ, γ) is
 joined to the 2-D nodes within Σ reach by horizontal arcs (the build's 2-D
 pipeline), and each horizontal arc to every layer at which its node exists
 and that the climb limit allows (certified slope; banded admissibility).
@@ -17,20 +17,20 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from cpgplan.admissibility import admissible
-from cpgplan.airspace3d import admissible_3d
-from cpgplan.arcs import ArcSettings
-from cpgplan.connect import connect
-from cpgplan.cost import CostSettings, arc_costs, cost_3d
+from cpgplan.arcs.admissibility import admissible
+from cpgplan.airspace.volumes import admissible_3d
+from cpgplan.arcs.cubic import ArcSettings
+from cpgplan.arcs.connect import connect
+from cpgplan.graph.cost import CostSettings, arc_costs, cost_3d
 from cpgplan.errors import CpgError
-from cpgplan.graph3d import CoreGraph3D, Trajectory3D
-from cpgplan.nodes import segment_clear
-from cpgplan.polynomials import arc_boxes
+from cpgplan.graph.storage3d import CoreGraph3D, Trajectory3D
+from cpgplan.graph.nodes import segment_clear
+from cpgplan.arcs.polynomials import arc_boxes
 from cpgplan.poses import Pose2D, Pose3D
-from cpgplan.query import GoalSearch, QueryResult, QueryStatus, choose_route, nodes_within
-from cpgplan.sides import SideZones
-from cpgplan.sigma import Sigma, compatible
-from cpgplan.vertical import arc_length_3d, poly_range, profile_coef, slope_lower_bound_ok, slope_within
+from cpgplan.query.planner import GoalSearch, QueryResult, QueryStatus, choose_route, nodes_within
+from cpgplan.arcs.sides import SideZones
+from cpgplan.graph.sigma import Sigma, compatible
+from cpgplan.arcs.vertical import arc_length_3d, poly_range, profile_coef, slope_lower_bound_ok, slope_within
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ class _Arcs3:
     coef: np.ndarray
     zcoef: np.ndarray
     length: np.ndarray  # 3-D length, m
-    weight: np.ndarray  # the search's weight: the eq. (5) cost (cpgplan.cost), the 3-D length without one
+    weight: np.ndarray  # the search's weight: the eq. (5) cost (cpgplan.graph.cost), the 3-D length without one
 
     def columns(self, k: int) -> tuple:
         sl = slice(k, k + 1)
@@ -80,7 +80,7 @@ class Planner3D:
     def __init__(self, graph: CoreGraph3D):
         if not isinstance(graph, CoreGraph3D):
             raise CpgError("Planner3D needs a 3-D graph (built from a config with a [vertical] section); "
-                           "for a 2-D graph use cpgplan.query.Planner with E,N,HDG poses")
+                           "for a 2-D graph use cpgplan.query.planner.Planner with E,N,HDG poses")
         self.graph = graph
         s = graph.settings
         self.sigma = Sigma(**s["sigma"])
@@ -195,7 +195,7 @@ class Planner3D:
 
     def _weigh(self, x0, y0, theta, chord, coef, hlen, hi, length, z0, z1, zc) -> np.ndarray:
         """Weights of 3-D enlargement arcs (horizontal arcs ``hi`` of the given ones, at altitudes
-        z0 → z1, profiles ``zc``), as the build weighed the stored arcs (cpgplan.cost.cost_3d)."""
+        z0 → z1, profiles ``zc``), as the build weighed the stored arcs (cpgplan.graph.cost.cost_3d)."""
         if not self._cost.active:
             return length
         extra = arc_costs(self._extra, self.graph.grid, x0, y0, theta, chord, coef, hlen)
@@ -300,9 +300,9 @@ class Planner3D:
 
 
 def planner_for(graph):
-    """The planner of a stored graph: :class:`Planner3D` for a 3-D graph, else :class:`cpgplan.query.Planner`."""
+    """The planner of a stored graph: :class:`Planner3D` for a 3-D graph, else :class:`cpgplan.query.planner.Planner`."""
     if isinstance(graph, CoreGraph3D):
         return Planner3D(graph)
-    from cpgplan.query import Planner
+    from cpgplan.query.planner import Planner
 
     return Planner(graph)

@@ -10,7 +10,7 @@ it may touch, with the airspace's margin, in two steps:
    arc that may enter the zone stays open) and fast, so the first replan can
    follow within milliseconds;
 2. **reopen** (:func:`proven_clear`): the certified admissibility test of the
-   build (:func:`cpgplan.admissibility.admissible`) on an airspace made of the
+   build (:func:`cpgplan.arcs.admissibility.admissible`) on an airspace made of the
    zone alone, over a domain that holds every candidate arc, proves which hits
    keep the margin after all; they are opened again. This can run in a thread.
 
@@ -26,9 +26,9 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon, box
 
-from cpgplan.admissibility import admissible
-from cpgplan.airspace import Airspace, PolygonZone
-from cpgplan.clearance import ClearanceGrid
+from cpgplan.arcs.admissibility import admissible
+from cpgplan.airspace.planar import Airspace, PolygonZone
+from cpgplan.airspace.clearance import ClearanceGrid
 from cpgplan.errors import CpgError
 
 PROOF_GRID_NODES = 4_096  # clearance grid of a zone's proof airspace: coarse (fast to make), the proof refines
@@ -65,9 +65,9 @@ def check_polygon(polygon, name: str) -> Polygon:
 def arcs_near(graph, tree, pos_start: np.ndarray, polygon: Polygon, margin_m: float, reach_m: float) -> np.ndarray:
     """Ids (int64, sorted) of the arcs whose certified box meets ``polygon``'s box grown by ``margin_m``.
 
-    ``tree``: a cKDTree on the graph's positions (``pos_start`` as in :func:`cpgplan.query.nodes_within`);
+    ``tree``: a cKDTree on the graph's positions (``pos_start`` as in :func:`cpgplan.query.planner.nodes_within`);
     ``reach_m``: how far from its source node an arc's box can reach (Σ's longest chord plus bulge)."""
-    from cpgplan.query import nodes_within
+    from cpgplan.query.planner import nodes_within
 
     x0, y0, x1, y1 = polygon.bounds
     x0, y0, x1, y1 = x0 - margin_m, y0 - margin_m, x1 + margin_m, y1 + margin_m
@@ -97,7 +97,7 @@ def proven_clear(graph, r: Restriction, ids: np.ndarray) -> np.ndarray:
 def proven_clear_columns(r: Restriction, x0, y0, theta, chord, coef) -> np.ndarray:
     """:func:`proven_clear` for arcs given as columns (the enlargement's start and goal arcs), after a
     cheap box test: arcs whose box misses the grown zone box pass without the test."""
-    from cpgplan.polynomials import arc_boxes
+    from cpgplan.arcs.polynomials import arc_boxes
 
     n = len(chord)
     if n == 0:

@@ -2,7 +2,7 @@
 
 :func:`astar` finds the cheapest path from one start pose to one goal pose
 (A*), honouring a per-arc ``enabled`` mask (the arcs a pop-up zone closes,
-:mod:`cpgplan.restrictions`), so a closed arc costs one byte, not a rebuilt
+:mod:`cpgplan.query.restrictions`), so a closed arc costs one byte, not a rebuilt
 matrix. The heuristic is ``h(n) = a · |p_n − p_goal|``: every arc's weight is
 at least ``a`` (the cost's length weight) times its length, which is at least
 its chord, so ``h`` is admissible and consistent and the path is exactly
@@ -10,7 +10,7 @@ optimal on the graph. Rounding can make ``h`` inconsistent by an ulp, so a node
 whose cost improves after it was expanded is expanded again: optimality never
 rests on consistency. :func:`transpose` (a counting sort) gives the table of
 arcs *into* each node, on which scipy's Dijkstra makes a goal's distance table
-(:meth:`cpgplan.query.Planner.distances`; it is 3-4× faster than a numba heap
+(:meth:`cpgplan.query.planner.Planner.distances`; it is 3-4× faster than a numba heap
 Dijkstra over the whole graph, measured).
 
 Why numba: scipy.sparse.csgraph has no A*, no early exit at a target and no

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.polynomials import polyder, polyval, to_world
+from cpgplan.arcs.polynomials import polyder, polyval, to_world
 
 TABLE_INTERVALS = 64
 _GX, _GW = np.polynomial.legendre.leggauss(5)

@@ -3,7 +3,7 @@
 Each problem is posed directly in the paper's form, eq. (14)-(19), with the
 matrices written in the power basis on u, and solved by SciPy's SLSQP (not
 OSQP) over shifted-Legendre coefficients (not the Bernstein basis of
-cpgplan.qp_arcs): with power-basis variables SLSQP stalls at order 10, the
+cpgplan.arcs.qp): with power-basis variables SLSQP stalls at order 10, the
 paper's "numerical problems". The stored coefficients are metres, power basis
 on u, as the graph stores them. Run from the repository root:
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from cpgplan.qp_arcs import curvature_nodes, obstacle_nodes
+from cpgplan.arcs.qp import curvature_nodes, obstacle_nodes
 
 OUT = Path(__file__).with_name("qp_golden.npz")
 N2, NO, M, MARGIN = 18, 16, 32, 0.02
