@@ -143,7 +143,7 @@ def main(argv=None) -> int:
     print(f"wrote {args.out}")
 
     if args.figures:
-        from cpgplan.plotting3d import plot_3d, plot_profile
+        from cpgplan.plotting import plot_3d, plot_profile
 
         d = Path(args.figures)
         d.mkdir(parents=True, exist_ok=True)

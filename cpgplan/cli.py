@@ -296,7 +296,7 @@ def cmd_plot(args) -> int:
 
 def _plot_3d(graph, args) -> int:
     """A 3-D view (-o) and an altitude profile (-o with _profile before the suffix)."""
-    from cpgplan.plotting3d import plot_3d, plot_profile
+    from cpgplan.plotting import plot_3d, plot_profile
 
     paths, poses = [], []
     if args.from_ or args.to:

@@ -15,7 +15,8 @@ import shapely
 from shapely.geometry import box
 
 from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
-from cpgplan.airspace.volumes import Airspace3D, admissible_3d
+from cpgplan.airspace.volumes import Airspace3D
+from cpgplan.arcs.admissibility import admissible_3d
 from cpgplan.arcs.cubic import ArcSettings
 from cpgplan.graph.build3d import build_graph3d
 from cpgplan.errors import CpgError, GraphFileError

@@ -183,7 +183,7 @@ def test_a_trajectory_through_a_band_never_reaches_the_vehicle(paper3d):
     """A fault upstream: the trajectory being flown runs through ridge R at 60 m (band 0–100 m). With
     replanning off (nothing else steers it away) it is held at the margin: its setpoints stop there
     (refused by the gate, or the vehicle, a metre behind them, is found at the margin first)."""
-    from cpgplan.graph.storage3d import Trajectory3D
+    from cpgplan.query.trajectory import Trajectory3D
 
     cfg, graph = paper3d
     zones = Zones3D(PAPER_3D)
@@ -336,7 +336,7 @@ def test_a_recorded_3d_flight_replays_bit_exactly(block, tmp_path):
 
 def _climb_traj(length_m: float, dz_m: float):
     """A straight arc east of length ``length_m`` climbing ``dz_m`` on a smooth-step z(u) = dz·(3u² − 2u³)."""
-    from cpgplan.graph.storage3d import Trajectory3D
+    from cpgplan.query.trajectory import Trajectory3D
 
     return Trajectory3D([0.0], [0.0], [0.0], [length_m], np.zeros((1, 4)), np.array([[20.0, 0.0, 3 * dz_m, -2 * dz_m]]))
 

@@ -23,10 +23,10 @@ from shapely.geometry import Point, Polygon
 from cpgplan.cli import main
 from cpgplan.config import load_config
 from cpgplan.errors import ConfigError
-from cpgplan.airspace.fences import (CIRCLE_TOLERANCE_M, FenceItem, inscribed_polygon, parse_fence_items, read_legacy_fence,
-                            read_qgc_plan, read_wpl_fence)
+from cpgplan.airspace.fencefiles import read_legacy_fence, read_qgc_plan, read_wpl_fence
+from cpgplan.airspace.fences import CIRCLE_TOLERANCE_M, FenceItem, inscribed_polygon, parse_fence_items
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.airspace.geojson import read_zones
+from cpgplan.airspace.readers import read_zones
 
 EXPECTED_ERRORS = {  # real files that must give exactly this one error line (field, words)
     "malformed_fence_4_of_5_vertices.waypoints":

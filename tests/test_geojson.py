@@ -17,7 +17,8 @@ from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
 from cpgplan.airspace.ed269 import parse_ed269, read_ed269
 from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.airspace.geojson import AltitudeBand, parse_geojson, read_geojson, read_zones, write_geojson
+from cpgplan.airspace.geojson import AltitudeBand, parse_geojson, read_geojson, write_geojson
+from cpgplan.airspace.readers import read_zones
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "geojson"
 

@@ -23,7 +23,7 @@ from companion import sim as S
 from companion.mission import DownloadState, MissionDownload
 from cpgplan.airspace.fences import FenceItem, parse_fence_items
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.airspace.geojson import read_zones
+from cpgplan.airspace.readers import read_zones
 from cpgplan.poses import Pose2D
 
 from scenarios import SHARED_DATA, fly_lockstep

@@ -5,7 +5,7 @@ as published for example by Swiss FOCA. Each ``UASZoneList[i].geometry[j]``
 with a ``Polygon`` ``horizontalProjection`` becomes a polygonal no-fly zone
 named by the zone's ``name`` (else ``identifier``); ``lowerLimit`` /
 ``upperLimit`` (in ``uomDimensions``: ``M`` or ``FT``) become its
-:class:`~cpgplan.airspace.geojson.AltitudeBand`, with the vertical references kept.
+:class:`~cpgplan.airspace.zonefile.AltitudeBand`, with the vertical references kept.
 
 Every zone is treated as no-fly whatever its ``restriction`` (conservative).
 ``Circle`` projections are refused with a clear error until their radius unit
@@ -16,7 +16,8 @@ from __future__ import annotations
 
 from cpgplan.airspace.planar import PolygonZone
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.airspace.geojson import AltitudeBand, GeoZones, _Reader, _show, load_json
+from cpgplan.airspace.geojson import _Reader
+from cpgplan.airspace.zonefile import AltitudeBand, GeoZones, _show, load_json
 
 _UOM_M = {"M": 1.0, "FT": 0.3048}
 

@@ -32,9 +32,8 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, NoReturn
+from typing import NoReturn
 
 import numpy as np
 from shapely.geometry import Polygon
@@ -44,10 +43,7 @@ from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
 from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.airspace.shapecheck import polygon_problem, ring_problem
-from cpgplan.textfile import read_text
-
-if TYPE_CHECKING:
-    from cpgplan.airspace.fences import FenceInfo
+from cpgplan.airspace.zonefile import AltitudeBand, GeoZones, _join, _json_type, _show, load_json
 
 #: Vertices farther than this (3-D, m) from the origin are refused: the local
 #: tangent plane folds the far side of the Earth onto the near side, and a
@@ -60,43 +56,6 @@ _OTHER_GEOMETRIES = ("LineString", "MultiLineString", "MultiPoint", "GeometryCol
 _ROLES = ("zone", "domain")
 
 
-@dataclass(frozen=True, slots=True)
-class AltitudeBand:
-    """Vertical extent of a zone, metres; None = unbounded. ``*_ref`` is the datum if the file gave one."""
-
-    floor_m: float | None = None
-    ceiling_m: float | None = None
-    floor_ref: str = ""
-    ceiling_ref: str = ""
-
-
-@dataclass(frozen=True, slots=True)
-class GeoZones:
-    """Zones (and optionally the domain) read from one file, in local ENU metres.
-
-    ``polygon_bands[i]`` belongs to ``polygons[i]`` and ``circle_bands[j]`` to
-    ``circles[j]`` (None when the file gave no altitude band). ``fence`` is
-    set when the file was a geofence (:mod:`cpgplan.airspace.fences`): its format,
-    return point, rally points; the domain is then its inclusion zone(s).
-    """
-
-    domain: Polygon | None = None
-    polygons: tuple[PolygonZone, ...] = ()
-    circles: tuple[CircleZone, ...] = ()
-    polygon_bands: tuple[AltitudeBand | None, ...] = ()
-    circle_bands: tuple[AltitudeBand | None, ...] = ()
-    fence: FenceInfo | None = None
-
-    @property
-    def bands(self) -> tuple[AltitudeBand | None, ...]:
-        """Bands aligned with ``polygons + circles`` (polygons first)."""
-        return self.polygon_bands + self.circle_bands
-
-    @property
-    def n_zones(self) -> int:
-        return len(self.polygons) + len(self.circles)
-
-
 # -- reading --------------------------------------------------------------------------
 
 
@@ -105,92 +64,9 @@ def read_geojson(path, origin: GeoOrigin) -> GeoZones:
     return parse_geojson(load_json(path), origin, str(path))
 
 
-def read_zones(path, origin: GeoOrigin) -> GeoZones:
-    """Zones (and the domain, if the file has one) from any airspace file cpgplan reads.
-
-    The format is told by the content, not the file name:
-
-    * text whose first line is ``QGC WPL ...``: a fence export (Mission
-      Planner, MAVProxy), :func:`cpgplan.airspace.fences.read_wpl_fence`;
-    * lines of two numbers ``lat lon``: a legacy ArduPilot fence list,
-      :func:`cpgplan.airspace.fences.read_legacy_fence`;
-    * JSON with ``"fileType": "Plan"``: a QGroundControl plan, whose geofence
-      is read by :func:`cpgplan.airspace.fences.read_qgc_plan`;
-    * JSON with ``UASZoneList``: EUROCAE ED-269 (:mod:`cpgplan.airspace.ed269`);
-    * other JSON: GeoJSON.
-    """
-    src = str(path)
-    text = read_text(path)
-    if text.strip() and not text.lstrip().startswith(("{", "[")):
-        from cpgplan.airspace import fences
-
-        kind = fences.sniff_text(text)
-        if kind == "wpl":
-            return fences.parse_wpl_fence(text, origin, src)
-        if kind == "legacy":
-            return fences.parse_legacy_fence(text, origin, src)
-        k, line = next((k, s.strip()) for k, s in enumerate(text.splitlines(), 1) if s.strip())
-        raise ConfigError(src, f"line {k}", f"starts with {_show(line[:40])}: not an airspace file cpgplan reads "
-                                            "(GeoJSON, ED-269 or QGroundControl .plan JSON; a 'QGC WPL 110' fence "
-                                            "export; or a legacy fence list of 'lat lon' lines)")
-    obj = parse_json_text(text, src, _ZONES_FILE)
-    if isinstance(obj, dict) and "fileType" in obj and "type" not in obj:
-        from cpgplan.airspace.fences import parse_qgc_plan
-
-        return parse_qgc_plan(obj, origin, src)
-    if isinstance(obj, dict) and "UASZoneList" in obj and "type" not in obj:
-        from cpgplan.airspace.ed269 import parse_ed269
-
-        return parse_ed269(obj, origin, src)
-    return parse_geojson(obj, origin, src)
-
-
-_GEOJSON_FILE = "a GeoJSON FeatureCollection, Feature or geometry"
-_ZONES_FILE = ("an airspace file (GeoJSON, ED-269, a QGroundControl .plan, a 'QGC WPL 110' fence export or a "
-               "legacy fence list)")
-
-
-def load_json(path, what: str = _GEOJSON_FILE):
-    """The JSON value in ``path``; ConfigError (with line/column) if it is not JSON. ``what``: the expected content."""
-    return parse_json_text(read_text(path), str(path), what)
-
-
-def parse_json_text(text: str, src: str, what: str = _GEOJSON_FILE):
-    """The JSON value of ``text`` (the content of file ``src``); ConfigError with line/column if it is not JSON."""
-    if not text.strip():
-        raise ConfigError(src, "file", f"is empty; expected {what}")
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ConfigError(src, f"line {e.lineno}, column {e.colno}", f"invalid JSON: {e.msg}") from None
-    except RecursionError:
-        raise ConfigError(src, "file", "JSON is nested too deeply") from None
-
-
 def parse_geojson(obj, origin: GeoOrigin, source: str = "<geojson>") -> GeoZones:
     """Zones from an already-parsed GeoJSON value; errors name ``source``."""
     return _Reader(source, origin).read(obj)
-
-
-def _join(prefix: str, key: str) -> str:
-    return f"{prefix}.{key}" if prefix else key
-
-
-def _show(v, limit: int = 60) -> str:
-    if v is None:
-        return "null"
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    try:
-        s = json.dumps(v, allow_nan=True)
-    except (TypeError, ValueError, RecursionError):
-        s = repr(v)
-    return s if len(s) <= limit else s[: limit - 3] + "..."
-
-
-def _json_type(v) -> str:
-    return {dict: "object", list: "array", str: "string", bool: "boolean", type(None): "null"}.get(
-        type(v), "number")
 
 
 class _Reader:

@@ -11,15 +11,14 @@ A point (x, y, z) is forbidden when, for some zone, (x, y) is within the
 margin of the zone *and* z is within the margin of its band: the band is
 inflated by the margin too, which contains the 3-D Minkowski inflation (safe side).
 
-Admissibility of a 3-D arc (:func:`admissible_3d`) reuses the certified 2-D
-machinery: the arc is cut into pieces in u; on each piece the altitude range
-is exact (:func:`cpgplan.arcs.vertical.poly_range`), the zones whose band meets that
-range form a 2-D airspace (built once per zone subset, with its clearance
-grid) and the horizontal piece must be provably clear of it
-(:func:`cpgplan.arcs.admissibility.admissible`). A piece that fails while some
-zone's band covers only part of its altitude range is bisected (up to
-``max_depth`` times), so an arc that climbs over a low zone is not refused
-for the altitudes it had before reaching it.
+Admissibility of a 3-D arc in it is the arcs layer's business
+(:func:`cpgplan.arcs.admissibility.admissible_3d`): this module gives it the
+zones that meet an altitude range (:meth:`Airspace3D.zones_meeting`, :meth:`Airspace3D.layer`).
+
+Why a module of its own beside :mod:`cpgplan.airspace.planar`: a 3-D Δ *is* a planar Δ (its
+``base``: every zone, the margin, the origin) plus bands, so it is built by composition and
+reuses the planar geometry; what is here is only what the altitude adds (bands, limits, the
+per-altitude zone subsets and their clearance grids).
 """
 
 from __future__ import annotations
@@ -30,11 +29,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
-from cpgplan.arcs.admissibility import admissible
 from cpgplan.airspace.planar import Airspace, canonical_json
 from cpgplan.airspace.clearance import DEFAULT_MAX_NODES, ClearanceGrid
 from cpgplan.errors import CpgError
-from cpgplan.arcs.vertical import poly_range, shift_scale
 
 Band = tuple  # (floor_m | None, ceiling_m | None)
 LIMIT_TOL_M = 1e-6
@@ -260,47 +257,3 @@ class Airspace3D:
 
     def fingerprint(self) -> str:
         return hashlib.sha256(canonical_json(self.to_dict()).encode()).hexdigest()
-
-
-def admissible_3d(a3: Airspace3D, x0, y0, theta, chord, coef, zcoef, n_initial: int = 4,
-                  max_depth: int = 4) -> np.ndarray:
-    """Whether each 3-D arc lies in the 3-D Δ → (n,) bool (certified; see the module docstring).
-
-    ``x0, y0`` (n,) chord origin, m; ``theta`` (n,) rad; ``chord`` (n,) m;
-    ``coef`` (n, l+1) horizontal chord-frame polynomial, m; ``zcoef`` (n, ≤4) altitude polynomial on u, m.
-    """
-    n = len(chord)
-    if n == 0:
-        return np.zeros(0, bool)
-    zmin, zmax = poly_range(zcoef, np.zeros(n), np.ones(n))
-    ok = a3.within_limits(zmin, zmax)
-    arc = np.repeat(np.nonzero(ok)[0], n_initial)
-    a = np.tile(np.arange(n_initial) / n_initial, int(ok.sum()))
-    b = a + 1.0 / n_initial
-    for depth in range(max_depth + 1):
-        if len(arc) == 0:
-            break
-        zlo, zhi = poly_range(zcoef[arc], a, b)
-        meet = a3.zones_meeting(zlo, zhi)
-        partial = (meet & ~a3.zones_covering(zlo, zhi)).any(axis=1)
-        clear = np.zeros(len(arc), bool)
-        keys, inv = np.unique(meet, axis=0, return_inverse=True)
-        inv = inv.ravel()
-        for k, key in enumerate(keys):
-            sel = np.nonzero(inv == k)[0]
-            sub, grid = a3.layer(key)
-            i = arc[sel]
-            w = b[sel] - a[sel]
-            L = chord[i]
-            c, s = np.cos(theta[i]), np.sin(theta[i])
-            xs = x0[i] + L * a[sel] * c
-            ys = y0[i] + L * a[sel] * s
-            clear[sel] = admissible(sub, grid, xs, ys, theta[i], L * w, shift_scale(coef[i], a[sel], w))
-        bad = ~clear
-        hard = bad & (~partial | (depth == max_depth))
-        ok[arc[hard]] = False
-        split = bad & ~hard & ok[arc]
-        mid = (a[split] + b[split]) / 2
-        arc = np.concatenate([arc[split], arc[split]])
-        a, b = np.concatenate([a[split], mid]), np.concatenate([mid, b[split]])
-    return ok

@@ -27,6 +27,17 @@ slack ≤ 0); then all samples with full grid bounds for the survivors, and the
 first certificate round on a (samples, arcs) layout, block by block. Open
 stretches are then bisected together; an arc found blocked drops all its
 pieces at once.
+
+Admissibility of a 3-D arc (:func:`admissible_3d`, in the
+:class:`~cpgplan.airspace.volumes.Airspace3D`) reuses the certified 2-D
+machinery: the arc is cut into pieces in u; on each piece the altitude range
+is exact (:func:`cpgplan.arcs.vertical.poly_range`), the zones whose band meets that
+range form a 2-D airspace (built once per zone subset, with its clearance
+grid) and the horizontal piece must be provably clear of it
+(:func:`admissible`). A piece that fails while some
+zone's band covers only part of its altitude range is bisected (up to
+``max_depth`` times), so an arc that climbs over a low zone is not refused
+for the altitudes it had before reaching it.
 """
 
 from __future__ import annotations
@@ -37,7 +48,9 @@ import numpy as np
 
 from cpgplan.airspace.planar import Airspace
 from cpgplan.airspace.clearance import ClearanceGrid
+from cpgplan.airspace.volumes import Airspace3D
 from cpgplan.arcs.polynomials import polyder
+from cpgplan.arcs.vertical import poly_range, shift_scale
 
 N_INITIAL_PIECES = 8
 MIN_PIECE_M = 0.01
@@ -306,3 +319,48 @@ def admissible(airspace: Airspace, grid: ClearanceGrid, x0, y0, theta, chord, co
         blocked_a[ai] = True  # undecided after MAX_ROUNDS: refuse, never guess
     blocked[alive[blocked_a]] = True
     return ~blocked
+
+
+# -- 3-D arcs: the 2-D proof on pieces of the arc, against the zones that meet each piece's altitudes --
+def admissible_3d(a3: Airspace3D, x0, y0, theta, chord, coef, zcoef, n_initial: int = 4,
+                  max_depth: int = 4) -> np.ndarray:
+    """Whether each 3-D arc lies in the 3-D Δ → (n,) bool (certified; see the module docstring).
+
+    ``x0, y0`` (n,) chord origin, m; ``theta`` (n,) rad; ``chord`` (n,) m;
+    ``coef`` (n, l+1) horizontal chord-frame polynomial, m; ``zcoef`` (n, ≤4) altitude polynomial on u, m.
+    """
+    n = len(chord)
+    if n == 0:
+        return np.zeros(0, bool)
+    zmin, zmax = poly_range(zcoef, np.zeros(n), np.ones(n))
+    ok = a3.within_limits(zmin, zmax)
+    arc = np.repeat(np.nonzero(ok)[0], n_initial)
+    a = np.tile(np.arange(n_initial) / n_initial, int(ok.sum()))
+    b = a + 1.0 / n_initial
+    for depth in range(max_depth + 1):
+        if len(arc) == 0:
+            break
+        zlo, zhi = poly_range(zcoef[arc], a, b)
+        meet = a3.zones_meeting(zlo, zhi)
+        partial = (meet & ~a3.zones_covering(zlo, zhi)).any(axis=1)
+        clear = np.zeros(len(arc), bool)
+        keys, inv = np.unique(meet, axis=0, return_inverse=True)
+        inv = inv.ravel()
+        for k, key in enumerate(keys):
+            sel = np.nonzero(inv == k)[0]
+            sub, grid = a3.layer(key)
+            i = arc[sel]
+            w = b[sel] - a[sel]
+            L = chord[i]
+            c, s = np.cos(theta[i]), np.sin(theta[i])
+            xs = x0[i] + L * a[sel] * c
+            ys = y0[i] + L * a[sel] * s
+            clear[sel] = admissible(sub, grid, xs, ys, theta[i], L * w, shift_scale(coef[i], a[sel], w))
+        bad = ~clear
+        hard = bad & (~partial | (depth == max_depth))
+        ok[arc[hard]] = False
+        split = bad & ~hard & ok[arc]
+        mid = (a[split] + b[split]) / 2
+        arc = np.concatenate([arc[split], arc[split]])
+        a, b = np.concatenate([a[split], mid]), np.concatenate([mid, b[split]])
+    return ok

@@ -41,7 +41,8 @@ from cpgplan.arcs.cubic import ArcSettings
 from cpgplan.graph.cost import CostSettings, SoftZone, circle_zone
 from cpgplan.errors import ConfigError, CpgError
 from cpgplan.geodesy import GeoOrigin
-from cpgplan.airspace.geojson import GeoZones, read_zones
+from cpgplan.airspace.readers import read_zones
+from cpgplan.airspace.zonefile import GeoZones
 from cpgplan.graph.nodes import NodeRules
 from cpgplan.poses import Pose2D, Pose3D
 from cpgplan.airspace.shapecheck import polygon_problem, ring_problem
@@ -340,7 +341,7 @@ SECTIONS: dict[str, Key] = {
         "margin_m": Key(Num(0), default=0.0),
         "domain": Key(Ring()),
         # Airspace files (GeoJSON, ED-269, QGroundControl .plan, QGC WPL 110 or legacy fences; see
-        # cpgplan.airspace.geojson.read_zones): domain_geojson / zones_geojson are the older names of the same keys.
+        # cpgplan.airspace.readers.read_zones): domain_geojson / zones_geojson are the older names of the same keys.
         "domain_file": Key(Str()),
         "domain_geojson": Key(Str()),
         "zones_files": Key(_FILES),
@@ -516,7 +517,7 @@ def soft_zones_file(path: Path, origin: GeoOrigin, at: str, ctx: _Ctx) -> list:
     """Soft zones of a GeoJSON file: Polygon / MultiPolygon features (a Point with radius_m: a circle)
     with a numeric ``cost_per_m`` >= 0 in their properties; a feature with a ``role`` is refused
     (a soft zone is neither a domain nor a no-fly zone)."""
-    from cpgplan.airspace.geojson import load_json
+    from cpgplan.airspace.zonefile import load_json
 
     if not path.is_file():
         ctx.fail(at, f"no such file {path}")

@@ -11,7 +11,7 @@
    its ends exist, the mean-slope prefilter |Δz| ≤ S_h·tan γmax, then the
    certified climb/descent check (:func:`cpgplan.arcs.vertical.slope_within`, once
    per (arc, Δz)), then, for arcs that cross a banded zone's footprint, the
-   banded admissibility (:func:`cpgplan.airspace.volumes.admissible_3d`);
+   banded admissibility (:func:`cpgplan.arcs.admissibility.admissible_3d`);
 4. weights: 3-D lengths.
 """
 
@@ -25,8 +25,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from cpgplan.arcs.admissibility import admissible
-from cpgplan.airspace.volumes import Airspace3D, admissible_3d
+from cpgplan.arcs.admissibility import admissible, admissible_3d
+from cpgplan.airspace.volumes import Airspace3D
 from cpgplan.arcs.cubic import ArcSettings
 from cpgplan.graph.build import CHUNK_ARCS, _context_key, _run_chunk, build_settings, candidate_arcs, source_chunks
 from cpgplan.arcs.connect import ArcStats

@@ -1,4 +1,5 @@
-"""The stored 3-D Core Paths Graph (paper Sec. V.C) and 3-D trajectories.
+"""The stored 3-D Core Paths Graph (paper Sec. V.C); its trajectories are
+:class:`cpgplan.query.trajectory.Trajectory3D`.
 
 A 3-D node is a 2-D node (position × direction, :class:`~cpgplan.graph.nodes.Nodes`)
 on an altitude layer: node id = layer · N2 + 2-D node id. A 3-D arc is a 2-D
@@ -30,9 +31,7 @@ from cpgplan.errors import AirspaceMismatchError, GraphFileError
 from cpgplan.graph.storage import FORMAT, FORMAT_VERSION, Weighted, array_checksum, settings_hash, write_graph_file
 from cpgplan.graph.storage import MAGIC as MAPPED_MAGIC
 from cpgplan.graph.nodes import Nodes
-from cpgplan.arcs.polynomials import polyder, polyval
-from cpgplan.query.trajectory import Trajectory
-from cpgplan.arcs.vertical import VerticalSettings, arc_length_3d, profile_coef
+from cpgplan.arcs.vertical import VerticalSettings, profile_coef
 
 _ARRAYS = ("positions", "pos", "psi", "node_ok", "h_src", "h_dst", "h_theta", "h_chord", "h_length", "h_coef",
            "src", "dst", "harc", "length", "grid_values")
@@ -221,97 +220,3 @@ def load_graph(path):
     from cpgplan.graph.storage import CoreGraph
 
     return CoreGraph.load(path)
-
-
-# -- 3-D trajectories ------------------------------------------------------------------
-class Trajectory3D:
-    """A horizontal :class:`~cpgplan.query.trajectory.Trajectory` plus an altitude polynomial per arc.
-
-    Functions of ``s`` take the *horizontal* arc length (m) from the start;
-    ``length_m`` is the 3-D length. ``zcoef`` (k, 4): z(u) per arc, m.
-    """
-
-    def __init__(self, x0, y0, theta, chord, coef, zcoef):
-        self.horizontal = Trajectory(np.asarray(x0, float), np.asarray(y0, float), np.asarray(theta, float),
-                                     np.asarray(chord, float), np.asarray(coef, float))
-        zc = np.zeros((len(chord), 4))
-        zc[:, :np.shape(zcoef)[1]] = zcoef
-        self.zcoef = zc
-        self.arc_lengths_3d = arc_length_3d(self.horizontal.chord, self.horizontal.coef, zc)
-
-    @classmethod
-    def concat(cls, parts: list["Trajectory3D"]) -> "Trajectory3D":
-        h = Trajectory.concat([p.horizontal for p in parts])
-        return cls(h.x0, h.y0, h.theta, h.chord, h.coef, np.concatenate([p.zcoef for p in parts]))
-
-    @property
-    def length_m(self) -> float:
-        """3-D length, m."""
-        return float(self.arc_lengths_3d.sum())
-
-    @property
-    def horizontal_length_m(self) -> float:
-        return self.horizontal.length_m
-
-    @property
-    def n_arcs(self) -> int:
-        return self.horizontal.n_arcs
-
-    @property
-    def joints_s(self) -> np.ndarray:
-        return self.horizontal.joints_s
-
-    def up(self, s) -> np.ndarray:
-        """Altitude (n,) m at horizontal arc lengths ``s``."""
-        i, u = self.horizontal.locate(s)
-        return polyval(self.zcoef[i], u[:, None])[:, 0]
-
-    def position(self, s) -> np.ndarray:
-        """ENU points (n, 3) m at horizontal arc lengths ``s``."""
-        return np.column_stack([self.horizontal.position(s), self.up(s)])
-
-    def tan_gamma(self, s) -> np.ndarray:
-        """tan of the flight-path angle (n,) at ``s``: dz/ds_h."""
-        h = self.horizontal
-        i, u = h.locate(s)
-        zu = polyval(polyder(self.zcoef[i]), u[:, None])[:, 0]
-        yu = polyval(polyder(h.coef[i]), u[:, None])[:, 0]
-        return zu / np.hypot(h.chord[i], yu)
-
-    def vertical(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Altitude z (n,) m, tan γ = dz/ds_h (n,) and d(tan γ)/ds_h (n,) 1/m at ``s``, one lookup.
-
-        With σ(u) = hypot(chord, y'(u)) = ds_h/du: tan γ = z'/σ and
-        d(tan γ)/ds_h = (z''·σ − z'·y'·y''/σ) / σ³ (primes: d/du).
-        """
-        h = self.horizontal
-        i, u = h.locate(s)
-        uu = u[:, None]
-        zc, yc = self.zcoef[i], h.coef[i]
-        z = polyval(zc, uu)[:, 0]
-        z1, z2 = polyval(polyder(zc), uu)[:, 0], polyval(polyder(zc, 2), uu)[:, 0]
-        y1, y2 = polyval(polyder(yc), uu)[:, 0], polyval(polyder(yc, 2), uu)[:, 0]
-        sig = np.hypot(h.chord[i], y1)
-        return z, z1 / sig, (z2 * sig - z1 * y1 * y2 / sig) / sig**3
-
-    def psi(self, s) -> np.ndarray:
-        return self.horizontal.psi(s)
-
-    def sample_s(self, spacing_m: float, max_tan: float = 0.0) -> np.ndarray:
-        """Horizontal arc lengths such that 3-D sample spacing is ≤ ``spacing_m`` when |tan γ| ≤ ``max_tan``."""
-        return self.horizontal.sample_s(spacing_m / np.sqrt(1 + max_tan**2))
-
-    def sample(self, spacing_m: float) -> np.ndarray:
-        """ENU points (n, 3) at most ``spacing_m`` apart (3-D distance)."""
-        s = self.horizontal.sample_s(spacing_m)
-        tg = np.abs(self.tan_gamma(s)).max() if len(s) else 0.0
-        return self.position(self.sample_s(spacing_m, float(tg) * 1.05 + 1e-3))
-
-    def dense(self, per_arc: int = 64) -> np.ndarray:
-        """Points (k·per_arc+1, 3) uniform in each arc's u."""
-        h = self.horizontal
-        xy = h.dense_points(per_arc)
-        u = np.linspace(0, 1, per_arc + 1)
-        z = polyval(self.zcoef, u)
-        zz = np.concatenate([z[:, :-1].ravel(), z[-1:, -1]])
-        return np.column_stack([xy, zz])

@@ -7,6 +7,11 @@ and that the climb limit allows (certified slope; banded admissibility).
 The goal's distances are cached; :meth:`Planner3D.plan_via` plans through a
 sequence of poses, one leg per consecutive pair: the legs share the pose's
 direction and flight-path angle at each joint, so the path is C1.
+
+Why a module of its own beside :mod:`cpgplan.query.planner`: the enlargement differs in its
+mathematics (vertical profiles to every reachable layer, the certified climb limit, banded
+admissibility, the flight-path angle at the joints). The search itself is shared: the goal's
+Dijkstra (:class:`~cpgplan.query.planner.GoalSearch`), the choice of route and the result types.
 """
 
 from __future__ import annotations
@@ -17,13 +22,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from cpgplan.arcs.admissibility import admissible
-from cpgplan.airspace.volumes import admissible_3d
+from cpgplan.arcs.admissibility import admissible, admissible_3d
 from cpgplan.arcs.cubic import ArcSettings
 from cpgplan.arcs.connect import connect
 from cpgplan.graph.cost import CostSettings, arc_costs, cost_3d
 from cpgplan.errors import CpgError
-from cpgplan.graph.storage3d import CoreGraph3D, Trajectory3D
+from cpgplan.graph.storage3d import CoreGraph3D
+from cpgplan.query.trajectory import Trajectory3D
 from cpgplan.graph.nodes import segment_clear
 from cpgplan.arcs.polynomials import arc_boxes
 from cpgplan.poses import Pose2D, Pose3D

@@ -1,0 +1,133 @@
+"""What every zone-file reader returns, and the JSON helpers they share.
+
+:class:`GeoZones` (zones, domain, altitude bands and, for a geofence, :class:`FenceInfo`) is the
+result of :func:`cpgplan.airspace.readers.read_zones` and of each format's reader
+(:mod:`~cpgplan.airspace.geojson`, :mod:`~cpgplan.airspace.ed269`, :mod:`~cpgplan.airspace.fences`
+and :mod:`~cpgplan.airspace.fencefiles`). It lives here, below all of them, so that no reader
+imports another reader's module for it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+from shapely.geometry import Polygon
+
+from cpgplan.airspace.planar import CircleZone, PolygonZone
+from cpgplan.errors import ConfigError
+from cpgplan.textfile import read_text
+
+
+@dataclass(frozen=True, slots=True)
+class AltitudeBand:
+    """Vertical extent of a zone, metres; None = unbounded. ``*_ref`` is the datum if the file gave one."""
+
+    floor_m: float | None = None
+    ceiling_m: float | None = None
+    floor_ref: str = ""
+    ceiling_ref: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class GeoZones:
+    """Zones (and optionally the domain) read from one file, in local ENU metres.
+
+    ``polygon_bands[i]`` belongs to ``polygons[i]`` and ``circle_bands[j]`` to
+    ``circles[j]`` (None when the file gave no altitude band). ``fence`` is
+    set when the file was a geofence (:mod:`cpgplan.airspace.fences`): its format,
+    return point, rally points; the domain is then its inclusion zone(s).
+    """
+
+    domain: Polygon | None = None
+    polygons: tuple[PolygonZone, ...] = ()
+    circles: tuple[CircleZone, ...] = ()
+    polygon_bands: tuple[AltitudeBand | None, ...] = ()
+    circle_bands: tuple[AltitudeBand | None, ...] = ()
+    fence: FenceInfo | None = None
+
+    @property
+    def bands(self) -> tuple[AltitudeBand | None, ...]:
+        """Bands aligned with ``polygons + circles`` (polygons first)."""
+        return self.polygon_bands + self.circle_bands
+
+    @property
+    def n_zones(self) -> int:
+        return len(self.polygons) + len(self.circles)
+
+
+@dataclass(frozen=True, slots=True)
+class FencePoint:
+    """A point kept with a fence: WGS84 degrees, altitude (m, as the file gave it; None if it gave none)
+    and the local ENU position (m about the config origin, at the origin's altitude)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float | None
+    east_m: float
+    north_m: float
+    label: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class FenceInfo:
+    """What a fence held besides its geometry, and how it was read.
+
+    ``format`` is one of :data:`FORMATS`. ``n_inclusions`` inclusion zones
+    were intersected into the domain (0: the fence gives no domain);
+    ``circle_tolerance_m`` is set when an inclusion circle was replaced by its
+    inscribed polygon. ``skipped`` names the rows of a file that are not fence
+    items (mission waypoints in a Mission Planner export) and were left out.
+    """
+
+    format: str
+    return_point: FencePoint | None = None
+    rally_points: tuple[FencePoint, ...] = ()
+    home: FencePoint | None = None
+    n_inclusions: int = 0
+    circle_tolerance_m: float | None = None
+    skipped: tuple[str, ...] = ()
+
+
+# -- JSON ---------------------------------------------------------------------------------
+_GEOJSON_FILE = "a GeoJSON FeatureCollection, Feature or geometry"
+_ZONES_FILE = ("an airspace file (GeoJSON, ED-269, a QGroundControl .plan, a 'QGC WPL 110' fence export or a "
+               "legacy fence list)")
+
+
+def load_json(path, what: str = _GEOJSON_FILE):
+    """The JSON value in ``path``; ConfigError (with line/column) if it is not JSON. ``what``: the expected content."""
+    return parse_json_text(read_text(path), str(path), what)
+
+
+def parse_json_text(text: str, src: str, what: str = _GEOJSON_FILE):
+    """The JSON value of ``text`` (the content of file ``src``); ConfigError with line/column if it is not JSON."""
+    if not text.strip():
+        raise ConfigError(src, "file", f"is empty; expected {what}")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ConfigError(src, f"line {e.lineno}, column {e.colno}", f"invalid JSON: {e.msg}") from None
+    except RecursionError:
+        raise ConfigError(src, "file", "JSON is nested too deeply") from None
+
+
+def _join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
+
+
+def _show(v, limit: int = 60) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    try:
+        s = json.dumps(v, allow_nan=True)
+    except (TypeError, ValueError, RecursionError):
+        s = repr(v)
+    return s if len(s) <= limit else s[: limit - 3] + "..."
+
+
+def _json_type(v) -> str:
+    return {dict: "object", list: "array", str: "string", bool: "boolean", type(None): "null"}.get(
+        type(v), "number")
