@@ -24,7 +24,7 @@ def graph_for(config: Path, name: str, *build_flags: str) -> Path:
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / f"{name}.cpg.npz"
     stamp = OUT / f"{name}.cpg.args"
-    from cpgplan.graph.storage import FORMAT_VERSION
+    from cpgplan.graph.container import FORMAT_VERSION
 
     want = json.dumps([config.read_text(), list(build_flags), FORMAT_VERSION])
     if not path.exists() or not stamp.exists() or stamp.read_text() != want:

@@ -25,9 +25,9 @@ COST = CostSettings(soft_zones=(circle_zone(500.0, 730.0, 40.0, 3.0, "crowd"),))
 
 @pytest.fixture
 def quick_timeout(monkeypatch):
-    import cpgplan.graph.build
+    import cpgplan.graph.jobs
 
-    monkeypatch.setattr(cpgplan.graph.build, "DASK_CONNECT_S", 1)
+    monkeypatch.setattr(cpgplan.graph.jobs, "DASK_CONNECT_S", 1)
 
 
 @pytest.fixture(scope="module")
@@ -137,9 +137,9 @@ def test_unreachable_scheduler_on_the_command_line(tmp_path, capsys, quick_timeo
 
 def test_scheduler_without_workers_is_a_clear_error(monkeypatch):
     distributed = pytest.importorskip("distributed")
-    import cpgplan.graph.build
+    import cpgplan.graph.jobs
 
-    monkeypatch.setattr(cpgplan.graph.build, "DASK_WORKERS_S", 1)
+    monkeypatch.setattr(cpgplan.graph.jobs, "DASK_WORKERS_S", 1)
     with distributed.LocalCluster(n_workers=0, dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"}) as c:
         with pytest.raises(CpgError, match="has had no worker for 1 s; start some with `dask worker tcp://"):
             build_graph(small_airspace(), SMALL_RULES, SMALL_SIGMA, dask=c.scheduler_address)

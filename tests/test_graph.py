@@ -131,7 +131,7 @@ def test_flipped_byte_in_a_node_array_is_refused_at_open(graph, tmp_path):
 
 def test_flipped_byte_in_an_arc_array_is_found_by_the_check_thread(graph, tmp_path, monkeypatch):
     """Arc arrays are hashed beside the first query, not before it: verify() reports the damage."""
-    import cpgplan.graph.storage as G
+    import cpgplan.graph.container as G
 
     monkeypatch.setattr(G, "EAGER_CHECK_BYTES", 0)  # every array of this small graph is 'large'
     p = graph.save(tmp_path / "g.npz")

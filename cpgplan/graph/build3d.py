@@ -13,6 +13,11 @@
    per (arc, Δz)), then, for arcs that cross a banded zone's footprint, the
    banded admissibility (:func:`cpgplan.arcs.admissibility.admissible_3d`);
 4. weights: 3-D lengths.
+
+Why a module of its own beside :mod:`cpgplan.graph.build`: steps 1 and 3 have no 2-D
+counterpart (layers, the certified climb limit, banded admissibility). Step 2 is the 2-D
+build's own machinery: its candidates and chunks (:mod:`cpgplan.graph.build`) and its work
+units (:mod:`cpgplan.graph.jobs`).
 """
 
 from __future__ import annotations
@@ -28,7 +33,8 @@ import numpy as np
 from cpgplan.arcs.admissibility import admissible, admissible_3d
 from cpgplan.airspace.volumes import Airspace3D
 from cpgplan.arcs.cubic import ArcSettings
-from cpgplan.graph.build import CHUNK_ARCS, _context_key, _run_chunk, build_settings, candidate_arcs, source_chunks
+from cpgplan.graph.build import CHUNK_ARCS, build_settings, candidate_arcs, source_chunks
+from cpgplan.graph.jobs import _context_key, _run_chunk
 from cpgplan.arcs.connect import ArcStats
 from cpgplan.graph.cost import CostSettings, arc_costs, cost_3d
 from cpgplan.graph.storage3d import CoreGraph3D

@@ -1,5 +1,4 @@
-"""The stored 3-D Core Paths Graph (paper Sec. V.C); its trajectories are
-:class:`cpgplan.query.trajectory.Trajectory3D`.
+"""The stored 3-D Core Paths Graph (paper Sec. V.C).
 
 A 3-D node is a 2-D node (position × direction, :class:`~cpgplan.graph.nodes.Nodes`)
 on an altitude layer: node id = layer · N2 + 2-D node id. A 3-D arc is a 2-D
@@ -13,6 +12,13 @@ Storage: the same ``.npz`` + JSON header as :class:`~cpgplan.graph.storage.CoreG
 (no pickle, SHA-256 of every array), with ``"dims": 3``, the 3-D airspace
 (bands, altitude limits) and the vertical settings in the header.
 :func:`load_graph` opens either kind.
+
+Why a module of its own beside :mod:`cpgplan.graph.storage`: the 3-D arc is a different object
+(a shared horizontal arc × a layer pair, its altitude profile derived, not stored) and the file
+another container (``.npz``, not memory-mapped). What is the same is shared: the weights and
+search arrays (:class:`~cpgplan.graph.storage.Weighted`), the settings hash and the container
+code (:mod:`cpgplan.graph.container`). The 3-D trajectory is
+:class:`cpgplan.query.trajectory.Trajectory3D`.
 """
 
 from __future__ import annotations
@@ -28,8 +34,9 @@ import numpy as np
 from cpgplan.airspace.volumes import Airspace3D
 from cpgplan.airspace.clearance import ClearanceGrid
 from cpgplan.errors import AirspaceMismatchError, GraphFileError
-from cpgplan.graph.storage import FORMAT, FORMAT_VERSION, Weighted, array_checksum, settings_hash, write_graph_file
-from cpgplan.graph.storage import MAGIC as MAPPED_MAGIC
+from cpgplan.graph.container import FORMAT, FORMAT_VERSION, array_checksum, write_graph_file
+from cpgplan.graph.container import MAGIC as MAPPED_MAGIC
+from cpgplan.graph.storage import Weighted, settings_hash
 from cpgplan.graph.nodes import Nodes
 from cpgplan.arcs.vertical import VerticalSettings, profile_coef
 
