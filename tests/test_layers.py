@@ -132,6 +132,15 @@ def test_every_layer_is_a_folder_with_modules():
         assert sum(m.startswith(f"cpgplan.{layer}.") for m in mods) >= 3, layer
 
 
+def test_public_names_are_re_exported_from_the_package():
+    import cpgplan
+    from cpgplan import Planner  # noqa: F401  (what user code writes)
+
+    for name in cpgplan.__all__:
+        obj = getattr(cpgplan, name)
+        assert obj.__name__ == name, name
+
+
 def test_the_check_finds_an_upward_import_and_a_cycle(tmp_path):
     """The checks themselves: a made-up package with an airspace module importing the graph layer."""
     root = tmp_path / "cpgplan"
