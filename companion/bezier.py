@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from companion import messages as M
-from cpgplan.trajectory import Trajectory
+from cpgplan.query.trajectory import Trajectory
 
 CHECK_POINTS = 16  # interior points per piece where the cubic is compared with the arc
 MAX_SPLITS = 12  # an arc is split into at most 2^12 pieces

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.errors import CompanionError, GraphMismatchError
-from cpgplan.cli import _fix_negative_values
+from cpgplan.cliargs import fix_negative_values as _fix_negative_values
 from cpgplan.errors import AirspaceMismatchError, CpgError
 
 log = logging.getLogger("companion")
@@ -52,7 +52,7 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
     """Config, settings and a graph that matches the config's airspace (built if asked)."""
     from companion.settings import CompanionSettings
     from cpgplan.config import load_config
-    from cpgplan.graph3d import load_graph
+    from cpgplan.graph.storage3d import load_graph
 
     cfg = load_config(config, zones_files=zones)
     table = dict(cfg.companion)
@@ -61,7 +61,7 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
         table[key] = value
     settings = CompanionSettings.from_dict(table, source=f"{config} (with --set)" if overrides else str(config))
     if graph_path is None:  # demo: build the default graph once
-        from cpgplan.build import cached_graph
+        from cpgplan.graph.build import cached_graph
 
         return cfg, settings, cached_graph(cfg, out_dir / (Path(config).stem + ".cpg.npz"))
     graph = load_graph(graph_path)
@@ -81,7 +81,7 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
 def _target(args, graph):
     """The --target / --target-geo pose for ``graph`` (2-D: Pose2D; 3-D: Pose3D, --target-geo's
     altitude m above sea level, converted to the graph's reference: m above the origin's altitude)."""
-    from cpgplan.cli import parse_pose_nd
+    from cpgplan.poses import parse_pose_nd
     from cpgplan.poses import Pose3D
 
     origin, dims = graph.airspace.origin, getattr(graph, "dims", 2)
@@ -128,7 +128,7 @@ def cmd_run(args) -> int:
     from companion.core import Companion
     from companion.link import open_link
     from companion.runner import Observers, run_live
-    from cpgplan.query3d import planner_for
+    from cpgplan.query.planner3d import planner_for
 
     if args.fence_from_autopilot and args.zones:
         raise CompanionError("give the zones either with --zones FILE or with --fence-from-autopilot, not both")
@@ -204,8 +204,8 @@ def _run_overrides(settings, args):
 def _preflight_graph(args, link, settings):
     """Config and graph for the run when the fence (or the mission) comes from the autopilot."""
     from companion import preflight as P
-    from cpgplan.build import cached_graph
-    from cpgplan.graph3d import load_graph
+    from cpgplan.graph.build import cached_graph
+    from cpgplan.graph.storage3d import load_graph
 
     if not args.fence_from_autopilot:
         cfg, _, graph = _load(args.config, args.zones, args.graph, overrides=tuple(args.set))
@@ -233,7 +233,7 @@ def _preflight_graph(args, link, settings):
 def _legs(args, link, settings, cfg, graph):
     """(poses to fly through, the target last; their mission item seqs) from --target or a mission."""
     from companion import preflight as P
-    from cpgplan.query3d import planner_for
+    from cpgplan.query.planner3d import planner_for
 
     if args.mission_from_autopilot or args.mission:
         if args.target or args.target_geo:
@@ -316,7 +316,7 @@ def cmd_demo(args) -> int:
     from companion.link import open_link
     from companion.runner import Observers, run_live
     from companion.sim import CopterParams, SimConfig, Simulator, SimThread, WindConfig
-    from cpgplan.query3d import planner_for
+    from cpgplan.query.planner3d import planner_for
 
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -17,7 +17,7 @@ from cpgplan.errors import CpgError
 
 def _graph(path: str):
     """A stored 2-D or 3-D graph."""
-    from cpgplan.graph3d import load_graph
+    from cpgplan.graph.storage3d import load_graph
 
     return load_graph(path)
 

@@ -51,7 +51,7 @@ from companion.telemetry import TelemetryRequests
 from cpgplan.errors import CpgError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import Pose2D, Pose3D, compass_deg_to_psi
-from cpgplan.query import QueryStatus
+from cpgplan.query.planner import QueryStatus
 
 log = logging.getLogger("companion")
 

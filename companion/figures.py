@@ -42,7 +42,7 @@ def plot_flight_3d(graph, track: np.ndarray, plan, comp, out: Path, title: str, 
     """3-D graph: ``track`` (n, 6) flown t s, E, N, U m, horizontal and vertical speed m/s;
     ``plan`` the Trajectory3D planned through the legs before take-off (None: not drawn)."""
     from cpgplan.plotting import _plt
-    from cpgplan.plotting3d import draw_zones_3d, frame_3d
+    from cpgplan.plotting import draw_zones_3d, frame_3d
 
     plt = _plt()
     a3 = graph.airspace

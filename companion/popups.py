@@ -17,7 +17,7 @@ from pathlib import Path
 from shapely.geometry import Point, Polygon
 
 from cpgplan.errors import CpgError
-from cpgplan.geojson import read_zones
+from cpgplan.airspace.readers import read_zones
 
 POLL_S = 0.2  # how often the folder is looked at, s
 

@@ -35,7 +35,7 @@ from companion.errors import CompanionError
 from companion.mission import MissionDownload
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import Pose2D, Pose3D, compass_deg_to_psi
-from cpgplan.query import QueryStatus
+from cpgplan.query.planner import QueryStatus
 
 MSL_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
 RELATIVE_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
@@ -183,7 +183,7 @@ def mission_file_waypoints(path, origin: GeoOrigin) -> list[Waypoint]:
     except (OSError, UnicodeDecodeError) as e:
         raise CompanionError(f"cannot read mission file {path}: {e}") from None
     if text.lstrip().startswith("QGC WPL"):
-        from cpgplan.fences import wpl_rows
+        from cpgplan.airspace.fencefiles import wpl_rows
 
         items = [M.MissionItemInt(0, 0, seq, frame, cmd, 0, 1, 0, 0, 0, p4, int(round(la * 1e7)), int(round(lo * 1e7)),
                                   alt)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cpgplan.trajectory import Trajectory
+from cpgplan.query.trajectory import Trajectory
 
 
 @dataclass(frozen=True, slots=True)

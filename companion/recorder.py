@@ -160,7 +160,7 @@ class TopicPublisher:
         self._json(T.PATH_SCENE_T, ev.t_ns, {"deletions": [], "entities": [
             _entity(ev.t_ns, "path", [_line(pts, self._alt, (0.1, 0.4, 1.0, 1.0), loop=False)])]})
         if self._origin is not None:
-            from cpgplan.geojson import local_to_lonlat
+            from cpgplan.airspace.geojson import local_to_lonlat
 
             ll = local_to_lonlat(self._origin, [p[0] for p in pts], [p[1] for p in pts]).tolist()
             gj = {"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {
@@ -169,7 +169,7 @@ class TopicPublisher:
             self._json(T.PATH_GEO_T, ev.t_ns, {"geojson": json.dumps(gj)})
 
     def _record_airspace(self, t_ns: int) -> None:
-        from cpgplan.geojson import write_geojson
+        from cpgplan.airspace.geojson import write_geojson
 
         a = self._airspace
         self._json(T.ZONES_GEO_T, t_ns, {"geojson": json.dumps(T.finite(write_geojson(a)))})
@@ -335,7 +335,7 @@ def _line(xy, z: float, rgba, loop: bool = True) -> dict:
 def _band_rings(a3) -> list:
     """LinePrimitives of every zone's footprint at the floor and the ceiling of its band (clipped to
     the altitude limits; a zone over all altitudes at both limits), with uprights at its corners."""
-    from cpgplan.plotting3d import zone_solids
+    from cpgplan.plotting import zone_solids
 
     out = []
     for ring, lo, hi, _ in zone_solids(a3):

@@ -39,7 +39,7 @@ from companion.errors import RecordingError
 from companion.runner import Observers, RunStats, loop_turn
 from companion.settings import CompanionSettings
 from cpgplan.poses import Pose2D, Pose3D
-from cpgplan.query3d import planner_for
+from cpgplan.query.planner3d import planner_for
 
 IDLE_TURN_NS = 20_000_000  # live loop: wait_readable(min(period, 0.02 s))
 HEARTBEAT_ID = 0

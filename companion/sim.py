@@ -1154,7 +1154,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 
 def sim_main(argv: list[str] | None = None) -> int:
     """Entry point for ``companion sim``; returns the process exit code."""
-    from cpgplan.cli import _fix_negative_values
+    from cpgplan.cliargs import fix_negative_values as _fix_negative_values
 
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)

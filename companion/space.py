@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cpgplan.airspace import Airspace
-from cpgplan.airspace3d import Airspace3D
-from cpgplan.graph3d import CoreGraph3D
+from cpgplan.airspace.planar import Airspace
+from cpgplan.airspace.volumes import Airspace3D
+from cpgplan.graph.storage3d import CoreGraph3D
 from cpgplan.poses import Pose2D, Pose3D
 
 CLEARANCE_REACH_M = 1000.0  # 3-D clearances are exact below this (larger ones are lower bounds), m

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.profile import SpeedLimits, SpeedProfile, speed_profile
-from cpgplan.trajectory import Trajectory
+from cpgplan.query.trajectory import Trajectory
 
 MAX_LEAD_M = 10.0  # how far the setpoint may run ahead of a lagging vehicle, m
 
