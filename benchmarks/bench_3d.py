@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cpgplan.build3d import build_graph3d
+from cpgplan.graph.build3d import build_graph3d
 from cpgplan.config import load_config
-from cpgplan.graph3d import CoreGraph3D
+from cpgplan.graph.storage3d import CoreGraph3D
 from cpgplan.poses import Pose3D
-from cpgplan.query3d import Planner3D
+from cpgplan.query.planner3d import Planner3D
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -143,7 +143,7 @@ def main(argv=None) -> int:
     print(f"wrote {args.out}")
 
     if args.figures:
-        from cpgplan.plotting3d import plot_3d, plot_profile
+        from cpgplan.plotting import plot_3d, plot_profile
 
         d = Path(args.figures)
         d.mkdir(parents=True, exist_ok=True)

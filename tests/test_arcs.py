@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from cpgplan.polynomials import abs_bound, arc_length, cubic_coef, curvature, polyder, polyval, to_world
+from cpgplan.arcs.polynomials import abs_bound, arc_length, cubic_coef, curvature, polyder, polyval, to_world
 
 
 def test_cubic_meets_its_four_boundary_conditions():

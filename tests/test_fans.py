@@ -1,4 +1,4 @@
-"""Turning fans (cpgplan.fans, issue 14 part 2): the fan poses lie on the turn circles and their
+"""Turning fans (cpgplan.query.fans, issue 14 part 2): the fan poses lie on the turn circles and their
 chains are C1; a start pointing away from its goal gets a shorter route through a fan, as safe; the
 chain arcs are proven like every other (a mutant that skips it is caught); the lazy replan with fans
 is the best of all its candidates.
@@ -17,9 +17,9 @@ from shapely.geometry import LineString, Point
 
 from checks import dense_path, joint_errors, violations
 from cpgplan.errors import CpgError
-from cpgplan.fans import fan_poses
+from cpgplan.query.fans import fan_poses
 from cpgplan.poses import Pose2D
-from cpgplan.query import Planner
+from cpgplan.query.planner import Planner
 
 
 @settings(max_examples=200, deadline=None)
