@@ -110,7 +110,7 @@ from companion import ap_location as AL
 from companion import link as L
 from companion import messages as M
 from companion.errors import CompanionError, SimError
-from companion.sim_mission import MissionStore
+from companion.sim.missions import MissionStore
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import compass_deg_to_psi, wrap_angle
 
