@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.core import Companion
-from companion.link import open_link
+from companion.link.connection import open_link
 from companion.runner import run_live
 from cpgplan.build import build_graph, cached_graph
 from cpgplan.config import load_config

@@ -126,7 +126,7 @@ def _popup_folder(folder, graph):
 # -- run -------------------------------------------------------------------------
 def cmd_run(args) -> int:
     from companion.core import Companion
-    from companion.link import open_link
+    from companion.link.connection import open_link
     from companion.runner import Observers, run_live
     from cpgplan.query3d import planner_for
 
@@ -257,7 +257,7 @@ def _signing_key(settings, config_dir: Path) -> bytes | None:
     """The key of ``settings.signing_key_file`` (a relative name is in ``config_dir``); None: no signing."""
     if not settings.signing_key_file:
         return None
-    from companion.link import read_signing_key
+    from companion.link.signing import read_signing_key
 
     path = Path(settings.signing_key_file).expanduser()
     return read_signing_key(path if path.is_absolute() else config_dir / path)
@@ -313,7 +313,7 @@ def cmd_demo(args) -> int:
     """The simulator and the companion on loopback: the config's first [[query]] (through its
     ``via`` poses), flown by a copter; writes the flown track against the plan as a PNG."""
     from companion.core import Companion, State
-    from companion.link import open_link
+    from companion.link.connection import open_link
     from companion.runner import Observers, run_live
     from companion.sim import CopterParams, SimConfig, Simulator, SimThread, WindConfig
     from cpgplan.query3d import planner_for

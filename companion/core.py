@@ -39,7 +39,7 @@ import numpy as np
 
 from companion import frames
 from companion import messages as M
-from companion import link as L
+from companion.link.commands import arm_command, AutopilotState, reposition_command, set_mode_command, takeoff_command
 from companion.bezier import bezier_messages, cubic_pieces
 from companion.errors import FrameError, LinkError
 from companion.popups import POLL_S as POPUP_POLL_S
@@ -136,7 +136,7 @@ class Companion:
         self.streamer = Streamer(SpeedLimits())  # the limits are set at each replan (speed_limits)
         self.state = State.WAITING
         self.events: list[Event] = []
-        self.autopilot: L.AutopilotState | None = None
+        self.autopilot: AutopilotState | None = None
         self.ekf_origin: GeoOrigin | None = None
         self.pose: frames.MeasuredPose | None = None
         self._attitude: M.Attitude | None = None
@@ -207,7 +207,7 @@ class Companion:
             self._kind_streak = self._kind_streak + 1 if same else 1
             if self._kind_streak >= KIND_LOCK_HEARTBEATS:
                 self._kind = kind
-            self.autopilot = L.AutopilotState.from_heartbeat(msg, env.src_system, env.src_component, env.t_ns)
+            self.autopilot = AutopilotState.from_heartbeat(msg, env.src_system, env.src_component, env.t_ns)
             if self.autopilot.mode == self._control_mode():
                 self._had_control = True
             if prev is None or prev.mode != self.autopilot.mode or prev.armed != self.autopilot.armed:
@@ -645,7 +645,7 @@ class Companion:
             return []
         self._carrot_sent, self._carrot_t_ns = xyz, t_ns
         lat, lon, alt = frames.enu_to_global_int(float(xy[0]), float(xy[1]), up, self.origin)
-        return [L.reposition_command(self.autopilot, lat, lon, alt, frame=M.MAV_FRAME_GLOBAL_INT)]
+        return [reposition_command(self.autopilot, lat, lon, alt, frame=M.MAV_FRAME_GLOBAL_INT)]
 
     def carrot_point(self, s_v: float | None = None) -> np.ndarray:
         """The plane's carrot (ENU, m): a path-following law expressed as a far reposition point.
@@ -775,16 +775,16 @@ class Companion:
         if ready and ap.mode != want and not self._mode_requested:
             self._mode_requested = True
             try:
-                out.append(L.set_mode_command(ap, want))
+                out.append(set_mode_command(ap, want))
                 self._event(t_ns, "mode", f"requested mode {want}")
             except LinkError as e:  # the HEARTBEAT names a vehicle type without an ArduPilot mode table
                 self._event(t_ns, "mode", f"cannot request mode {want}: {e}")
         if self.s.arm and not ap.armed and not self._armed_requested and ap.mode == want:
-            out.append(L.arm_command(ap, True))
+            out.append(arm_command(ap, True))
             if self._profile() == "copter" and ap.autopilot != "px4":
                 # PX4 in OFFBOARD climbs to the streamed setpoint once armed: no NAV_TAKEOFF (which would
                 # need the home altitude, PX4 reading param7 as AMSL)
-                out.append(L.takeoff_command(ap, self.s.takeoff_alt_m))
+                out.append(takeoff_command(ap, self.s.takeoff_alt_m))
             self._armed_requested = True
             self._event(t_ns, "mode", "requested arm and takeoff")
         return out

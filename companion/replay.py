@@ -31,7 +31,10 @@ import struct
 import time
 from dataclasses import dataclass, field
 
-from companion import link as L
+from companion.link.codec import encode
+from companion.link.commands import companion_heartbeat
+from companion.link.connection import HEARTBEAT_PERIOD_NS
+from companion.link.framing import decode_frames, read_tlog
 from companion import messages as M
 from companion import topics as T
 from companion.core import Companion
@@ -83,7 +86,7 @@ class Recording:
         """Inbound frames decoded exactly as the live link decoded them (undecodable ones dropped)."""
         out = []
         for t_ns, raw in self.inbound:
-            for fr in L.decode_frames(raw).frames:
+            for fr in decode_frames(raw).frames:
                 out.append(M.Envelope(fr.msg, fr.src_system, fr.src_component, t_ns, fr.raw))
         return out
 
@@ -185,7 +188,7 @@ class ReplayLink:
         self.source_component = source_component
         self._seq = 0
         self._last_heartbeat_ns: int | None = None
-        self._heartbeat = L.companion_heartbeat()
+        self._heartbeat = companion_heartbeat()
         self.sent: list = []
 
     def advance(self, t_ns: int, limit: int) -> None:
@@ -201,14 +204,14 @@ class ReplayLink:
         return self._next < self._limit
 
     def send(self, msg) -> bytes:
-        raw = L.encode(msg, src_system=self.source_system, src_component=self.source_component, seq=self._seq)
+        raw = encode(msg, src_system=self.source_system, src_component=self.source_component, seq=self._seq)
         self._seq = (self._seq + 1) % 256
         self.sent.append((self.t_ns, msg, raw))
         return raw
 
     def heartbeat_tick(self, t_ns: int | None = None) -> bytes:
         t = self.t_ns if t_ns is None else t_ns
-        if self._last_heartbeat_ns is None or t - self._last_heartbeat_ns >= L.HEARTBEAT_PERIOD_NS:
+        if self._last_heartbeat_ns is None or t - self._last_heartbeat_ns >= HEARTBEAT_PERIOD_NS:
             self._last_heartbeat_ns = t
             return self.send(self._heartbeat)
         return b""
@@ -403,7 +406,7 @@ def replay(path, graph, *, target: Pose2D | None = None, settings: CompanionSett
     envelopes = []
     per_record = []
     for t_ns, raw in rec.inbound:
-        frames = L.decode_frames(raw).frames
+        frames = decode_frames(raw).frames
         per_record.append(len(frames))
         for fr in frames:
             ours = fr.src_system == settings.target_system and fr.src_component == settings.target_component
@@ -441,9 +444,9 @@ def convert(tlog, out_mcap, *, airspace=None) -> "ConvertResult":
     n = 0
     first = last = None
     try:
-        records = L.read_tlog(tlog)
+        records = read_tlog(tlog)
         for t_ns, raw in records:
-            for fr in L.decode_frames(raw).frames:
+            for fr in decode_frames(raw).frames:
                 rec.record_frame(t_ns, fr.raw, fr.msg, fr.src_system, fr.src_component)
             n += 1
             first = t_ns if first is None else first

@@ -31,7 +31,8 @@ from __future__ import annotations
 import collections
 from dataclasses import dataclass
 
-from companion import link as L
+from companion.link.codec import message_id
+from companion.link.commands import AutopilotState, message_interval_command
 from companion import messages as M
 
 RETRY_S = 1.0  # a missing streamed message is asked for again this often
@@ -106,7 +107,7 @@ class TelemetryRequests:
                     w.fallback = True
 
     # -- the loop ----------------------------------------------------------------
-    def tick(self, t_ns: int, ap: L.AutopilotState) -> tuple[list, list[Note]]:
+    def tick(self, t_ns: int, ap: AutopilotState) -> tuple[list, list[Note]]:
         """Requests due at ``t_ns`` for autopilot ``ap``, and notes to announce."""
         out: list = []
         for w in self.wants.values():
@@ -125,15 +126,15 @@ class TelemetryRequests:
             return False
         return not w.streamed or t_ns - w.last_rx_ns <= self.stale_ns
 
-    def _request(self, w: _Want, ap: L.AutopilotState):
+    def _request(self, w: _Want, ap: AutopilotState):
         if w.streamed and (w.fallback or w.unanswered >= MAX_UNANSWERED):
             w.fallback = True
             return M.RequestDataStream(ap.system_id, ap.component_id, w.stream_id, int(round(self.rate_hz)), 1)
         if w.streamed:
-            cmd = L.message_interval_command(ap, w.name, self.rate_hz)
+            cmd = message_interval_command(ap, w.name, self.rate_hz)
         else:
             cmd = M.CommandLong(ap.system_id, ap.component_id, M.MAV_CMD_REQUEST_MESSAGE,
-                                param1=float(L.message_id(w.name)))
+                                param1=float(message_id(w.name)))
         queue = self._pending[cmd.command]
         queue.append(w.name)
         if len(queue) > 32:  # acks that never came: forget the oldest

@@ -10,7 +10,7 @@ import pytest
 
 from companion import messages as M
 from companion.core import Companion
-from companion.link import open_link
+from companion.link.connection import open_link
 from companion.runner import run_lockstep
 from companion.settings import CompanionSettings
 from companion.sim import CopterParams, SimConfig, Simulator, WindConfig

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from companion.core import Companion, State
-from companion.link import open_link
+from companion.link.connection import open_link
 from companion.runner import run_live
 from cpgplan.query import Planner
 
