@@ -43,7 +43,8 @@ if str(ROOT / "sitl_tests") not in sys.path:
 from companion import messages as M  # noqa: E402
 from companion.core import HOVER_DEPARTURES, State  # noqa: E402
 from companion.settings import CompanionSettings  # noqa: E402
-from companion.sim import CopterParams, WindConfig  # noqa: E402
+from companion.sim.vehicles import CopterParams  # noqa: E402
+from companion.sim.wind import WindConfig  # noqa: E402
 from cpgplan.config import load_config  # noqa: E402
 from cpgplan.graph import CoreGraph  # noqa: E402
 from cpgplan.poses import Pose2D  # noqa: E402

@@ -315,7 +315,9 @@ def cmd_demo(args) -> int:
     from companion.core import Companion, State
     from companion.link.connection import open_link
     from companion.runner import Observers, run_live
-    from companion.sim import CopterParams, SimConfig, Simulator, SimThread, WindConfig
+    from companion.sim.simulator import SimConfig, Simulator, SimThread
+    from companion.sim.vehicles import CopterParams
+    from companion.sim.wind import WindConfig
     from cpgplan.query3d import planner_for
 
     out_dir = Path(args.out)
@@ -500,7 +502,7 @@ def _stop_on_sigterm(signum, frame):
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["sim"]:
-        from companion.sim import sim_main
+        from companion.sim.cli import sim_main
 
         return sim_main(argv[1:])
     if argv[:1] == ["convert"]:

@@ -13,7 +13,9 @@ from companion.core import Companion
 from companion.link.connection import open_link
 from companion.runner import run_lockstep
 from companion.settings import CompanionSettings
-from companion.sim import CopterParams, SimConfig, Simulator, WindConfig
+from companion.sim.simulator import SimConfig, Simulator
+from companion.sim.vehicles import CopterParams
+from companion.sim.wind import WindConfig
 from cpgplan.build import build_graph
 from cpgplan.config import load_config
 from cpgplan.query import Planner

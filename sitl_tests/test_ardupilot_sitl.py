@@ -110,7 +110,7 @@ def test_arduplane_flies_paper_2d_on_the_curvature_limited_graph(tmp_path):
 def _sim_lag(step_mps: float, seconds: float) -> float:
     """The internal simulator's largest lag behind a position target that starts moving at ``step_mps``."""
     from companion import link as L
-    from companion.sim import SimConfig, Simulator
+    from companion.sim.simulator import SimConfig, Simulator
 
     comp = L.open_link("udpin:127.0.0.1:0")
     sim = Simulator.open(f"udpout:127.0.0.1:{comp.local_address[1]}", SimConfig(start_alt_m=30.0, streams="always"))

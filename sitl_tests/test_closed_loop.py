@@ -10,7 +10,8 @@ import pytest
 
 from companion.core import State
 from companion.settings import CompanionSettings
-from companion.sim import CopterParams, WindConfig
+from companion.sim.vehicles import CopterParams
+from companion.sim.wind import WindConfig
 
 from harness import fly, in_zone, statustexts
 

@@ -475,7 +475,7 @@ def test_cli_missing_key_file_is_one_line_and_exit_2(cli_files, capsys):
 
 
 def test_sim_signs_with_its_signing_key_flag(cli_files, capsys):
-    from companion.sim import sim_main
+    from companion.sim.cli import sim_main
 
     d, _, _ = cli_files
     lst, port = listener(KEY)
@@ -492,7 +492,7 @@ def test_sim_signs_with_its_signing_key_flag(cli_files, capsys):
 
 
 def test_signed_sim_and_companion_talk_and_a_wrong_key_hears_nothing():
-    from companion.sim import SimConfig, Simulator
+    from companion.sim.simulator import SimConfig, Simulator
 
     for comp_key, heard in ((KEY, True), (OTHER_KEY, False)):
         with L.open_link("udpin:127.0.0.1:0", signing_key=comp_key) as comp, \
@@ -514,7 +514,7 @@ def test_the_default_connection_listens_on_loopback_only():
         assert link.local_address[0] == "127.0.0.1"
 
     from companion.cli import build_parser
-    from companion.sim import build_parser as sim_parser
+    from companion.sim.cli import build_parser as sim_parser
 
     assert build_parser().parse_args(["run", "--config", "c", "--graph", "g"]).connect == L.DEFAULT_CONNECTION
     assert sim_parser().parse_args([]).connect == "udpout:127.0.0.1:14550"  # the sim sends to loopback

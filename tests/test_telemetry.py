@@ -14,7 +14,7 @@ from companion import messages as M
 from companion.core import Companion, State
 from companion.runner import run_lockstep
 from companion.settings import CompanionSettings
-from companion.sim import SimConfig, Simulator
+from companion.sim.simulator import SimConfig, Simulator
 from companion.telemetry import TelemetryRequests
 from cpgplan.poses import Pose2D
 from cpgplan.query import Planner

@@ -156,7 +156,7 @@ from companion import ap_location as AL
 from companion import messages as M
 from companion.core import Companion, State
 from companion.settings import CompanionSettings
-from companion.sim import SimConfig, Simulator
+from companion.sim.simulator import SimConfig, Simulator
 from cpgplan.build import build_graph
 from cpgplan.config import load_config
 from cpgplan.geodesy import GeoOrigin
