@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.errors import CompanionError, GraphMismatchError
-from cpgplan.cli import _fix_negative_values
+from cpgplan.cliargs import fix_negative_values
 from cpgplan.errors import AirspaceMismatchError, CpgError
 
 log = logging.getLogger("companion")
@@ -81,8 +81,7 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
 def _target(args, graph):
     """The --target / --target-geo pose for ``graph`` (2-D: Pose2D; 3-D: Pose3D, --target-geo's
     altitude m above sea level, converted to the graph's reference: m above the origin's altitude)."""
-    from cpgplan.cli import parse_pose_nd
-    from cpgplan.poses import Pose3D
+    from cpgplan.poses import Pose3D, parse_pose_nd
 
     origin, dims = graph.airspace.origin, getattr(graph, "dims", 2)
     if args.target_geo:
@@ -513,7 +512,7 @@ def main(argv: list[str] | None = None) -> int:
         from companion.cli_mcap import replay_main
 
         return replay_main(argv[1:])
-    args = build_parser().parse_args(_fix_negative_values(argv, POSE_FLAGS))
+    args = build_parser().parse_args(fix_negative_values(argv, POSE_FLAGS))
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(message)s")
     signal.signal(signal.SIGTERM, _stop_on_sigterm)  # `kill`, systemd: stop as Ctrl-C does, closing the log

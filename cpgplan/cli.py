@@ -17,63 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from cpgplan.cliargs import fix_negative_values
 from cpgplan.errors import CpgError
-from cpgplan.poses import Pose2D, Pose3D
+from cpgplan.poses import Pose3D, parse_pose, parse_pose_nd
 
 POSE_FLAGS = ("--from", "--to", "--via")
-
-
-def parse_pose(text: str, geo: bool = False, origin=None) -> Pose2D:
-    """``E,N,HDG`` (m, m, compass deg) or, with ``geo``, ``LAT,LON,HDG`` → Pose2D."""
-    try:
-        a, b, h = (float(v) for v in text.split(","))
-    except ValueError:
-        what = "LAT,LON,HEADING" if geo else "EAST,NORTH,HEADING"
-        raise CpgError(f"pose {text!r}: expected {what} as three comma-separated numbers") from None
-    if not all(np.isfinite([a, b, h])):
-        raise CpgError(f"pose {text!r}: values must be finite numbers")
-    if geo:
-        if not (-90 <= a <= 90 and -180 <= b <= 180):
-            raise CpgError(f"pose {text!r}: latitude must be in [-90, 90] and longitude in [-180, 180]")
-        e, n, _ = origin.to_enu(a, b)
-        a, b = float(e), float(n)
-    return Pose2D.from_compass(a, b, h)
-
-
-def parse_pose_nd(text: str, dims: int, geo: bool = False, origin=None):
-    """A pose for a ``dims``-D graph: ``E,N,HDG`` → Pose2D, ``E,N,U,HDG`` → Pose3D (``geo``: LAT,LON first)."""
-    parts = text.split(",")
-    if dims == 2:
-        if len(parts) == 4:
-            raise CpgError(f"pose {text!r}: this is a 2-D graph (no altitude layers): give EAST,NORTH,HEADING, "
-                           "or build a 3-D graph (a config with [vertical]) for EAST,NORTH,UP,HEADING")
-        return parse_pose(text, geo, origin)
-    if len(parts) != 4:
-        what = "LAT,LON,UP,HEADING" if geo else "EAST,NORTH,UP,HEADING"
-        raise CpgError(f"pose {text!r}: this is a 3-D graph: expected {what} as four comma-separated numbers "
-                       "(UP in m above the origin's altitude)")
-    try:
-        a, b, u, h = (float(v) for v in parts)
-    except ValueError:
-        raise CpgError(f"pose {text!r}: expected four comma-separated numbers") from None
-    if not all(np.isfinite([a, b, u, h])):
-        raise CpgError(f"pose {text!r}: values must be finite numbers")
-    p2 = parse_pose(f"{a},{b},{h}", geo, origin)
-    return Pose3D(p2.east_m, p2.north_m, u, p2.psi)
-
-
-def _fix_negative_values(argv: list[str], flags=POSE_FLAGS) -> list[str]:
-    """Let ``--from -2000,-1000,80`` through argparse, which takes it for an option:
-    a value of one of ``flags`` that starts with '-' and has a comma is joined to its flag."""
-    out, i = [], 0
-    while i < len(argv):
-        if argv[i] in flags and i + 1 < len(argv) and argv[i + 1].startswith("-") and "," in argv[i + 1]:
-            out.append(f"{argv[i]}={argv[i + 1]}")
-            i += 2
-        else:
-            out.append(argv[i])
-            i += 1
-    return out
 
 
 # -- build --------------------------------------------------------------------
@@ -404,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = _fix_negative_values(list(sys.argv[1:] if argv is None else argv))
+    argv = fix_negative_values(list(sys.argv[1:] if argv is None else argv), POSE_FLAGS)
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cpgplan.errors import CpgError
+
 
 def wrap_angle(a):
     """Wrap radians to (-π, π]; works on scalars and arrays."""
@@ -104,3 +106,43 @@ class Pose3D:
         g = f", γ {math.degrees(self.gamma):.1f}°" if self.gamma else ""
         return (f"(E {self.east_m:.1f} m, N {self.north_m:.1f} m, U {self.up_m:.1f} m, "
                 f"hdg {self.heading_deg:.1f}°{g})")
+
+
+# -- text: the poses of the command lines (`cpgplan --from`, `companion --target`) --------------
+def parse_pose(text: str, geo: bool = False, origin=None) -> Pose2D:
+    """``E,N,HDG`` (m, m, compass deg) or, with ``geo``, ``LAT,LON,HDG`` → Pose2D."""
+    try:
+        a, b, h = (float(v) for v in text.split(","))
+    except ValueError:
+        what = "LAT,LON,HEADING" if geo else "EAST,NORTH,HEADING"
+        raise CpgError(f"pose {text!r}: expected {what} as three comma-separated numbers") from None
+    if not all(np.isfinite([a, b, h])):
+        raise CpgError(f"pose {text!r}: values must be finite numbers")
+    if geo:
+        if not (-90 <= a <= 90 and -180 <= b <= 180):
+            raise CpgError(f"pose {text!r}: latitude must be in [-90, 90] and longitude in [-180, 180]")
+        e, n, _ = origin.to_enu(a, b)
+        a, b = float(e), float(n)
+    return Pose2D.from_compass(a, b, h)
+
+
+def parse_pose_nd(text: str, dims: int, geo: bool = False, origin=None):
+    """A pose for a ``dims``-D graph: ``E,N,HDG`` → Pose2D, ``E,N,U,HDG`` → Pose3D (``geo``: LAT,LON first)."""
+    parts = text.split(",")
+    if dims == 2:
+        if len(parts) == 4:
+            raise CpgError(f"pose {text!r}: this is a 2-D graph (no altitude layers): give EAST,NORTH,HEADING, "
+                           "or build a 3-D graph (a config with [vertical]) for EAST,NORTH,UP,HEADING")
+        return parse_pose(text, geo, origin)
+    if len(parts) != 4:
+        what = "LAT,LON,UP,HEADING" if geo else "EAST,NORTH,UP,HEADING"
+        raise CpgError(f"pose {text!r}: this is a 3-D graph: expected {what} as four comma-separated numbers "
+                       "(UP in m above the origin's altitude)")
+    try:
+        a, b, u, h = (float(v) for v in parts)
+    except ValueError:
+        raise CpgError(f"pose {text!r}: expected four comma-separated numbers") from None
+    if not all(np.isfinite([a, b, u, h])):
+        raise CpgError(f"pose {text!r}: values must be finite numbers")
+    p2 = parse_pose(f"{a},{b},{h}", geo, origin)
+    return Pose3D(p2.east_m, p2.north_m, u, p2.psi)

@@ -11,6 +11,7 @@ from companion.link import signing
 from companion.sim.simulator import DEFAULT_ORIGIN, STREAM_POLICIES, SimConfig, Simulator
 from companion.sim.vehicles import PlaneParams
 from companion.sim.wind import WindConfig
+from cpgplan.cliargs import fix_negative_values
 from cpgplan.geodesy import GeoOrigin
 
 
@@ -85,11 +86,9 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 
 def sim_main(argv: list[str] | None = None) -> int:
     """Entry point for ``companion sim``; returns the process exit code."""
-    from cpgplan.cli import _fix_negative_values
-
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = parser.parse_args(_fix_negative_values(argv, ("--start", "--origin", "--ekf-origin", "--wind")))
+    args = parser.parse_args(fix_negative_values(argv, ("--start", "--origin", "--ekf-origin", "--wind")))
     if args.rate < 10.0:
         parser.error(f"--rate {args.rate} Hz is too slow: the replanner needs GLOBAL_POSITION_INT at >= 10 Hz")
     try:
