@@ -27,7 +27,7 @@ from cpgplan.cliargs import fix_negative_values
 from cpgplan.errors import AirspaceMismatchError, CpgError
 
 log = logging.getLogger("companion")
-DEFAULT_CONFIG = Path("configs") / "urban.toml"
+DEFAULT_CONFIG = "urban"  # the shipped config the demo flies (cpgplan.default_configs): configs/urban.toml
 LIVE_HELP = ("serve the flight live to Foxglove (WebSocket, ws://HOST:PORT; default 127.0.0.1:8765, loopback "
              "only); needs foxglove-sdk: pip install -e '.[live]'")
 POSE_FLAGS = ("--target", "--target-geo")  # values may start with '-' (west, south)
@@ -308,6 +308,19 @@ def _replace(settings, **kw):
 DEMO_MIN_ALT_M = 10.0  # the demo's copter starts in flight, at least this high (a grounded one needs a take-off)
 
 
+def _demo_config(args) -> Path:
+    """The demo's config: ``--scenario NAME`` and the default are shipped configs; ``--config`` is the user's file."""
+    from cpgplan.default_configs import default_config, default_config_names
+
+    if args.scenario is not None:
+        try:
+            return default_config(args.scenario)
+        except CpgError:
+            raise CompanionError(f"no scenario {args.scenario!r}: the scenarios are the shipped configs "
+                                 f"{', '.join(default_config_names())} (e.g. --scenario paper_3d)") from None
+    return default_config(DEFAULT_CONFIG) if args.config is None else Path(args.config)
+
+
 def cmd_demo(args) -> int:
     """The simulator and the companion on loopback: the config's first [[query]] (through its
     ``via`` poses), flown by a copter; writes the flown track against the plan as a PNG."""
@@ -321,10 +334,7 @@ def cmd_demo(args) -> int:
 
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    config = Path(args.config) if args.scenario is None else Path("configs") / f"{args.scenario}.toml"
-    if args.scenario is not None and not config.is_file():
-        raise CompanionError(f"no scenario {args.scenario!r}: {config} does not exist (scenarios are the configs "
-                             "in ./configs, e.g. --scenario paper_3d)")
+    config = _demo_config(args)
     cfg, settings, graph = _load(config, [], None, out_dir)
     if not cfg.queries:
         raise CompanionError(f"{config}: the demo flies its first [[query]]; the config has none")
@@ -367,7 +377,7 @@ def cmd_demo(args) -> int:
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
-    name = "demo_flight" if config.stem == DEFAULT_CONFIG.stem else f"demo_flight_{config.stem}"
+    name = "demo_flight" if config.stem == DEFAULT_CONFIG else f"demo_flight_{config.stem}"
     rec = None if args.no_record else _recorder(out_dir / f"{name}.mcap", graph, q.goal, settings, "demo")
     live = _live(args.live, graph, settings)
     observer = Observers(rec, live)
@@ -475,9 +485,9 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser(name, help=text, add_help=False).set_defaults(func=None)
 
     d = sub.add_parser("demo", help="simulator + companion on loopback: the wind-disturbed urban mission")
-    d.add_argument("--config", default=str(DEFAULT_CONFIG), help="config whose first [[query]] is flown "
-                   f"(default {DEFAULT_CONFIG})")
-    d.add_argument("--scenario", metavar="NAME", help="the config configs/NAME.toml, e.g. paper_3d: the paper's "
+    d.add_argument("--config", default=None, help="config whose first [[query]] is flown "
+                   f"(default: the shipped configs/{DEFAULT_CONFIG}.toml)")
+    d.add_argument("--scenario", metavar="NAME", help="the shipped config configs/NAME.toml, e.g. paper_3d: the paper's "
                    "Fig. 10 waypoints on the 3-D graph (writes out/demo_flight_NAME.png)")
     d.add_argument("--out", default="out", help="output folder (default ./out)")
     d.add_argument("--wind", choices=("paper", "none"), default="paper",

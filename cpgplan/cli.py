@@ -271,12 +271,14 @@ def cmd_demo(args) -> int:
     """Build the default graph if missing, plan the config's queries, write a PNG."""
     from cpgplan.build import cached_graph
     from cpgplan.config import load_config
+    from cpgplan.default_configs import default_config
     from cpgplan.plotting import plot_graph
     from cpgplan.query import Planner
 
-    cfg = load_config(args.config)
+    config = default_config("paper_2d") if args.config is None else Path(args.config)
+    cfg = load_config(config)
     out_dir = Path(args.out)
-    graph = cached_graph(cfg, out_dir / (Path(args.config).stem + ".cpg.npz"))
+    graph = cached_graph(cfg, out_dir / (config.stem + ".cpg.npz"))
     planner = Planner(graph)
     paths = []
     for q in cfg.queries:
@@ -285,7 +287,7 @@ def cmd_demo(args) -> int:
         print(f"{q.name}: {q.start} -> {q.goal}: {msg}, {res.query_ms:.1f} ms")
         if res:
             paths.append((q.name, res.trajectory))
-    png = plot_graph(graph, out_dir / (Path(args.config).stem + ".png"), paths=paths)
+    png = plot_graph(graph, out_dir / (config.stem + ".png"), paths=paths)
     print(f"wrote {png}")
     return 0
 
@@ -345,7 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=cmd_plot)
 
     d = sub.add_parser("demo", help="build the default graph if missing, plan its queries, write a PNG")
-    d.add_argument("--config", default=str(Path("configs") / "paper_2d.toml"))
+    d.add_argument("--config", default=None, help="config to plan (default: the shipped configs/paper_2d.toml)")
     d.add_argument("--out", default="out", help="output folder (default ./out)")
     d.set_defaults(func=cmd_demo)
     return p
