@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.core import Companion
+from companion.core.loop import Companion
 from companion.link.connection import open_link
 from companion.runner import run_live
 from cpgplan.build import build_graph, cached_graph

@@ -119,7 +119,7 @@ def main(argv=None) -> int:
     res = replay(path, graph, recording=recording)
     assert res.identical, "benchmark replay diverged"
     # time spent inside the Companion during replay, measured by a second instrumented run
-    from companion import core as C
+    from companion.core import loop as C
     spent = [0]
     tick, on_msg = C.Companion.tick, C.Companion.on_message
 

@@ -41,7 +41,7 @@ if str(ROOT / "sitl_tests") not in sys.path:
     sys.path.insert(0, str(ROOT / "sitl_tests"))
 
 from companion import messages as M  # noqa: E402
-from companion.core import HOVER_DEPARTURES, State  # noqa: E402
+from companion.core.base import HOVER_DEPARTURES, State  # noqa: E402
 from companion.settings import CompanionSettings  # noqa: E402
 from companion.sim.vehicles import CopterParams  # noqa: E402
 from companion.sim.wind import WindConfig  # noqa: E402

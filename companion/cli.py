@@ -124,7 +124,7 @@ def _popup_folder(folder, graph):
 
 # -- run -------------------------------------------------------------------------
 def cmd_run(args) -> int:
-    from companion.core import Companion
+    from companion.core.loop import Companion
     from companion.link.connection import open_link
     from companion.runner import Observers, run_live
     from cpgplan.query3d import planner_for
@@ -324,7 +324,8 @@ def _demo_config(args) -> Path:
 def cmd_demo(args) -> int:
     """The simulator and the companion on loopback: the config's first [[query]] (through its
     ``via`` poses), flown by a copter; writes the flown track against the plan as a PNG."""
-    from companion.core import Companion, State
+    from companion.core.base import State
+    from companion.core.loop import Companion
     from companion.link.connection import open_link
     from companion.runner import Observers, run_live
     from companion.sim.simulator import SimConfig, Simulator, SimThread

@@ -37,7 +37,7 @@ from companion.link.connection import HEARTBEAT_PERIOD_NS
 from companion.link.framing import decode_frames, read_tlog
 from companion import messages as M
 from companion import topics as T
-from companion.core import Companion
+from companion.core.loop import Companion
 from companion.errors import RecordingError
 from companion.runner import Observers, RunStats, loop_turn
 from companion.settings import CompanionSettings

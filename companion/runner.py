@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 from companion import messages as M
-from companion.core import Companion, State
+from companion.core.base import State
+from companion.core.loop import Companion
 
 
 class Observer(Protocol):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from companion import messages as M
-from companion.core import Companion
+from companion.core.loop import Companion
 from companion.link.connection import open_link
 from companion.runner import run_lockstep
 from companion.settings import CompanionSettings

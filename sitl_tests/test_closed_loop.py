@@ -8,7 +8,7 @@ compensate along the path (moving_pos_gain = 0).
 import numpy as np
 import pytest
 
-from companion.core import State
+from companion.core.base import State
 from companion.settings import CompanionSettings
 from companion.sim.vehicles import CopterParams
 from companion.sim.wind import WindConfig

@@ -7,7 +7,8 @@ import time
 
 import numpy as np
 
-from companion.core import Companion, State
+from companion.core.base import State
+from companion.core.loop import Companion
 from companion.link.connection import open_link
 from companion.runner import run_live
 from cpgplan.query import Planner

@@ -91,7 +91,7 @@ def fly_lockstep(graph, airspace, *, observer=None, duration_s: float = FLIGHT_S
     once the companion exists, before the flight."""
     from companion import link as L
     from companion import sim as S
-    from companion.core import Companion
+    from companion.core.loop import Companion
     from companion.runner import run_lockstep
     from companion.settings import CompanionSettings
     from cpgplan.poses import Pose2D

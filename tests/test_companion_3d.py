@@ -19,7 +19,7 @@ from checks import Zones3D
 from companion import ap_location as AL
 from companion import messages as M
 from companion import sim as S
-from companion.core import State
+from companion.core.base import State
 from companion.settings import CompanionSettings
 from cpgplan.build import cached_graph
 from cpgplan.config import load_config
@@ -283,7 +283,7 @@ def test_blown_up_into_the_ceilings_margin_it_rejoins_below(block):
 def test_the_gate_refuses_a_setpoint_in_a_band_and_sends_one_outside(paper3d):
     """Every setpoint passes the gate: one inside ridge R's band (at 60 m, 20 m from its face) is
     replaced by a hold outside the margin, at the nearest free point (above the band or beside it)."""
-    from companion.core import Companion
+    from companion.core.loop import Companion
     from companion.streamer import hold_setpoint
     from cpgplan.query3d import Planner3D
 

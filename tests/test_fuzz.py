@@ -20,7 +20,8 @@ from companion import ap_location as AL
 from companion import frames as F
 from companion import link as L
 from companion import messages as M
-from companion.core import PARAM_RANGES, Companion, State
+from companion.core.base import PARAM_RANGES, State
+from companion.core.loop import Companion
 from companion.errors import FrameError
 from companion.settings import CompanionSettings
 from cpgplan.query import Planner

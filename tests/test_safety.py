@@ -19,7 +19,8 @@ import shapely
 from shapely.geometry import Point, Polygon, box
 
 from companion import messages as M
-from companion.core import Companion, State
+from companion.core.base import State
+from companion.core.loop import Companion
 from companion.settings import CompanionSettings
 from cpgplan.poses import Pose2D
 from cpgplan.query import Planner

@@ -527,7 +527,7 @@ def test_all_interfaces_only_when_given():
 
 
 def test_other_systems_and_components_reach_neither_the_link_state_nor_the_companion(graph):
-    from companion.core import Companion
+    from companion.core.loop import Companion
     from cpgplan.poses import Pose2D
     from cpgplan.query import Planner
 

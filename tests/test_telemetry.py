@@ -11,7 +11,8 @@ import numpy as np
 
 from companion import link as L
 from companion import messages as M
-from companion.core import Companion, State
+from companion.core.base import State
+from companion.core.loop import Companion
 from companion.runner import run_lockstep
 from companion.settings import CompanionSettings
 from companion.sim.simulator import SimConfig, Simulator

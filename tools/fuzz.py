@@ -154,7 +154,8 @@ import pymap3d
 from companion import link as L  # first: sets MAVLINK20 / the dialect before pymavlink is imported
 from companion import ap_location as AL
 from companion import messages as M
-from companion.core import Companion, State
+from companion.core.base import State
+from companion.core.loop import Companion
 from companion.settings import CompanionSettings
 from companion.sim.simulator import SimConfig, Simulator
 from cpgplan.build import build_graph

@@ -63,8 +63,8 @@ MUTANTS = (
            (Edit("cpgplan/admissibility.py", "seg + 2 * (h * h / 8) * d2max", "seg + 0 * (h * h / 8) * d2max"),
             Edit("cpgplan/admissibility.py", "k = h * h / 4  # 2·dev", "k = 0 * h * h / 4  # 2·dev")),
            ("tests/test_admissibility.py",)),
-    Mutant("B-setpoint-check", "the per-setpoint airspace check before sending skipped (companion/core.py _emit)",
-           (Edit("companion/core.py", "        if self._clearance(self._setpoint_xyz(sp)) <= 0:\n"
+    Mutant("B-setpoint-check", "the per-setpoint airspace check before sending skipped (companion/core/output.py _emit)",
+           (Edit("companion/core/output.py", "        if self._clearance(self._setpoint_xyz(sp)) <= 0:\n"
                  "            self._event(t_ns, \"setpoint_blocked\"",
                  "        if False:\n            self._event(t_ns, \"setpoint_blocked\""),),
            ("tests/test_safety.py", "sitl_tests/test_closed_loop.py",
@@ -86,7 +86,7 @@ MUTANTS = (
                  "if False:"),),
            ("tests/test_graph.py",)),
     Mutant("E-stale-hold", "stale telemetry not detected: the loop keeps streaming from the last pose",
-           (Edit("companion/core.py", "        if stale:\n            return out + self._on_stale(t_ns)",
+           (Edit("companion/core/loop.py", "        if stale:\n            return out + self._on_stale(t_ns)",
                  "        if False:\n            return out + self._on_stale(t_ns)"),),
            ("tests/test_safety.py", "sitl_tests/test_closed_loop.py")),
     Mutant("F-qp-curvature-verify", "the dense curvature verification of solved QP arcs skipped",
@@ -111,7 +111,7 @@ MUTANTS = (
                  "            s = max(self._s, s)"),),
            ("tests/test_streamer.py",)),
     Mutant("K-other-senders", "telemetry accepted from any system/component, not only the configured autopilot",
-           (Edit("companion/core.py", "if env.src_system != self.s.target_system or "
+           (Edit("companion/core/loop.py", "if env.src_system != self.s.target_system or "
                  "self.s.target_component not in (0, env.src_component):", "if False:"),),
            ("tests/test_signing.py", "tests/test_fuzz.py", "sitl_tests/test_closed_loop.py")),
     # issue 12, the companion in 3-D
@@ -125,7 +125,7 @@ MUTANTS = (
            ("tests/test_companion_3d.py::test_streamer_setpoints_follow_the_trajectorys_altitude_and_climb",
             "tests/test_companion_3d.py::test_flies_over_a_low_building_and_under_a_ceiling")),
     Mutant("N-replan-altitude", "a replan while tracking starts at the measured altitude (the lead's offset added each time)",
-           (Edit("companion/core.py", "        on_path = self._path_vertical(xyz) if not from_escape else None",
+           (Edit("companion/core/replanning.py", "        on_path = self._path_vertical(xyz) if not from_escape else None",
                  "        on_path = None"),),
            ("tests/test_companion_3d.py::test_fig10_mission_with_the_papers_disturbance",)),
     Mutant("O-vertical-profile", "the climb-rate and vertical-acceleration caps left out of the speed profile",
@@ -133,7 +133,8 @@ MUTANTS = (
             Edit("companion/profile.py", "_bend_cap(np.abs(dtg), limits.vert_accel_max_mps2)])", "])")),
            ("tests/test_companion_3d.py::test_speed_profile_keeps_the_vertical_limits",)),
     Mutant("P-altitude-hold", "a measured altitude beyond the graph's limits not recognised (no hold with its reason)",
-           (Edit("companion/core.py", "        return self.space.altitude_problem(self.pose.up_m, self.s.altitude_limit_slack_m)",
+           (Edit("companion/core/position.py",
+                 "        return self.space.altitude_problem(self.pose.up_m, self.s.altitude_limit_slack_m)",
                  "        return \"\""),),
            ("tests/test_companion_3d.py::test_a_vehicle_above_the_altitude_limits_holds_and_says_why",)),
     # issue 15, the general cost
