@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.cli import _demo_config, build_parser
+from companion.cli import build_parser
+from companion.cli_demo import _demo_config
 from companion.errors import CompanionError
 from cpgplan.default_configs import default_config, default_config_names
 from cpgplan.errors import CpgError
