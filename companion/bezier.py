@@ -10,7 +10,7 @@ Bézier curve with control points
 until that Hermite cubic of each piece stays within ``tol_m`` of the arc
 (checked on 16 interior points per piece, by parameter: a bound on the
 geometric distance). A 3-D trajectory's altitude is a cubic z(u) per arc
-(:class:`cpgplan.graph3d.Trajectory3D`), so its pieces are 3-D cubics in the
+(:class:`cpgplan.query.trajectory.Trajectory3D`), so its pieces are 3-D cubics in the
 same Hermite form: the control points get z, and the check measures in 3-D.
 
 The MAVLink form is TRAJECTORY_REPRESENTATION_BEZIER (id 333): up to five

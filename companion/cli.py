@@ -14,406 +14,22 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import signal
 import sys
-import time
-from pathlib import Path
 
-import numpy as np
-
-from companion.errors import CompanionError, GraphMismatchError
-from cpgplan.cliargs import fix_negative_values as _fix_negative_values
-from cpgplan.errors import AirspaceMismatchError, CpgError
+from companion.cli_demo import DEFAULT_CONFIG, cmd_demo
+from companion.cli_run import cmd_run
+from companion.errors import CompanionError
+from cpgplan.cliargs import fix_negative_values
+from cpgplan.errors import CpgError
 
 log = logging.getLogger("companion")
-DEFAULT_CONFIG = Path("configs") / "urban.toml"
 LIVE_HELP = ("serve the flight live to Foxglove (WebSocket, ws://HOST:PORT; default 127.0.0.1:8765, loopback "
              "only); needs foxglove-sdk: pip install -e '.[live]'")
 POSE_FLAGS = ("--target", "--target-geo")  # values may start with '-' (west, south)
-
-
-def _parse_set(item: str) -> tuple[str, object]:
-    """``KEY=VALUE`` of ``--set``: VALUE is read as a TOML value (22.5, true, "plane")."""
-    from cpgplan.config import tomllib
-
-    key, sep, value = item.partition("=")
-    key = key.strip()
-    if not sep or not key:
-        raise CompanionError(f"--set {item!r}: expected KEY=VALUE, e.g. --set cruise_speed_mps=22")
-    try:
-        return key, tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        return key, value.strip()  # a bare word: a string (profile=plane)
-
-
-def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path | None = None,
-          overrides: tuple[str, ...] = ()):
-    """Config, settings and a graph that matches the config's airspace (built if asked)."""
-    from companion.settings import CompanionSettings
-    from cpgplan.config import load_config
-    from cpgplan.graph.storage3d import load_graph
-
-    cfg = load_config(config, zones_files=zones)
-    table = dict(cfg.companion)
-    for item in overrides:
-        key, value = _parse_set(item)
-        table[key] = value
-    settings = CompanionSettings.from_dict(table, source=f"{config} (with --set)" if overrides else str(config))
-    if graph_path is None:  # demo: build the default graph once
-        from cpgplan.graph.build import cached_graph
-
-        return cfg, settings, cached_graph(cfg, out_dir / (Path(config).stem + ".cpg.npz"))
-    graph = load_graph(graph_path)
-    graph.verify()  # every checksum before a flight
-    dims = getattr(graph, "dims", 2)
-    if dims != cfg.dims:
-        raise GraphMismatchError(f"refusing to fly: {config} describes a {cfg.dims}-D airspace but {graph_path} is a "
-                                 f"{dims}-D graph; build the graph from this config with `cpgplan build`")
-    try:
-        graph.check_airspace(cfg.airspace3d if dims == 3 else cfg.airspace, str(config))
-        graph.check_cost(cfg.cost, str(config))
-    except AirspaceMismatchError as e:
-        raise GraphMismatchError(f"refusing to fly: {e}") from None
-    return cfg, settings, graph
-
-
-def _target(args, graph):
-    """The --target / --target-geo pose for ``graph`` (2-D: Pose2D; 3-D: Pose3D, --target-geo's
-    altitude m above sea level, converted to the graph's reference: m above the origin's altitude)."""
-    from cpgplan.poses import parse_pose_nd
-    from cpgplan.poses import Pose3D
-
-    origin, dims = graph.airspace.origin, getattr(graph, "dims", 2)
-    if args.target_geo:
-        try:
-            pose = parse_pose_nd(args.target_geo, dims, True, origin)
-        except CpgError:
-            if dims == 2:
-                raise
-            raise CompanionError(f"--target-geo {args.target_geo!r}: this is a 3-D graph: give LAT,LON,ALT,HEADING "
-                                 "(degrees, ALT m above sea level, compass degrees)") from None
-        if dims == 3:
-            pose = Pose3D(pose.east_m, pose.north_m, pose.up_m - origin.alt_m, pose.psi)
-        return pose
-    if args.target:
-        return parse_pose_nd(args.target, dims, False, origin)
-    if dims == 3:
-        raise CompanionError("give the target with --target E,N,U,HDG or --target-geo LAT,LON,ALT_MSL,HDG")
-    raise CompanionError("give the target with --target E,N,HDG or --target-geo LAT,LON,HDG")
-
-
 POPUP_HELP = ("watch this folder for pop-up no-fly zones: each airspace file (GeoJSON, .plan fence, ...) "
               "written into it (atomically: write a dot-file, then rename it) closes the graph's arcs its zones "
               "touch, with the margin, and the companion replans around them at once; deleting the file lifts them")
-
-
-def _popup_folder(folder, graph):
-    """The watched folder of pop-up zones (--popup-dir), or None."""
-    if folder is None:
-        return None
-    from companion.popups import PopupFolder
-
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise CompanionError(f"--popup-dir {folder}: no such folder (create it; zone files dropped into it "
-                             "close the graph's arcs they touch in flight)")
-    if getattr(graph, "dims", 2) != 2:
-        raise CompanionError("--popup-dir needs a 2-D graph (pop-up zones on 3-D graphs are not supported yet)")
-    return PopupFolder(folder, graph.airspace.origin)
-
-
-# -- run -------------------------------------------------------------------------
-def cmd_run(args) -> int:
-    from companion.core import Companion
-    from companion.link import open_link
-    from companion.runner import Observers, run_live
-    from cpgplan.query.planner3d import planner_for
-
-    if args.fence_from_autopilot and args.zones:
-        raise CompanionError("give the zones either with --zones FILE or with --fence-from-autopilot, not both")
-    if not args.graph and not (args.fence_from_autopilot and args.build_if_needed):
-        raise CompanionError("give the graph with --graph FILE (or --fence-from-autopilot --build-if-needed "
-                             "to build one for the autopilot's fence)")
-    needs_link_first = args.fence_from_autopilot or args.mission_from_autopilot
-    cfg, settings, graph = (None, None, None) if needs_link_first else \
-        _load(args.config, args.zones, args.graph, overrides=tuple(args.set))
-    if settings is None:  # the settings alone, to open the link before the airspace is known
-        settings = _settings(args.config, tuple(args.set))
-    settings = _run_overrides(settings, args)
-    key = _signing_key(settings, Path(args.config).parent)
-    link = open_link(args.connect, source_system=settings.system_id, target_system=settings.target_system,
-                     target_component=settings.target_component, signing_key=key,
-                     signing_link_id=settings.signing_link_id)
-    try:
-        if needs_link_first:
-            cfg, graph = _preflight_graph(args, link, settings)
-        legs, seqs = _legs(args, link, settings, cfg, graph)
-        comp = Companion(planner_for(graph), legs[-1], settings, waypoints=tuple(legs[:-1]), waypoint_seq=tuple(seqs))
-        comp.popups = _popup_folder(args.popup_dir, graph)
-        target = legs[-1]
-        rec = None if args.no_record else _recorder(
-            args.record or Path("flights") / time.strftime("flight-%Y%m%d-%H%M%S.mcap"), graph, target, settings, "live")
-        live = _live(args.live, graph, settings)
-        observer = Observers(rec, live)
-        signing = f"signed (link id {settings.signing_link_id}), unsigned refused" if key else "unsigned"
-        via = f" via {len(legs) - 1} waypoints" if len(legs) > 1 else ""
-        print(f"companion: {args.connect}, target {target}{via}, clock {settings.clock}, {signing}; Ctrl-C to stop")
-        try:
-            run_live(comp, link, clock=settings.clock, duration_s=args.duration, until_arrived=args.exit_on_arrival,
-                     observer=observer)
-        except KeyboardInterrupt:
-            print("stopped")
-        finally:
-            _close_recorder(rec)
-            if live is not None:
-                live.close()
-    finally:
-        link.close()
-    print(f"state {comp.state.value}, {comp.replans} replans, {comp.sent_setpoints} setpoints")
-    return 0
-
-
-def _settings(config, overrides):
-    """The [companion] settings of ``config`` with ``--set`` overrides (without loading its airspace)."""
-    from companion.settings import CompanionSettings
-    from cpgplan.config import tomllib
-
-    try:
-        table = dict(tomllib.loads(Path(config).read_text()).get("companion", {}))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
-        raise CompanionError(f"cannot read config {config}: {e}") from None
-    for item in overrides:
-        k, v = _parse_set(item)
-        table[k] = v
-    return CompanionSettings.from_dict(table, source=f"{config} (with --set)" if overrides else str(config))
-
-
-def _run_overrides(settings, args):
-    if args.clock:
-        settings = _replace(settings, clock=args.clock)
-    if args.request_mode:
-        settings = _replace(settings, request_mode=True)
-    if args.arm:
-        settings = _replace(settings, arm=True, request_mode=True)
-    if args.signing_key:
-        settings = _replace(settings, signing_key_file=str(Path(args.signing_key).resolve()))
-    return settings
-
-
-def _preflight_graph(args, link, settings):
-    """Config and graph for the run when the fence (or the mission) comes from the autopilot."""
-    from companion import preflight as P
-    from cpgplan.graph.build import cached_graph
-    from cpgplan.graph.storage3d import load_graph
-
-    if not args.fence_from_autopilot:
-        cfg, _, graph = _load(args.config, args.zones, args.graph, overrides=tuple(args.set))
-        return cfg, graph
-    items = P.download(link, 1, target_system=settings.target_system, target_component=settings.target_component)
-    cfg = P.fence_config(args.config, items)
-    a = cfg.airspace3d if cfg.dims == 3 else cfg.airspace
-    plan_view = getattr(a, "base", a)
-    print(f"fence from the autopilot: {plan_view.n_zones} zones, domain {plan_view.domain.area / 1e6:.3f} km², "
-          f"hash {a.fingerprint()[:12]}")
-    if args.graph:
-        graph = load_graph(args.graph)
-        graph.verify()
-        if graph.airspace.fingerprint() == a.fingerprint():
-            return cfg, graph
-        why = P.airspace_difference(getattr(graph.airspace, "base", graph.airspace), plan_view)
-        if not args.build_if_needed:
-            raise GraphMismatchError(f"refusing to fly: {args.graph} was built for another fence: "
-                                     f"{why}; rebuild it, or pass --build-if-needed")
-        print(f"{args.graph} was built for another fence ({why}): building one")
-    path = Path(args.graph_cache) / f"fence-{a.fingerprint()[:12]}.cpg.npz"
-    return cfg, cached_graph(cfg, path, progress=sys.stderr.isatty())
-
-
-def _legs(args, link, settings, cfg, graph):
-    """(poses to fly through, the target last; their mission item seqs) from --target or a mission."""
-    from companion import preflight as P
-    from cpgplan.query.planner3d import planner_for
-
-    if args.mission_from_autopilot or args.mission:
-        if args.target or args.target_geo:
-            raise CompanionError("give either a target (--target/--target-geo) or a mission, not both")
-        origin = graph.airspace.origin
-        if args.mission_from_autopilot:
-            items = P.download(link, 0, target_system=settings.target_system, target_component=settings.target_component)
-            wps = P.waypoints_from_items(items, origin)
-        else:
-            wps = P.mission_file_waypoints(args.mission, origin)
-        planner = planner_for(graph)
-        wps = P.check_waypoints(planner, wps, args.skip_blocked_items)
-        poses = P.route(planner, None, wps, int(graph.settings.get("nodes", {}).get("directions", 16)))
-        for w, pose in zip(wps, poses):
-            print(f"  {w.label}: {pose}")
-        return poses, [w.seq for w in wps]
-    return [_target(args, graph)], []
-
-
-def _signing_key(settings, config_dir: Path) -> bytes | None:
-    """The key of ``settings.signing_key_file`` (a relative name is in ``config_dir``); None: no signing."""
-    if not settings.signing_key_file:
-        return None
-    from companion.link import read_signing_key
-
-    path = Path(settings.signing_key_file).expanduser()
-    return read_signing_key(path if path.is_absolute() else config_dir / path)
-
-
-def _recorder(path, graph, target, settings, source):
-    """An MCAP recorder, or None with a warning: recording never stops a flight."""
-    from companion.recorder import open_recorder
-
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        print(f"warning: not recording: {e}", file=sys.stderr)
-        return None
-    rec = open_recorder(path, airspace=graph.airspace, target=target, settings=settings, source=source)
-    if not rec.status:
-        print(f"warning: not recording: {rec.status.error}", file=sys.stderr)
-    return rec
-
-
-def _close_recorder(rec) -> None:
-    if rec is not None:
-        status = rec.close()
-        if status:
-            print(f"recorded {rec.path}")
-        else:
-            print(f"warning: recording incomplete: {status.error}", file=sys.stderr)
-
-
-def _live(address, graph, settings):
-    """The live view asked for with ``--live [[HOST:]PORT]`` (None when not asked), airspace published."""
-    if address is None:
-        return None
-    from companion.live import open_live, parse_address
-
-    view = open_live(parse_address(address), airspace=graph.airspace, settings=settings)
-    print(f"live view: {view.url} (Foxglove: Open connection, Foxglove WebSocket)")
-    return view
-
-
-def _replace(settings, **kw):
-    from dataclasses import replace
-
-    return replace(settings, **kw)
-
-
-# -- demo ------------------------------------------------------------------------
-DEMO_MIN_ALT_M = 10.0  # the demo's copter starts in flight, at least this high (a grounded one needs a take-off)
-
-
-def cmd_demo(args) -> int:
-    """The simulator and the companion on loopback: the config's first [[query]] (through its
-    ``via`` poses), flown by a copter; writes the flown track against the plan as a PNG."""
-    from companion.core import Companion, State
-    from companion.link import open_link
-    from companion.runner import Observers, run_live
-    from companion.sim import CopterParams, SimConfig, Simulator, SimThread, WindConfig
-    from cpgplan.query.planner3d import planner_for
-
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    config = Path(args.config) if args.scenario is None else Path("configs") / f"{args.scenario}.toml"
-    if args.scenario is not None and not config.is_file():
-        raise CompanionError(f"no scenario {args.scenario!r}: {config} does not exist (scenarios are the configs "
-                             "in ./configs, e.g. --scenario paper_3d)")
-    cfg, settings, graph = _load(config, [], None, out_dir)
-    if not cfg.queries:
-        raise CompanionError(f"{config}: the demo flies its first [[query]]; the config has none")
-    q = cfg.queries[0]
-    three_d = cfg.dims == 3
-    planner = planner_for(graph)
-    plan = planner.plan_via([q.start, *q.via, q.goal]) if three_d else None
-    comp = Companion(planner, q.goal, settings, replanning=not args.no_replan, waypoints=tuple(q.via))
-    comp.popups = _popup_folder(args.popup_dir, graph)
-    link = open_link("udpin:127.0.0.1:0", target_system=settings.target_system)
-    port = link.local_address[1]
-    wind = WindConfig.paper() if args.wind == "paper" else WindConfig()
-    # 2-D: the paper's tracker (no position feedback while moving, Sec. V.B); 3-D: the copter holds
-    # its position as ArduCopter does (see README: the paper's tracker does not settle on Fig. 10's last leg)
-    paper_tracker = args.wind == "paper" and not three_d
-    sim_cfg = SimConfig(vehicle="copter", origin=graph.airspace.origin, start_east_m=q.start.east_m,
-                        start_north_m=q.start.north_m, start_heading_deg=q.start.heading_deg,
-                        start_alt_m=max(q.start.up_m, DEMO_MIN_ALT_M) if three_d else 30.0,
-                        wind=wind, copter=CopterParams(moving_pos_gain=0.0 if paper_tracker else None))
-    timeout = args.timeout
-    if timeout is None:  # simulated seconds: the plan at half the cruise speed, or 400 s
-        timeout = 2 * plan.length_m / settings.cruise_speed_mps + 300 if plan else 400.0
-    sim = Simulator.open(f"udpout:127.0.0.1:{port}", sim_cfg)
-    track = []
-    thread = SimThread(sim, time_scale=args.time_scale)
-    via = f" via {len(q.via)} waypoints" if q.via else ""
-    print(f"demo: {q.name} from {q.start} to {q.goal}{via}, wind {args.wind}, x{args.time_scale:g} real time")
-    t0 = time.perf_counter()
-    stop_at = t0 + timeout / args.time_scale
-
-    import threading
-
-    stop = threading.Event()
-
-    def sample():
-        while not stop.is_set():
-            s = sim.state
-            track.append((s.t_s, s.east_m, s.north_m, s.up_m, math.hypot(s.v_east_mps, s.v_north_mps), s.v_up_mps))
-            time.sleep(0.05 / args.time_scale)
-
-    sampler = threading.Thread(target=sample, daemon=True)
-    sampler.start()
-    name = "demo_flight" if config.stem == DEFAULT_CONFIG.stem else f"demo_flight_{config.stem}"
-    rec = None if args.no_record else _recorder(out_dir / f"{name}.mcap", graph, q.goal, settings, "demo")
-    live = _live(args.live, graph, settings)
-    observer = Observers(rec, live)
-    try:
-        while comp.state is not State.ARRIVED and time.perf_counter() < stop_at:
-            run_live(comp, link, clock="autopilot", duration_s=1.0, observer=observer)
-    finally:
-        stop.set()
-        thread.stop()
-        sim.close()
-        link.close()
-        _close_recorder(rec)
-        if live is not None:
-            live.close()
-    tr = np.array(track)
-    png = out_dir / f"{name}.png"
-    from companion.figures import plot_flight, plot_flight_3d
-
-    if three_d:
-        xyz = tr[:, 1:4]
-        d_end = float(np.linalg.norm(xyz[-1] - [q.goal.east_m, q.goal.north_m, q.goal.up_m]))
-        clear = graph.airspace.signed_distance(xyz)
-        moving = tr[:, 4] > 1.0
-        climb = float(np.degrees(np.arctan2(np.abs(tr[moving, 5]), tr[moving, 4])).max()) if moving.any() else 0.0
-        title = f"{q.name}: {comp.replans} replans, {d_end:.1f} m from target, max climb {climb:.1f}°"
-        plot_flight_3d(graph, tr, plan.trajectory if plan else None, comp, png, title,
-                       waypoints=[q.start, *q.via, q.goal])
-        print(f"outcome: {comp.state.value}, {d_end:.1f} m from the target (3-D), {comp.replans} replans, "
-              f"min 3-D clearance to zone margins and altitude limits {clear.min():.2f} m, max flight-path angle "
-              f"{climb:.2f}° (limit {math.degrees(math.atan(graph.vertical.tan_max)):g}°), "
-              f"{time.perf_counter() - t0:.1f} s wall")
-    else:
-        xy = tr[:, 1:3]
-        d_end = float(np.hypot(*(xy[-1] - q.goal.xy)))
-        clear = graph.airspace.clearance(xy)
-        from shapely import distance, points, union_all
-
-        zones = union_all(graph.airspace.zone_shapes(inflated=False))
-        to_zones = float(distance(zones, points(xy)).min())
-        first = next((e for e in comp.events if e.kind == "replan" and e.data.get("path")), None)
-        plot_flight(graph, xy, np.array(first.data["path"]) if first else None, comp, png,
-                    f"{q.name}: {comp.replans} replans, {d_end:.1f} m from target")
-        print(f"outcome: {comp.state.value}, {d_end:.1f} m from the target, {comp.replans} replans, "
-              f"min clearance to zone margins {clear.min():.1f} m, to zones {to_zones:.1f} m, "
-              f"{time.perf_counter() - t0:.1f} s wall")
-    print(f"wrote {png}")
-    return 0 if comp.state is State.ARRIVED else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -474,9 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser(name, help=text, add_help=False).set_defaults(func=None)
 
     d = sub.add_parser("demo", help="simulator + companion on loopback: the wind-disturbed urban mission")
-    d.add_argument("--config", default=str(DEFAULT_CONFIG), help="config whose first [[query]] is flown "
-                   f"(default {DEFAULT_CONFIG})")
-    d.add_argument("--scenario", metavar="NAME", help="the config configs/NAME.toml, e.g. paper_3d: the paper's "
+    d.add_argument("--config", default=None, help="config whose first [[query]] is flown "
+                   f"(default: the shipped configs/{DEFAULT_CONFIG}.toml)")
+    d.add_argument("--scenario", metavar="NAME", help="the shipped config configs/NAME.toml, e.g. paper_3d: the paper's "
                    "Fig. 10 waypoints on the 3-D graph (writes out/demo_flight_NAME.png)")
     d.add_argument("--out", default="out", help="output folder (default ./out)")
     d.add_argument("--wind", choices=("paper", "none"), default="paper",
@@ -500,7 +116,7 @@ def _stop_on_sigterm(signum, frame):
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["sim"]:
-        from companion.sim import sim_main
+        from companion.sim.cli import sim_main
 
         return sim_main(argv[1:])
     if argv[:1] == ["convert"]:
@@ -511,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         from companion.cli_mcap import replay_main
 
         return replay_main(argv[1:])
-    args = build_parser().parse_args(_fix_negative_values(argv, POSE_FLAGS))
+    args = build_parser().parse_args(fix_negative_values(argv, POSE_FLAGS))
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(message)s")
     signal.signal(signal.SIGTERM, _stop_on_sigterm)  # `kill`, systemd: stop as Ctrl-C does, closing the log

@@ -1,7 +1,7 @@
 """Pop-up no-fly zones from a watched folder (a temporary restriction arriving in flight).
 
 Every airspace file in the folder (GeoJSON, a QGroundControl .plan fence, … whatever
-:func:`cpgplan.geojson.read_zones` reads) is a set of active zones: a file that
+:func:`cpgplan.airspace.readers.read_zones` reads) is a set of active zones: a file that
 appears or changes activates its polygons and circles (as 64-gons), one that is
 removed lifts them. Zones are named ``STEM`` or ``STEM#k``. Write a file whole and
 atomically (to a name starting with a dot, then rename it): dot-files are not

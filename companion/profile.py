@@ -8,7 +8,7 @@ its own acceleration and jerk limits does not lag tens of metres behind:
 * |dv/dt| = |v dv/ds| ≤ ``accel_max`` (forward pass from the start speed,
   backward pass into the end speed: 0 when the path ends at the target).
 
-On a 3-D trajectory (:class:`cpgplan.graph3d.Trajectory3D`) ``s`` and ``v``
+On a 3-D trajectory (:class:`cpgplan.query.trajectory.Trajectory3D`) ``s`` and ``v``
 are horizontal (the arcs are parametrised by horizontal arc length) and
 three more caps hold, with tan γ = dz/ds the path's climb slope:
 

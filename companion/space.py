@@ -4,7 +4,7 @@
 One interface for :mod:`companion.core`: signed clearances of ENU points (n, 3) m about the
 graph origin, the nearest point with a wanted clearance, and the planner's pose type. In 2-D
 the altitude of a point is ignored; in 3-D it is metres above the config origin's altitude, the
-graph's altitude reference (:mod:`cpgplan.airspace3d`).
+graph's altitude reference (:mod:`cpgplan.airspace.volumes`).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ class FlightSpace:
     graph: object
     airspace: Airspace
     airspace3d: Airspace3D | None
-    restrictions: tuple = ()  # pop-up zones (cpgplan.restrictions.Restriction), 2-D graphs
+    restrictions: tuple = ()  # pop-up zones (cpgplan.query.restrictions.Restriction), 2-D graphs
 
     @classmethod
     def of(cls, graph) -> "FlightSpace":

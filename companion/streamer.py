@@ -50,7 +50,7 @@ class Streamer:
     """Samples one trajectory at a time.
 
     A 2-D trajectory is flown at the altitude given to :meth:`sample`; a 3-D one
-    (:class:`cpgplan.graph3d.Trajectory3D`) at its own: the setpoint gets z(s), the
+    (:class:`cpgplan.query.trajectory.Trajectory3D`) at its own: the setpoint gets z(s), the
     climb rate v·tan γ and the vertical acceleration a·tan γ + v²·d tan γ/ds. Either
     way ``traj`` is the plan view (horizontal arc length s, m) and ``traj3`` the
     3-D trajectory or None.

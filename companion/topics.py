@@ -8,7 +8,7 @@ File layout (what :mod:`companion.recorder` writes, :mod:`companion.replay` read
   'lockstep' | 'tlog' | 'replay'), and when known ``target`` (JSON
   ``[east_m, north_m, psi_rad]``), ``settings`` (JSON of
   :class:`~companion.settings.CompanionSettings`), ``airspace_hash`` (SHA-256,
-  :meth:`cpgplan.airspace.Airspace.fingerprint`).
+  :meth:`cpgplan.airspace.planar.Airspace.fingerprint`).
 * Attachment ``airspace.json`` (``application/json``): ``Airspace.to_dict()``.
 * Raw channels (:data:`RAW_ENCODING`, no schema): one MAVLink 1 or 2 wire frame
   per message, exactly the bytes received / sent. ``log_time`` = receive or

@@ -1,11 +1,9 @@
-"""Command-line helpers shared by both CLIs (``cpgplan`` and ``companion``)."""
+"""Command-line helpers shared by the ``cpgplan`` and ``companion`` commands."""
 
 from __future__ import annotations
 
-POSE_FLAGS = ("--from", "--to", "--via")  # cpgplan's pose flags; the companion passes its own
 
-
-def fix_negative_values(argv: list[str], flags=POSE_FLAGS) -> list[str]:
+def fix_negative_values(argv: list[str], flags) -> list[str]:
     """Let ``--from -2000,-1000,80`` through argparse, which takes it for an option:
     a value of one of ``flags`` that starts with '-' and has a comma is joined to its flag."""
     out, i = [], 0

@@ -108,7 +108,7 @@ class Pose3D:
                 f"hdg {self.heading_deg:.1f}°{g})")
 
 
-# -- poses typed on a command line (both CLIs) ------------------------------------
+# -- text: the poses of the command lines (`cpgplan --from`, `companion --target`) --------------
 def parse_pose(text: str, geo: bool = False, origin=None) -> Pose2D:
     """``E,N,HDG`` (m, m, compass deg) or, with ``geo``, ``LAT,LON,HDG`` → Pose2D."""
     try:

@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 
 from companion import messages as M
-from companion.core import Companion
-from companion.link import open_link
+from companion.core.loop import Companion
+from companion.link.connection import open_link
 from companion.runner import run_lockstep
 from companion.settings import CompanionSettings
-from companion.sim import CopterParams, SimConfig, Simulator, WindConfig
+from companion.sim.simulator import SimConfig, Simulator
+from companion.sim.vehicles import CopterParams
+from companion.sim.wind import WindConfig
 from cpgplan.graph.build import build_graph
 from cpgplan.config import load_config
 from cpgplan.query.planner import Planner

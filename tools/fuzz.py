@@ -154,9 +154,10 @@ import pymap3d
 from companion import link as L  # first: sets MAVLINK20 / the dialect before pymavlink is imported
 from companion import ap_location as AL
 from companion import messages as M
-from companion.core import Companion, State
+from companion.core.base import State
+from companion.core.loop import Companion
 from companion.settings import CompanionSettings
-from companion.sim import SimConfig, Simulator
+from companion.sim.simulator import SimConfig, Simulator
 from cpgplan.graph.build import build_graph
 from cpgplan.config import load_config
 from cpgplan.geodesy import GeoOrigin
