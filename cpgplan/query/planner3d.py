@@ -11,7 +11,7 @@ direction and flight-path angle at each joint, so the path is C1.
 Why a module of its own beside :mod:`cpgplan.query.planner`: the enlargement differs in its
 mathematics (vertical profiles to every reachable layer, the certified climb limit, banded
 admissibility, the flight-path angle at the joints). The search itself is shared: the goal's
-Dijkstra (:class:`~cpgplan.query.planner.GoalSearch`), the choice of route and the result types.
+Dijkstra (:class:`~cpgplan.query.goal.GoalSearch`), the choice of route and the result types.
 """
 
 from __future__ import annotations
@@ -32,7 +32,9 @@ from cpgplan.query.trajectory import Trajectory3D
 from cpgplan.graph.nodes import segment_clear
 from cpgplan.arcs.polynomials import arc_boxes
 from cpgplan.poses import Pose2D, Pose3D
-from cpgplan.query.planner import GoalSearch, QueryResult, QueryStatus, choose_route, nodes_within
+from cpgplan.query.enlargement import nodes_within
+from cpgplan.query.goal import GoalSearch
+from cpgplan.query.results import QueryResult, QueryStatus, choose_route
 from cpgplan.arcs.sides import SideZones
 from cpgplan.graph.sigma import Sigma, compatible
 from cpgplan.arcs.vertical import arc_length_3d, poly_range, profile_coef, slope_lower_bound_ok, slope_within

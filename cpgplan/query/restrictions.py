@@ -65,9 +65,9 @@ def check_polygon(polygon, name: str) -> Polygon:
 def arcs_near(graph, tree, pos_start: np.ndarray, polygon: Polygon, margin_m: float, reach_m: float) -> np.ndarray:
     """Ids (int64, sorted) of the arcs whose certified box meets ``polygon``'s box grown by ``margin_m``.
 
-    ``tree``: a cKDTree on the graph's positions (``pos_start`` as in :func:`cpgplan.query.planner.nodes_within`);
+    ``tree``: a cKDTree on the graph's positions (``pos_start`` as in :func:`cpgplan.query.enlargement.nodes_within`);
     ``reach_m``: how far from its source node an arc's box can reach (Σ's longest chord plus bulge)."""
-    from cpgplan.query.planner import nodes_within
+    from cpgplan.query.enlargement import nodes_within
 
     x0, y0, x1, y1 = polygon.bounds
     x0, y0, x1, y1 = x0 - margin_m, y0 - margin_m, x1 + margin_m, y1 + margin_m
