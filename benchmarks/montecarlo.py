@@ -48,7 +48,8 @@ from companion.sim.wind import WindConfig  # noqa: E402
 from cpgplan.config import load_config  # noqa: E402
 from cpgplan.graph.storage import CoreGraph  # noqa: E402
 from cpgplan.poses import Pose2D  # noqa: E402
-from cpgplan.query.planner import Planner, QueryStatus  # noqa: E402
+from cpgplan.query.planner import Planner  # noqa: E402
+from cpgplan.query.results import QueryStatus  # noqa: E402
 
 KINDS = ("copter", "plane")
 MAX_WIND_MPS = 6.0

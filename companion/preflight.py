@@ -35,7 +35,7 @@ from companion.errors import CompanionError
 from companion.mission import MissionDownload
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import Pose2D, Pose3D, compass_deg_to_psi
-from cpgplan.query.planner import QueryStatus
+from cpgplan.query.results import QueryStatus
 
 MSL_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
 RELATIVE_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)

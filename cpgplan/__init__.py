@@ -38,7 +38,7 @@ _EXPORTS = {
     "NodeRules": "graph.nodes", "Sigma": "graph.sigma", "CostSettings": "graph.cost",
     "build_graph": "graph.build", "cached_graph": "graph.build", "build_graph3d": "graph.build3d",
     "CoreGraph": "graph.storage", "CoreGraph3D": "graph.storage3d", "load_graph": "graph.storage3d",
-    "Planner": "query.planner", "QueryResult": "query.planner", "QueryStatus": "query.planner",
+    "Planner": "query.planner", "QueryResult": "query.results", "QueryStatus": "query.results",
     "Planner3D": "query.planner3d", "planner_for": "query.planner3d",
     "Trajectory": "query.trajectory", "Trajectory3D": "query.trajectory",
     "load_config": "config", "PlannerConfig": "config", "NamedQuery": "config",

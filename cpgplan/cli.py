@@ -141,7 +141,8 @@ def _query(graph, poses):
         from cpgplan.query.planner3d import Planner3D
 
         return Planner3D(graph).plan_via(poses)
-    from cpgplan.query.planner import Planner, QueryResult, QueryStatus
+    from cpgplan.query.planner import Planner
+    from cpgplan.query.results import QueryResult, QueryStatus
     from cpgplan.query.trajectory import Trajectory
 
     planner = Planner(graph)

@@ -12,7 +12,8 @@ from cpgplan.graph.build import build_graph
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.graph.nodes import NodeRules
 from cpgplan.poses import Pose2D, wrap_angle
-from cpgplan.query.planner import Planner, QueryStatus
+from cpgplan.query.planner import Planner
+from cpgplan.query.results import QueryStatus
 from cpgplan.graph.sigma import Sigma
 
 from checks import dense_path, joint_errors, violations

@@ -10,7 +10,8 @@ from shapely.geometry import Polygon, box
 from cpgplan.errors import CpgError
 from cpgplan.graph.storage import CoreGraph
 from cpgplan.poses import Pose2D
-from cpgplan.query.planner import Planner, QueryStatus
+from cpgplan.query.planner import Planner
+from cpgplan.query.results import QueryStatus
 from cpgplan.query.search import astar, transpose
 
 MARGIN = 10.0  # the small airspace's (tests/scenarios.small_airspace)

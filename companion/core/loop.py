@@ -38,7 +38,7 @@ from companion.streamer import Setpoint, Streamer, hold_setpoint
 from companion.telemetry import TelemetryRequests
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import Pose2D, Pose3D
-from cpgplan.query.planner import QueryStatus
+from cpgplan.query.results import QueryStatus
 
 log = logging.getLogger("companion")
 

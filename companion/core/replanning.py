@@ -18,7 +18,7 @@ from companion.core.base import (
     State,
 )
 from cpgplan.errors import CpgError
-from cpgplan.query.planner import QueryStatus
+from cpgplan.query.results import QueryStatus
 
 
 class Replanning:

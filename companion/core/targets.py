@@ -11,7 +11,7 @@ from companion.core.base import (
 )
 from companion.errors import FrameError
 from cpgplan.poses import compass_deg_to_psi
-from cpgplan.query.planner import QueryStatus
+from cpgplan.query.results import QueryStatus
 
 
 class Targets:

@@ -2,7 +2,7 @@
 
 One batch of Σ-compatible candidates (chord origin, angle, length, end slopes)
 goes through the same steps offline (:mod:`cpgplan.graph.build`) and online
-(:mod:`cpgplan.query.planner`), so the enlargement makes the arcs the graph would:
+(:mod:`cpgplan.query.enlargement`), so the enlargement makes the arcs the graph would:
 
 1. :func:`cpgplan.arcs.cubic.solve_arcs`: closed form, or the Σ1 QP (15); no arc
    where it is infeasible, not converged, or over the curvature limit (III.C 2);

@@ -28,7 +28,7 @@ FAN_MAX_DEG = 135.0  # the widest turn a fan offers on each side, deg
 FAN_RADIUS_FACTOR = 1.15  # r = 1.15 R on graphs with a turn radius R (the chain's arcs then keep Σ1 with margin)
 FAN_CHORD_FRACTION = 0.01  # r = 1 % of Σ's longest chord on graphs without one (cubic arcs)
 FAN_REACH = 0.5  # fan poses' arcs reach nodes within this fraction of Σ's longest chord
-FAN_CANDIDATES = 16  # enlargement arcs per fan pose (see cpgplan.query.planner.Planner._fan_cands)
+FAN_CANDIDATES = 16  # enlargement arcs per fan pose (see cpgplan.query.enlargement.Enlargement._fan_cands)
 
 
 def fan_radius(min_radius_m: float, max_chord_m: float) -> float:

@@ -299,7 +299,7 @@ def improve(planner, result, start: Pose2D, goal: Pose2D, rounds=DESCENT_ROUNDS,
     planner's last one took if more); the route then depends on the machine's speed. None: every
     round runs (deterministic).
     """
-    from cpgplan.query.planner import QueryResult
+    from cpgplan.query.results import QueryResult
 
     t0 = time.perf_counter()
     if not result or not result.nodes or planner.graph.cost is not None:
