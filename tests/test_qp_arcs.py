@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from shapely.geometry import Polygon, box
 
 from cpgplan.arcs import qp as qp_arcs
+from cpgplan.arcs import qp_matrices
 from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
 from cpgplan.arcs.admissibility import admissible
 from cpgplan.arcs.cubic import ArcSettings, ArcStatus, solve_arcs
@@ -42,7 +43,7 @@ def test_order3_reproduces_the_closed_form_cubic():
     b = solve_arcs(ArcSettings(order=3), L, m0, m1)
     assert np.array_equal(b.coef, cubic_coef(L, m0, m1)) and b.ok.all()
     # ... and the general KKT route, at l = 3, is the same cubic
-    G = qp_arcs.kkt_closed_form(3, 32) @ bernstein_to_power(3)
+    G = qp_matrices.kkt_closed_form(3, 32) @ bernstein_to_power(3)
     kkt = L[:, None] * (m0[:, None] * G[0] + m1[:, None] * G[1])
     np.testing.assert_allclose(kkt, cubic_coef(L, m0, m1), rtol=0, atol=1e-9 * L.max())
 
@@ -50,9 +51,9 @@ def test_order3_reproduces_the_closed_form_cubic():
 @pytest.mark.parametrize("order", [4, 6, 8, 10])
 def test_kkt_closed_form_is_the_constrained_minimum(order):
     """b* satisfies (14) and no feasible direction lowers the surrogate (17)-(19)."""
-    prob = qp_arcs.qp_problem(order, 3 * order, 16, 32)
-    Q = qp_arcs.objective_matrix(order, 32)
-    AE = qp_arcs.equality_matrix(order)
+    prob = qp_matrices.qp_problem(order, 3 * order, 16, 32)
+    Q = qp_matrices.objective_matrix(order, 32)
+    AE = qp_matrices.equality_matrix(order)
     m = np.array([0.4, -0.7])
     b = m @ prob.G
     np.testing.assert_allclose(AE @ b, [0, 0, *m], atol=1e-13)
@@ -88,7 +89,7 @@ def test_random_arcs_meet_boundary_conditions_and_curvature_everywhere(order, R,
     assert (b.coef[~ok] == 0).all()
     if R > 0:
         # (15) at the N2 sample points (OSQP tolerance is inside the 2 % margin) ...
-        d2 = polyval(polyder(c, 2), qp_arcs.curvature_nodes(s.n_curvature)) / Lk[:, None] ** 2
+        d2 = polyval(polyder(c, 2), qp_matrices.curvature_nodes(s.n_curvature)) / Lk[:, None] ** 2
         assert np.abs(d2).max(initial=0) <= 1 / R
         # ... and the true curvature between them, densely
         assert np.abs(curvature(Lk, c, U)).max(initial=0) <= (1 + REL) / R
@@ -125,7 +126,7 @@ def test_infeasible_problems_are_reported_not_returned():
     assert b.status[0] == ArcStatus.INFEASIBLE_SCREEN and not b.ok[0] and (b.coef[0] == 0).all()
     # order 4 has one free coefficient: y' >= 10 % of L at mid-chord but <= 0.1 % at u ≈ 0.3
     s = ArcSettings(order=4)
-    uo = qp_arcs.obstacle_nodes(s.obstacle_samples)
+    uo = qp_matrices.obstacle_nodes(s.obstacle_samples)
     lo = np.full((1, len(uo)), -np.inf)
     hi = np.full((1, len(uo)), np.inf)
     lo[0, np.argmin(abs(uo - 0.5))] = 0.10 * 900
@@ -143,7 +144,7 @@ def test_infeasible_problems_are_reported_not_returned():
 def test_cheap_certificates_never_reject_a_problem_osqp_solves(monkeypatch):
     L, m0, m1 = batch(1500, seed=2, lmin=200, lmax=2000)
     s = ArcSettings(order=6, min_radius_m=300)
-    uo = qp_arcs.obstacle_nodes(s.obstacle_samples)
+    uo = qp_matrices.obstacle_nodes(s.obstacle_samples)
     rng = np.random.default_rng(4)
     lo = np.where(rng.random((len(L), len(uo))) < 0.3, rng.uniform(-0.3, 0.3, (len(L), 1)) * L[:, None], -np.inf)
     hi = np.full_like(lo, np.inf)

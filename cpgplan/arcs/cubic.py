@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from cpgplan.errors import CpgError
-from cpgplan.arcs.qp import MAX_ORDER, MIN_ORDER, ArcBatch, ArcStatus, obstacle_nodes, solve_qp_arcs
+from cpgplan.arcs.qp import ArcBatch, ArcStatus, solve_qp_arcs
+from cpgplan.arcs.qp_matrices import MAX_ORDER, MIN_ORDER, obstacle_nodes
 
 __all__ = ["ArcSettings", "ArcBatch", "ArcStatus", "solve_arcs", "obstacle_nodes"]
 

@@ -4,7 +4,7 @@ This is the one place where the airspace meets the arc solver, and it hands
 the solver plain arrays only. For an arc from s0 (ENU m) along the chord angle
 θ with chord L, and a zone Z inflated by the airspace margin plus ``pad_m``,
 the envelopes over the window W_j around each side node u_j
-(:func:`cpgplan.arcs.qp.obstacle_nodes`, dense near the ends; W_j reaches
+(:func:`cpgplan.arcs.qp_matrices.obstacle_nodes`, dense near the ends; W_j reaches
 half-way to each neighbouring node) are
 
     upper_j = max{ y' : (x', y') ∈ Z, x'/L ∈ W_j },   lower_j = min{ ... },
@@ -42,7 +42,7 @@ from shapely.geometry import Polygon
 
 from cpgplan.airspace.planar import Airspace
 from cpgplan.arcs.polynomials import polyval
-from cpgplan.arcs.qp import obstacle_nodes
+from cpgplan.arcs.qp_matrices import obstacle_nodes
 
 QUAD_SEGS = 8  # buffered polygon corners; the sagitta (< 2% of the margin) is within the pad
 CROSS_POINTS = 33  # polyline samples of an arc for the crossing test

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from cpgplan.arcs.qp import curvature_nodes, obstacle_nodes
+from cpgplan.arcs.qp_matrices import curvature_nodes, obstacle_nodes
 
 OUT = Path(__file__).with_name("qp_golden.npz")
 N2, NO, M, MARGIN = 18, 16, 32, 0.02
