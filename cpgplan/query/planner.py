@@ -24,6 +24,18 @@ replans use A* until they are made again.
 
 Results are values (:class:`QueryResult`, falsy on failure); exceptions are
 kept for programmer errors.
+
+Modules
+-------
+* :mod:`~cpgplan.query.planner`: :class:`Planner`: pop-up restrictions, the lazy full query on QP
+  graphs, replans and searches from a start (steps 2–3);
+* :mod:`~cpgplan.query.enlargement`: the enlargement arcs between a pose and the graph (E0, Ef, the
+  turning fans), a mixin of :class:`Planner`;
+* :mod:`~cpgplan.query.goal`: the cached goal Ef and every node's distance to it (step 1,
+  :class:`~cpgplan.query.goal.GoalSearch`), a mixin of :class:`Planner`;
+* :mod:`~cpgplan.query.results`: :class:`~cpgplan.query.results.QueryStatus`,
+  :class:`~cpgplan.query.results.QueryResult` and the choice of route (step 3), shared with
+  :mod:`cpgplan.query.planner3d`.
 """
 
 from __future__ import annotations
