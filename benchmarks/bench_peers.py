@@ -277,8 +277,9 @@ def improve_timing(graph, queries, n: int = 50, improve_ms: float | None = None)
 # -- the airspaces -------------------------------------------------------------------------------
 def airspaces(graphs_dir: Path, shared: Path) -> list[dict]:
     """[{name, cfg, graph, radius_m, improve_ms}] for the four airspaces (graphs built once and cached).
-    The order-6 graph's improvement solves QPs: it gets 10 ms (the issue asks ≤ 1/100 of BIT*@5 s, i.e. ≤ 50 ms
-    for the whole query there; ≤ 5 ms only of the cubic paper_2d and urban)."""
+    Every CPG improvement gets the default budget (cpgplan.query.improve.BUDGET_MS): on the order-6 graph
+    the whole query must stay within 1/100 of BIT*@5 s, 50 ms, and since the turning fans the search's
+    route leaves the improvement little to gain there."""
     from benchmarks.table1 import case_graph
     from cpgplan.graph.build import cached_graph
     from cpgplan.config import load_config
@@ -287,7 +288,7 @@ def airspaces(graphs_dir: Path, shared: Path) -> list[dict]:
     urban = load_config(ROOT / "configs" / "urban.toml")
     out = [{"name": "paper_2d cubic", "cfg": paper, "graph": case_graph(1, graphs_dir, paper)[0], "radius_m": 0.0},
            {"name": "paper_2d l=6 R=300 m", "cfg": paper, "graph": case_graph(2, graphs_dir, paper)[0],
-            "radius_m": 300.0, "improve_ms": 10.0},
+            "radius_m": 300.0},
            {"name": "urban", "cfg": urban, "graph": cached_graph(urban, graphs_dir / "urban.cpg.npz", progress=False),
             "radius_m": 0.0}]
     zones = shared / "geojson" / OPENAIP

@@ -130,22 +130,28 @@ def _plan(args):
     start = parse_pose_nd(args.from_, dims, args.geo, origin)
     goal = parse_pose_nd(args.to, dims, args.geo, origin)
     via = [parse_pose_nd(v, dims, args.geo, origin) for v in (getattr(args, "via", None) or [])]
-    res = _query(graph, [start, *via, goal])
+    res = _query(graph, [start, *via, goal], args)
     graph.verify()  # the arc arrays' checksums, hashed beside the query: no plan from a damaged file
     return graph, start, goal, res
 
 
-def _query(graph, poses):
+def _planner(graph, args):
+    """The 2-D planner with the command's fan options."""
+    from cpgplan.query.planner import Planner
+
+    return Planner(graph, fans=not args.no_fans, fan_radius_m=args.fan_radius)
+
+
+def _query(graph, poses, args):
     """Plan through ``poses`` (one leg per pair) on a 2-D or 3-D graph."""
     if getattr(graph, "dims", 2) == 3:
         from cpgplan.query.planner3d import Planner3D
 
         return Planner3D(graph).plan_via(poses)
-    from cpgplan.query.planner import Planner
     from cpgplan.query.results import QueryResult, QueryStatus
     from cpgplan.query.trajectory import Trajectory
 
-    planner = Planner(graph)
+    planner = _planner(graph, args)
     if len(poses) == 2:
         return planner.plan(*poses)
     t0 = time.perf_counter()
@@ -223,7 +229,6 @@ def cmd_plan(args) -> int:
 def cmd_plot(args) -> int:
     from cpgplan.graph.storage3d import load_graph
     from cpgplan.plotting import plot_graph
-    from cpgplan.query.planner import Planner
 
     graph = load_graph(args.graph)
     if getattr(graph, "dims", 2) == 3:
@@ -233,7 +238,7 @@ def cmd_plot(args) -> int:
         if not (args.from_ and args.to):
             raise CpgError("plot: --from and --to go together")
         origin = graph.airspace.origin
-        res = Planner(graph).plan(parse_pose(args.from_, args.geo, origin), parse_pose(args.to, args.geo, origin))
+        res = _planner(graph, args).plan(parse_pose(args.from_, args.geo, origin), parse_pose(args.to, args.geo, origin))
         if not res:
             print(f"no path: {res.status.value}: {res.reason}", file=sys.stderr)
         else:
@@ -327,6 +332,10 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--via", action="append", default=[], metavar="E,N[,U],HDG",
                         help="intermediate waypoint, in order; repeatable (each leg is one query)")
         sp.add_argument("--geo", action="store_true", help="poses are LAT,LON,HEADING (WGS84 deg)")
+        sp.add_argument("--no-fans", action="store_true",
+                        help="2-D graphs: no turning fan at the start (poses on its tightest turns, docs/path-quality.md)")
+        sp.add_argument("--fan-radius", type=float, metavar="M",
+                        help="the turning fan's radius, m (default 1.15 R, or 1%% of Σ's longest chord on cubic graphs)")
 
     q = sub.add_parser("plan", help="plan a path on a stored graph (online part, Sec. III.B)")
     q.add_argument("graph", help="graph file from `cpgplan build`")

@@ -88,3 +88,17 @@ def test_plan_reports_a_blocked_goal_with_exit_1(graph, tmp_path, capsys):
     rc = main(["plan", str(g), "--from", "50,60,45", "--to", "300,450,0"])
     out = capsys.readouterr().out
     assert rc == 1 and "goal blocked" in out and "zone" in out
+
+
+def test_plan_turns_back_through_a_fan_unless_told_not_to(graph, tmp_path, capsys):
+    """From (150, 150) heading south-west into the corner the graph alone finds no way to the north-east
+    goal; the default plan turns through the start's fan, --no-fans reports it unreachable, and a fan
+    radius of 0 m is refused with one line."""
+    g = graph.save(tmp_path / "g.npz")
+    pose = ["--from", "150,150,225", "--to", "950,740,0", "--fan-radius", "40"]
+    assert main(["plan", str(g), *pose, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["status"] == "ok"
+    assert main(["plan", str(g), *pose, "--no-fans"]) == 1
+    assert "unreachable" in capsys.readouterr().out
+    assert main(["plan", str(g), "--from", "150,150,225", "--to", "950,740,0", "--fan-radius", "0"]) == 2
+    assert "fan_radius_m must be > 0 m" in capsys.readouterr().err
