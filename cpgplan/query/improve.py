@@ -52,7 +52,9 @@ from cpgplan.query.trajectory import Trajectory
 
 # Descent rounds: (position step as a fraction of the pose's shorter arc, ψ step in degrees)
 DESCENT_ROUNDS = ((0.15, 10.0), (0.08, 6.0), (0.04, 3.0), (0.015, 1.5))  # coarse first: the budget cuts the fine end
-BUDGET_MS = 3.5  # improve()'s default time bound, ms (the issue: <= 5 ms per query)
+# improve()'s default time bound, ms (the issue: <= 5 ms per query; at 3.5 ms the cubic paper_2d ψ10 query was
+# cut before its best descent batch about half the time: 1.0165 of the bound instead of 1.008)
+BUDGET_MS = 4.0
 CERTIFY_RESERVE_MS = 1.5  # of it, kept for the final certification (at least; see _CERTIFY_MS)
 SCREEN_SAMPLES = 24  # points per arc of the clearance screen
 SCREEN_PAD = 0.05  # the screen asks for this fraction of the airspace margin (m) of interpolated clearance

@@ -64,7 +64,7 @@ from cpgplan.query.goal import CachedGoal, _Distances, _Goal
 from cpgplan.query.results import QueryResult, QueryStatus, choose_route
 
 
-LAZY_FIRST_BATCH = 16  # enlargement QPs solved in a lazy full query's first round per side (then doubled)
+LAZY_FIRST_BATCH = 96  # enlargement QPs solved in a lazy full query's first round per side (then doubled)
 
 
 class Planner(Enlargement, CachedGoal):
