@@ -43,13 +43,20 @@ def test_enlargement_leaves_the_stored_graph_untouched(graph):
         np.testing.assert_array_equal(getattr(graph, k), v)
 
 
-def test_replan_to_a_cached_goal_equals_a_full_query(graph):
+@pytest.mark.parametrize("fans", [False, True])
+def test_replan_to_a_cached_goal_equals_a_full_query(graph, fans):
+    """Without fans, from three starts; with them, from starts whose goal is behind (where a replan
+    turns through its fan, as a full query always may)."""
     goal = Pose2D.from_compass(950, 740, 0)
-    pl = Planner(graph)
+    pl = Planner(graph, fans=fans, fan_radius_m=30.0)
     pl.set_goal(goal)
-    for start in [Pose2D.from_compass(50, 60, 45), Pose2D.from_compass(80, 700, 120), Pose2D.from_compass(900, 80, 300)]:
+    starts = ([Pose2D.from_compass(150, 150, 225), Pose2D.from_compass(900, 80, 180), Pose2D.from_compass(450, 300, 200)]
+              if fans else
+              [Pose2D.from_compass(50, 60, 45), Pose2D.from_compass(80, 700, 120), Pose2D.from_compass(900, 80, 300)])
+    for start in starts:
+        assert pl._goal_behind(start, goal) == fans
         a = pl.replan(start)
-        b = Planner(graph).plan(start, goal, improve=False)  # the search alone (replan does not improve)
+        b = Planner(graph, fans=fans, fan_radius_m=30.0).plan(start, goal, improve=False)  # (replan does not improve)
         assert a.status == b.status
         if a:
             assert a.length_m == pytest.approx(b.length_m, rel=1e-12)
@@ -161,7 +168,7 @@ def test_lazy_replan_equals_the_full_enlargement(graph, fans):
         start = Pose2D(p[0], p[1], rng.uniform(-np.pi, np.pi))
         n += 1
         lazy = pl._best_start_arc(start, g.dist)
-        full = pl._solve(pl._start_cands(start, goal)[0])[1]
+        full = pl._solve(pl._start_cands(start, goal, fan=pl._goal_behind(start, goal))[0])[1]
         cost = full.weight + np.where(full.node >= 0, g.dist[np.maximum(full.node, 0)], 0.0)
         if lazy is None:
             assert not np.isfinite(cost).any()

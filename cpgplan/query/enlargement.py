@@ -24,10 +24,10 @@ from cpgplan.arcs.connect import connect, connect_best
 from cpgplan.graph.cost import arc_costs
 from cpgplan.arcs.bounds import arc_length_lower_bound
 from cpgplan.errors import CpgError
-from cpgplan.query.fans import FAN_CANDIDATES, FAN_REACH, chain_lengths, chain_of, fan_poses, fan_steps
+from cpgplan.query.fans import FAN_CANDIDATES, FAN_REACH, FAN_REPLAN_DEG, chain_lengths, chain_of, fan_poses, fan_steps
 from cpgplan.graph.nodes import segment_clear
 from cpgplan.arcs.polynomials import arc_length
-from cpgplan.poses import Pose2D
+from cpgplan.poses import Pose2D, wrap_angle
 from cpgplan.query.restrictions import proven_clear_columns
 from cpgplan.graph.sigma import compatible
 from cpgplan.query.trajectory import Trajectory
@@ -217,11 +217,11 @@ class Enlargement:
             return None
         return _Fan(px, py, ppsi, prev, x0, y0, theta, chord, coef, pre)
 
-    def _start_cands(self, start: Pose2D, goal: Pose2D) -> tuple[_Cands, _Fan | None]:
+    def _start_cands(self, start: Pose2D, goal: Pose2D, fan: bool = True) -> tuple[_Cands, _Fan | None]:
         """The candidate arcs leaving ``start`` (the direct one to ``goal`` included) and, with a
-        fan, those of its fan poses (:meth:`_fan_cands`)."""
+        ``fan`` (and the planner's fans on), those of its fan poses (:meth:`_fan_cands`)."""
         c = self._candidates(self._near_nodes(start), start, True, goal=goal)
-        fan = self._fan(start)
+        fan = self._fan(start) if fan else None
         return (c, None) if fan is None else (c + self._fan_cands(fan, goal), fan)
 
     def _fan_cands(self, fan: _Fan, goal: Pose2D) -> _Cands:
@@ -286,6 +286,14 @@ class Enlargement:
             return length
         return arc_costs(self._cost, self.graph.grid, x0, y0, theta, chord, coef, length)
 
+    @staticmethod
+    def _goal_behind(start: Pose2D, goal: Pose2D) -> bool:
+        """Whether ``goal`` bears more than ``FAN_REPLAN_DEG`` off the start's heading: then a replan
+        turns through the start's fan (the start of a flight, a new target behind); a vehicle already
+        turned towards its goal leaves by the graph's own arcs, as in steady flight along a route."""
+        bearing = np.arctan2(goal.north_m - start.north_m, goal.east_m - start.east_m)
+        return bool(abs(wrap_angle(bearing - start.psi)) > np.radians(FAN_REPLAN_DEG))
+
     def _best_start_arc(self, start: Pose2D, dist: np.ndarray) -> tuple[_Arcs, _Fan | None] | None:
         """The one start arc (to a node, or straight to the goal as node -1; from the start or one of
         its fan poses) that minimizes fan chain + arc length + distance on to the goal, with the fan;
@@ -293,7 +301,8 @@ class Enlargement:
         are only known once solved: None, so that the full enlargement weighs them all.)"""
         if self._cost.active or self._restrictions:  # (start arcs must pass the pop-up zones' proof too)
             return None
-        c, fan = self._start_cands(start, self._goal.pose)
+        goal = self._goal.pose
+        c, fan = self._start_cands(start, goal, fan=self._goal_behind(start, goal))
         extra = c.pre + np.where(c.node >= 0, dist[np.maximum(c.node, 0)], 0.0)
         gr = self.graph
         best = connect_best(gr.airspace, gr.grid, self._zones, self.arc_settings, c.x0, c.y0, c.theta, c.chord, c.m0,

@@ -14,8 +14,10 @@ go through the same certification as every enlargement arc (Σ, Σ1, the admissi
 pop-up zones'), so a route through a fan is as C1, admissible and Σ-compatible as any other; a
 chain stops at its first arc that fails.
 
-This module holds the geometry; :class:`cpgplan.query.planner.Planner` uses it for full queries and
-replans (``Planner(graph, fans=False)`` turns it off). Frames and units: local ENU metres; ψ in
+This module holds the geometry; :class:`cpgplan.query.planner.Planner` uses it for full queries, and
+for replans to a cached goal when the goal bears more than ``FAN_REPLAN_DEG`` off the heading (the
+start of a flight, a new target behind: in steady flight along a route it would cost ~2 ms a replan
+for nothing); ``Planner(graph, fans=False)`` turns it off. Frames and units: local ENU metres; ψ in
 radians from east, counter-clockwise (the paper's ψ).
 """
 
@@ -28,6 +30,7 @@ FAN_MAX_DEG = 135.0  # the widest turn a fan offers on each side, deg
 FAN_RADIUS_FACTOR = 1.15  # r = 1.15 R on graphs with a turn radius R (the chain's arcs then keep Σ1 with margin)
 FAN_CHORD_FRACTION = 0.01  # r = 1 % of Σ's longest chord on graphs without one (cubic arcs)
 FAN_REACH = 0.5  # fan poses' arcs reach nodes within this fraction of Σ's longest chord
+FAN_REPLAN_DEG = 90.0  # a replan to a cached goal uses the fan only when the goal bears more than this off the heading
 FAN_CANDIDATES = 16  # enlargement arcs per fan pose (see cpgplan.query.enlargement.Enlargement._fan_cands)
 
 
