@@ -84,7 +84,8 @@ def test_lazy_qp_enlargement_equals_the_full_one(seed):
 
 def test_lazy_full_query_on_a_qp_graph_equals_the_full_enlargement():
     """Planner.plan on an order-6 graph solves only the end QPs that can win; its paths cost what the
-    full enlargement (every goal arc solved, then Dijkstra) gives, and are as safe."""
+    full enlargement (every goal arc solved, then Dijkstra) gives, and are as safe; with the turning fans
+    too (the lazy loop's fan candidates against the replan's)."""
     from shapely.geometry import Polygon, box
 
     from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
@@ -103,12 +104,15 @@ def test_lazy_full_query_on_a_qp_graph_equals_the_full_enlargement():
     g, _ = build_graph(air, rules, Sigma(400, 70, 10), ArcSettings(order=6, min_radius_m=60), workers=1)
     zones = ell.buffer(10 - 1e-6).union(box(0, 0, 1000, 800).exterior.buffer(10 - 1e-6))
     rng = np.random.default_rng(4)
-    lazy, n_ok = Planner(g), 0
+    plain, fanned, n_ok, n_fans = Planner(g, fans=False), Planner(g), 0, 0
     for _ in range(30):
         a, b = rng.uniform([20, 20], [980, 780], (2, 2))
         start, goal = Pose2D(*a, rng.uniform(-np.pi, np.pi)), Pose2D(*b, rng.uniform(-np.pi, np.pi))
-        r = lazy.plan(start, goal, improve=False)
-        full = Planner(g)
+        # (with fans where a replan uses them too: the goal behind the start)
+        fans = fanned._goal_behind(start, goal)
+        n_fans += fans
+        r = (fanned if fans else plain).plan(start, goal, improve=False)
+        full = Planner(g, fans=fans)
         full.set_goal(goal)
         f = full.replan(start)
         assert bool(r) == bool(f), (r.reason, f.reason)  # (both blocked: either end may be named first)
@@ -119,4 +123,4 @@ def test_lazy_full_query_on_a_qp_graph_equals_the_full_enlargement():
             import shapely
             assert not shapely.intersects(zones, shapely.points(pts)).any()
             assert shapely.distance(shapely.Point(300, 450), shapely.points(pts)).min() > 130 - 1e-6
-    assert n_ok >= 5
+    assert n_ok >= 5 and n_fans >= 5
