@@ -165,6 +165,17 @@ MUTANTS = (
            (Edit("cpgplan/graph/storage.py", "d = positions[pos[dst]] - positions[pos[src]]",
                  "d = positions[pos[src]] - positions[pos[dst]]"),),
            ("tests/test_graph.py",)),
+    Mutant("X-fan-chain-unproven", "the turning fan's chain arcs accepted without the admissibility and pop-up proofs",
+           (Edit("cpgplan/query/enlargement.py", "ok = sigma_ok & self._certified(x0, y0, theta, chord, coef)",
+                 "ok = sigma_ok"),),
+           ("tests/test_fans.py",)),
+    Mutant("Y-fan-chain-weightless", "a route through a fan not charged for its chain",
+           (Edit("cpgplan/query/enlargement.py", "np.where(ok, self._weigh(x0, y0, theta, chord, coef, length), np.inf)",
+                 "np.where(ok, 0.0, np.inf)"),),
+           ("tests/test_fans.py",)),
+    Mutant("Z-taylor-term-dropped", "the compiled Taylor bound of |p| without its last term",
+           (Edit("cpgplan/arcs/polynomials.py", "        for k in range(d1):", "        for k in range(d1 - 1):"),),
+           ("tests/test_arcs.py",)),
 )
 
 
