@@ -92,11 +92,13 @@ def speed_profile(traj: Trajectory, limits: SpeedLimits, v_start: float, v_end: 
     v[0] = min(max(v_start, 0.0), cap[0])
     a2h = 2 * limits.accel_max_mps2 * h
     k = np.arange(n) * a2h
-    # forward pass v²[i] = min_j≤i (v²[j] + 2a·h·(i-j)), as a running minimum
-    v2 = np.minimum.accumulate(v**2 - k) + k
+    # forward pass v²[i] = min_j≤i (v²[j] + 2a·h·(i-j)), as a running minimum; its j = i term is taken
+    # exactly (the running form's - k + k rounds by an ulp of k: 1e-13 m²/s² at 800 m, a start speed of
+    # 1 µm/s then grew by 1 %)
+    v2 = np.minimum(np.minimum.accumulate(v**2 - k) + k, v**2)
     if v_end is not None:  # backward pass, the same from the end
         v2[-1] = min(v2[-1], v_end**2)
-        v2 = (np.minimum.accumulate((v2 - k[::-1])[::-1]) + k)[::-1]
+        v2 = np.minimum((np.minimum.accumulate((v2 - k[::-1])[::-1]) + k)[::-1], v2)
     v = np.sqrt(np.maximum(v2, 0.0))
     # time by trapezoidal 1/v; a zero end speed makes the last step finite with the mean speed
     vm = np.maximum((v[1:] + v[:-1]) / 2, 1e-3)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from companion.profile import SpeedLimits, speed_profile
@@ -64,6 +64,7 @@ def test_profile_without_turns_reaches_cruise_and_brakes_to_the_end():
 @settings(max_examples=40, deadline=None)
 @given(chord=st.floats(30.0, 400.0), bend=st.floats(-2.0, 2.0), v0=st.floats(0.0, 15.0),
        lat=st.floats(0.5, 6.0), acc=st.floats(0.3, 4.0))
+@example(chord=30.0, bend=1.0, v0=1e-06, lat=1.0, acc=4.0)  # (found on a fresh CI machine: rounding lifted v0 by 1 %)
 def test_profile_limits_hold_for_any_arc(chord, bend, v0, lat, acc):
     lim = SpeedLimits(cruise_mps=12.0, accel_max_mps2=acc, lat_accel_max_mps2=lat)
     traj = s_curve(chord, bend)
