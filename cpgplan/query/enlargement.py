@@ -188,7 +188,11 @@ class Enlargement:
     def _certified(self, x0, y0, theta, chord, coef) -> np.ndarray:
         """The admissibility proof and the pop-up zones' of solved arcs → (k,) bool."""
         g = self.graph
-        ok = admissible(g.airspace, g.grid, x0, y0, theta, chord, coef)
+        return admissible(g.airspace, g.grid, x0, y0, theta, chord, coef) & self._popup_clear(x0, y0, theta, chord, coef)
+
+    def _popup_clear(self, x0, y0, theta, chord, coef) -> np.ndarray:
+        """The pop-up zones' proof of solved arcs → (k,) bool (all True without restrictions)."""
+        ok = np.ones(len(chord), bool)
         for r in self._restrictions.values():
             ok &= proven_clear_columns(r, x0, y0, theta, chord, coef)
         return ok
@@ -267,9 +271,7 @@ class Enlargement:
         k = np.nonzero(con.ok)[0]
         coef, length = con.coef, con.length
         if self._restrictions:  # the pop-up zones' proof on the new arcs
-            keep = np.ones(len(k), bool)
-            for r in self._restrictions.values():
-                keep &= proven_clear_columns(r, x0[k], y0[k], theta[k], chord[k], coef)
+            keep = self._popup_clear(x0[k], y0[k], theta[k], chord[k], coef)
             k, coef, length = k[keep], coef[keep], length[keep]
         ok = np.zeros(len(sel), bool)
         ok[k] = True
