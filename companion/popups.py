@@ -2,7 +2,8 @@
 
 Every airspace file in the folder (GeoJSON, a QGroundControl .plan fence, … whatever
 :func:`cpgplan.airspace.readers.read_zones` reads) is a set of active zones: a file that
-appears or changes activates its polygons and circles (as 64-gons), one that is
+appears or changes activates its polygons and circles (as circumscribed polygons, the whole
+circle inside: :func:`cpgplan.airspace.circles.circumscribed_polygon`), one that is
 removed lifts them. Zones are named ``STEM`` or ``STEM#k``. Write a file whole and
 atomically (to a name starting with a dot, then rename it): dot-files are not
 read. A file that cannot be read is reported once per version and ignored (never
@@ -14,8 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from shapely.geometry import Point, Polygon
+from shapely.geometry import Polygon
 
+from cpgplan.airspace.circles import circumscribed_polygon
 from cpgplan.errors import CpgError
 from cpgplan.airspace.readers import read_zones
 
@@ -64,7 +66,7 @@ class PopupFolder:
                 problems.append(f"pop-up zone file {p.name} ignored: {e}")
                 removed += old
                 continue
-            polys = [z.polygon for z in zones.polygons] + [Point(c.east_m, c.north_m).buffer(c.radius_m, 16)
+            polys = [z.polygon for z in zones.polygons] + [circumscribed_polygon(c.east_m, c.north_m, c.radius_m)
                                                            for c in zones.circles]
             names = tuple(p.stem if len(polys) == 1 else f"{p.stem}#{k}" for k in range(len(polys)))
             self._names[p] = names

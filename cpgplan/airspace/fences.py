@@ -17,7 +17,7 @@ What an autopilot enforces as its fence becomes what the planner plans in:
 
 An inclusion **circle** cannot be the domain exactly (a domain is a polygon):
 it becomes the inscribed regular polygon whose edges lie at most
-``circle_tolerance_m`` (default :data:`CIRCLE_TOLERANCE_M` = 0.5 m) inside the
+``circle_tolerance_m`` (default :data:`~cpgplan.airspace.circles.CIRCLE_TOLERANCE_M` = 0.5 m) inside the
 circle, never outside it, so the domain stays within the fence.
 
 :func:`parse_fence_items` is the one place for these semantics. It takes
@@ -60,6 +60,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from cpgplan.airspace.circles import CIRCLE_TOLERANCE_M, inscribed_polygon
 from cpgplan.airspace.planar import CircleZone, PolygonZone
 from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
@@ -92,10 +93,6 @@ GLOBAL_FRAMES = {0: "GLOBAL", 3: "GLOBAL_RELATIVE_ALT", 5: "GLOBAL_INT", 6: "GLO
 
 #: Fence points farther than this (m, from the config origin) are refused: a wrong origin.
 FENCE_MAX_RANGE_M = 100_000.0
-#: Largest gap (m) between an inclusion circle and the inscribed polygon that replaces it.
-CIRCLE_TOLERANCE_M = 0.5
-_CIRCLE_MIN_VERTICES = 16
-
 FORMATS = ("mavlink-items", "qgc-plan", "qgc-wpl-110", "ardupilot-legacy")
 
 
@@ -183,19 +180,6 @@ def _check_range(source: str, origin: GeoOrigin, labels, lat, lon, xy) -> None:
                                  f"origin ({origin.lat_deg:g}, {origin.lon_deg:g}); fence points must lie within "
                                  f"{FENCE_MAX_RANGE_M / 1000:.0f} km of it: is [origin] in the configuration the "
                                  "place of this fence? (fence files give latitude first, then longitude)")
-
-
-def inscribed_polygon(east_m: float, north_m: float, radius_m: float,
-                      tolerance_m: float = CIRCLE_TOLERANCE_M) -> Polygon:
-    """The regular polygon inscribed in a circle (ENU m) whose edges are at most ``tolerance_m`` inside it.
-
-    Its vertices lie on the circle; the gap r·(1 − cos(π/N)) at mid-edge is
-    ≤ ``tolerance_m``, with at least 16 vertices.
-    """
-    c = 1.0 - tolerance_m / radius_m
-    n = _CIRCLE_MIN_VERTICES if c <= -1.0 else max(_CIRCLE_MIN_VERTICES, math.ceil(math.pi / math.acos(c)))
-    a = np.arange(n) * (2.0 * math.pi / n)
-    return Polygon(np.column_stack([east_m + radius_m * np.cos(a), north_m + radius_m * np.sin(a)]))
 
 
 def parse_fence_items(items: Sequence[FenceItem], origin: GeoOrigin, source: str = "<fence items>",

@@ -25,10 +25,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 from scipy.spatial import cKDTree
-from shapely.geometry import Point, Polygon, mapping, shape
+from shapely.geometry import Polygon, mapping, shape
 from shapely.validation import explain_validity
 
 from cpgplan.airspace._segments import SegmentBuckets, rings_segments
+from cpgplan.airspace.circles import circumscribed_polygon
 from cpgplan.errors import CpgError
 from cpgplan.geodesy import GeoOrigin
 
@@ -229,10 +230,12 @@ class Airspace:
 
     # -- shapes for plotting and for independent checks ---------------------
     def zone_shapes(self, inflated: bool = True, quad_segs: int = 64) -> list:
-        """Zones as shapely geometries (circles as fine polygons), optionally inflated."""
+        """Zones as shapely geometries, optionally inflated by the margin (``quad_segs`` per quarter
+        circle at polygon corners); circles as circumscribed polygons (the whole circle inside, vertices
+        within 0.5 m of it), so that a point outside a shape is outside its zone."""
         m = self.margin_m if inflated else 0.0
         shapes = [z.polygon.buffer(m, quad_segs=quad_segs) if m > 0 else z.polygon for z in self.polygons]
-        shapes += [Point(c.east_m, c.north_m).buffer(c.radius_m + m, quad_segs=quad_segs) for c in self.circles]
+        shapes += [circumscribed_polygon(c.east_m, c.north_m, c.radius_m + m) for c in self.circles]
         return shapes
 
     @property
