@@ -119,6 +119,30 @@ class Attitude:
 
 
 @dataclass(frozen=True, slots=True)
+class Wind:
+    """ArduPilot's wind estimate (ardupilotmega WIND)."""
+
+    direction: float  # deg, compass: where the wind comes from
+    speed: float  # m/s, horizontal
+    speed_z: float  # m/s, vertical
+
+
+@dataclass(frozen=True, slots=True)
+class WindCov:
+    """PX4's wind estimate (common WIND_COV); NED m/s, the air's velocity."""
+
+    time_usec: int
+    wind_x: float  # m/s, north
+    wind_y: float  # m/s, east
+    wind_z: float  # m/s, down
+    var_horiz: float = 0.0  # m²/s²
+    var_vert: float = 0.0
+    wind_alt: float = 0.0  # m AMSL
+    horiz_accuracy: float = 0.0  # m/s
+    vert_accuracy: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
 class GpsGlobalOrigin:
     latitude: int  # degE7
     longitude: int  # degE7

@@ -70,10 +70,13 @@ class SpeedProfile:
 
 
 def speed_profile(traj: Trajectory, limits: SpeedLimits, v_start: float, v_end: float | None = 0.0,
-                  s_start: float = 0.0, ds: float = 1.0) -> SpeedProfile:
+                  s_start: float = 0.0, ds: float = 1.0, extra_cap=None) -> SpeedProfile:
     """Profile from ``s_start`` to the end of ``traj``, starting at ``v_start`` m/s.
 
-    ``v_end`` is the speed at the end of the trajectory (None: no constraint).
+    ``v_end`` is the speed at the end of the trajectory (None: none; every cap is still met by slowing
+    down before it); ``extra_cap``, a further
+    speed cap v(s) m/s as a function of arc length arrays (m), e.g. near margins in wind
+    (:mod:`companion.core.tracking`).
     """
     horizontal = getattr(traj, "horizontal", traj)  # a Trajectory3D's plan view
     n = max(2, int(np.ceil((horizontal.length_m - s_start) / ds)) + 1)
@@ -87,6 +90,8 @@ def speed_profile(traj: Trajectory, limits: SpeedLimits, v_start: float, v_end: 
             vz = np.where(tg >= 0, limits.climb_max_mps, limits.descent_max_mps) / np.abs(tg)
         cap = np.minimum.reduce([cap, limits.cruise_mps / np.sqrt(1 + tg**2), vz,
                                  _bend_cap(np.abs(dtg), limits.vert_accel_max_mps2)])
+    if extra_cap is not None:
+        cap = np.minimum(cap, extra_cap(s))
     cap = np.maximum(cap, limits.min_speed_mps)
     v = cap.copy()
     v[0] = min(max(v_start, 0.0), cap[0])
@@ -96,9 +101,10 @@ def speed_profile(traj: Trajectory, limits: SpeedLimits, v_start: float, v_end: 
     # exactly (the running form's - k + k rounds by an ulp of k: 1e-13 m²/s² at 800 m, a start speed of
     # 1 µm/s then grew by 1 %)
     v2 = np.minimum(np.minimum.accumulate(v**2 - k) + k, v**2)
-    if v_end is not None:  # backward pass, the same from the end
+    if v_end is not None:
         v2[-1] = min(v2[-1], v_end**2)
-        v2 = np.minimum((np.minimum.accumulate((v2 - k[::-1])[::-1]) + k)[::-1], v2)
+    # backward pass, the same from the end: slow down *before* every cap (a turn, a stretch near a margin)
+    v2 = np.minimum((np.minimum.accumulate((v2 - k[::-1])[::-1]) + k)[::-1], v2)
     v = np.sqrt(np.maximum(v2, 0.0))
     # time by trapezoidal 1/v; a zero end speed makes the last step finite with the mean speed
     vm = np.maximum((v[1:] + v[:-1]) / 2, 1e-3)

@@ -48,6 +48,7 @@ class CompanionSettings:
     plane_l1_damping: float = 0.75
     carrot_min_step_m: float = 10.0  # plane profile: resend the carrot when it moved this far
     escape_clearance_m: float = 2.0  # hold point when blown into a margin: this far outside it
+    tracking_error_share: float = 0.5  # the predicted tracking error may use this share of the margin (0: off)
     retry_s: float = 0.5  # retry period of a failed replan while holding
     request_mode: bool = False  # ask the autopilot for GUIDED/OFFBOARD
     arm: bool = False  # arm and take off if disarmed (needs request_mode)

@@ -20,6 +20,7 @@ from cpgplan.poses import Pose2D, Pose3D
 
 CLEARANCE_REACH_M = 1000.0  # 3-D clearances are exact below this (larger ones are lower bounds), m
 ESCAPE_RING_POINTS = 48
+WAY_STRIDE = 16  # a way's clearance is measured at every 16th sample first (see FlightSpace.way_clearance)
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,6 +67,40 @@ class FlightSpace:
         for r in self.restrictions:
             out = np.minimum(out, r.clearance(xyz[:, :2]))
         return out
+
+    def way_clearance(self, ways, floor=-np.inf, stride: int = WAY_STRIDE) -> np.ndarray:
+        """Certified lower bounds (m,) m of the clearance along polylines ``ways`` (m, k, 3) ENU m, good
+        enough to tell whether each is above ``floor`` (m, scalar or (m,)).
+
+        The clearance is 1-Lipschitz (a signed distance less a margin), so along a polyline of length Λ
+        between samples a and b it is at least (c(a) + c(b) − Λ) / 2. It is measured first at every
+        ``stride``-th sample; only the stretches whose bound is not above ``floor`` are measured at every
+        sample (near zones), so a way through the open costs a few clearances. One call per level."""
+        ways = np.asarray(ways, float)
+        m, k = ways.shape[:2]
+        floor = np.broadcast_to(np.asarray(floor, float), (m,))
+        if k == 1:
+            return self.clearance(ways.reshape(-1, 3))
+        step = np.linalg.norm(np.diff(ways, axis=1), axis=2)  # (m, k-1)
+        run = np.concatenate([np.zeros((m, 1)), np.cumsum(step, axis=1)], axis=1)  # polyline length, (m, k)
+        idx = np.unique(np.r_[np.arange(0, k, max(stride, 1)), k - 1])
+        c = self.clearance(ways[:, idx].reshape(-1, 3)).reshape(m, len(idx))
+        bound = 0.5 * (c[:, 1:] + c[:, :-1] - (run[:, idx[1:]] - run[:, idx[:-1]]))  # (m, segments)
+        wi, si = np.nonzero(bound <= floor[:, None])
+        if len(wi):  # measure those stretches at every sample
+            lo, hi = idx[si], idx[si + 1]
+            counts = hi - lo + 1
+            rows = np.repeat(wi, counts)
+            cols = np.repeat(lo, counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+            cf = self.clearance(ways[rows, cols])
+            fine = 0.5 * (cf[1:] + cf[:-1] - step[rows[:-1], cols[:-1]])
+            last = np.cumsum(counts) - 1  # each stretch's last sample: no segment starts there
+            fine[last[:-1]] = np.inf
+            seg = np.repeat(np.arange(len(wi)), counts)[:-1]
+            refined = np.full(len(wi), np.inf)
+            np.minimum.at(refined, seg, fine)
+            bound[wi, si] = refined
+        return bound.min(axis=1)
 
     def within_limits(self, xyz, slack_m: float) -> np.ndarray:
         """``xyz`` (n, 3) with altitudes up to ``slack_m`` m beyond the altitude limits moved onto

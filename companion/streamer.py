@@ -66,12 +66,13 @@ class Streamer:
         self.last: Setpoint | None = None
 
     def set_trajectory(self, traj, t_ns: int, vehicle_xy: np.ndarray | None = None,
-                       v_start: float | None = None) -> float:
+                       v_start: float | None = None, extra_cap=None) -> float:
         """Take over ``traj`` (a 2-D or 3-D trajectory that starts at the vehicle) at loop time ``t_ns``.
 
         No jump: the new setpoint keeps the along-track lead the last one had over
         the vehicle (at most ``MAX_LEAD_M``) and its speed; the cross-track error
-        is what the replan removes. Returns the arc length where streaming starts (m).
+        is what the replan removes. ``extra_cap``: a further speed cap v(s) for the profile
+        (:func:`companion.profile.speed_profile`). Returns the arc length where streaming starts (m).
         """
         traj3 = traj if hasattr(traj, "horizontal") else None
         traj = getattr(traj, "horizontal", traj)
@@ -83,7 +84,8 @@ class Streamer:
             v_start = self.last.speed_mps if v_start is None else v_start
         v_start = 0.0 if v_start is None else v_start
         self.traj, self.traj3 = traj, traj3
-        self.profile = speed_profile(traj if traj3 is None else traj3, self.limits, v_start, 0.0, s_start=s0)
+        self.profile = speed_profile(traj if traj3 is None else traj3, self.limits, v_start, 0.0, s_start=s0,
+                                     extra_cap=extra_cap)
         self._t_ns = t_ns
         self._s = s0
         return s0

@@ -40,6 +40,8 @@ ARDUCOPTER_GUIDED = 4
 class Autopilot:
     """The test's own autopilot: a point vehicle that goes where it is told."""
 
+    mav_type, custom_mode = M.MAV_TYPE_QUADROTOR, ARDUCOPTER_GUIDED
+
     def __init__(self, companion: Companion, east: float, north: float, up: float = 30.0):
         self.c = companion
         self.e, self.n, self.u = east, north, up
@@ -60,20 +62,25 @@ class Autopilot:
     def step(self, dt_s: float = 0.1, *, telemetry: bool = True, follow: bool = True) -> list:
         """Advance ``dt_s``, send heartbeat (+ position), tick the companion, move onto its setpoint."""
         self.t_ms += int(round(dt_s * 1000))
-        self.c.on_message(self.envelope(M.Heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        self.c.on_message(self.envelope(M.Heartbeat(self.mav_type, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                                     M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED,
-                                                    ARDUCOPTER_GUIDED)))
+                                                    self.custom_mode)))
         if telemetry:
             self.c.on_message(self.envelope(self.position()))
         out = self.c.tick(self.t_ms * 1_000_000)
         out += self.c.after_tick(self.t_ms * 1_000_000)
         self.sent += out
+        if follow:
+            self.move(out, dt_s)
+        return out
+
+    def move(self, out: list, dt_s: float) -> None:
+        """Go onto the last position target sent."""
         targets = [m for m in out if isinstance(m, M.SetPositionTargetGlobalInt)]
-        if follow and targets:
+        if targets:
             e, n = setpoint_enu(targets[-1])
             self.v = ((e - self.e) / dt_s, (n - self.n) / dt_s)
             self.e, self.n = e, n
-        return out
 
 
 def setpoint_enu(m: M.SetPositionTargetGlobalInt) -> tuple[float, float]:

@@ -16,6 +16,11 @@ HOVER_DEPARTURES = 12  # departure headings tried when a copter replans from a h
 COPTER_TURN_DEPARTURES_DEG = (15.0, -15.0, 30.0, -30.0, 45.0, -45.0)  # tried when a moving copter has no start arc
 MARGIN_LOOKAHEAD_S = 1.0  # replan early when braking after this long would end in a margin, s
 MARGIN_REJOIN_S = 2.0  # a vehicle still in a (shallow) margin this long after a rejoin replans it again, s
+# hold <-> fly hysteresis: a hold lasts at least this long, s; one entered in a margin (blown deep into it,
+# enters at clearance < -margin/2) ends only once the vehicle is out of every margin (clearance > 0)
+HOLD_MIN_DWELL_S = 2.0
+MARGIN_HOLD_REASONS = ("blown deep into a zone margin", "trajectory leads into a zone margin",
+                       "no safe way back to the path")
 ARRIVAL_SAMPLES = 2  # positions in a row within the tolerance make an arrival (one forged position does not)
 BEZIER_TOLERANCE_M = 0.5  # published trajectory: cubic Bézier pieces within this of the arcs, m
 GCS_TARGET_MESSAGES = (M.CommandInt, M.CommandLong, M.SetPositionTargetGlobalInt)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from companion import messages as M
 from companion.core.base import (
+    HOLD_MIN_DWELL_S,
+    MARGIN_HOLD_REASONS,
     PLANE_HOLD_RADII,
     State,
 )
@@ -26,6 +28,7 @@ class Holds:
             else:
                 hold = self._hold or self._hold_at_vehicle(t_ns)
             self._hold, self._hold_reason = hold, "stale"
+            self._hold_since_ns = t_ns
             self.streamer.last = None
             self._set_state(t_ns, State.HOLD, "telemetry stale: holding")
             return [self._statustext(M.MAV_SEVERITY_CRITICAL, "CPG: telemetry stale, holding")] \
@@ -34,6 +37,8 @@ class Holds:
 
     def _enter_hold(self, t_ns: int, why: str) -> list:
         first = self.state is not State.HOLD or self._hold_reason != why
+        if self.state is not State.HOLD:
+            self._hold_since_ns = t_ns
         self._hold = self._hold_at_vehicle(t_ns)
         self._hold_reason = why
         self.streamer.clear()
@@ -43,6 +48,15 @@ class Holds:
             self._set_state(t_ns, State.HOLD, why)
             out.append(self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: {why}"))
         return out + self._emit(t_ns, self._hold)
+
+    def _hold_may_end(self, t_ns: int) -> bool:
+        """The hysteresis of hold -> fly: the hold has lasted ``HOLD_MIN_DWELL_S``, and one entered in a
+        margin (``MARGIN_HOLD_REASONS``) also waits until the vehicle is out of every margin."""
+        if t_ns - self._hold_since_ns < HOLD_MIN_DWELL_S * 1e9:
+            return False
+        if self._hold_reason.startswith(MARGIN_HOLD_REASONS):
+            return self._clearance(self._vehicle_xyz()) > 0
+        return True
 
     def _arrive(self, t_ns: int) -> list:
         if self.state is not State.ARRIVED:

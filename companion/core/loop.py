@@ -12,6 +12,7 @@ import numpy as np
 from companion import frames
 from companion import messages as M
 from companion.core.autopilot import AutopilotDialogue
+from companion.core.gate import Gate
 from companion.core.base import (
     ARRIVAL_SAMPLES,
     COPTER_PARAMS,
@@ -28,6 +29,7 @@ from companion.core.output import Output
 from companion.core.position import Position
 from companion.core.replanning import Replanning
 from companion.core.targets import Targets
+from companion.core.tracking import Tracking
 from companion.errors import FrameError
 from companion.link.commands import AutopilotState
 from companion.popups import POLL_S as POPUP_POLL_S
@@ -43,7 +45,7 @@ from cpgplan.query.results import QueryStatus
 log = logging.getLogger("companion")
 
 
-class Companion(Replanning, Holds, Output, AutopilotDialogue, Targets, Position):
+class Companion(Replanning, Holds, Output, Gate, Tracking, AutopilotDialogue, Targets, Position):
     """One flight towards one target pose on one stored graph."""
 
     def __init__(self, planner, target: Pose2D | Pose3D, settings: CompanionSettings = CompanionSettings(),
@@ -90,6 +92,13 @@ class Companion(Replanning, Holds, Output, AutopilotDialogue, Targets, Position)
         self._replanned_in_margin = False
         self._margin_rejoin_ns = 0
         self._trajectory_blocked = False  # _emit refused a setpoint of the trajectory being flown
+        self._way_blocked_ns: int | None = None  # since when the gate refuses the way to the setpoints
+        self._next_way_replan_ns = 0
+        self._last_target_xyz: np.ndarray | None = None  # the last copter position target sent (ENU m)
+        self.tracking = None  # the last companion.core.tracking.TrackingError
+        self.wind_enu: tuple[float, float] | None = None  # the autopilot's wind estimate (E, N) m/s, air motion
+        self._tracking_logged_ns = 0
+        self._hold_since_ns = 0  # when the present hold began (loop time)
         self._pending_trigger = ""  # a replan left for after_tick ('distance', 'waypoint'), '' none
         self._goal_pending = False  # a goal search left for after_tick (a mission's next leg)
         self._next_margin_replan_ns = 0
@@ -106,11 +115,15 @@ class Companion(Replanning, Holds, Output, AutopilotDialogue, Targets, Position)
         self._next_popup_poll_ns = 0
         self._popup_worker: threading.Thread | None = None
         self._popup_replan = False  # the replan of a pop-up zone's arrival is running
-        if hasattr(planner, "prepare"):  # the distance tables' transpose, beside the start-up (~1 s at 15 M arcs)
-            threading.Thread(target=planner.prepare, name="planner prepare", daemon=True).start()
         for pose in reversed(self.legs):  # every leg end must be plannable; the first one is left the goal
             if planner.set_goal(pose) is not QueryStatus.OK:
                 raise ValueError(f"target {pose} cannot be planned to: {planner.goal_reason}")
+        if hasattr(planner, "prepare"):
+            # the distance tables' transpose (~1 s at 15 M arcs) and the first load of the compiled search
+            # (~1.8 s on 2 cores, in any process): done here, before the loop runs, so that the first
+            # replan does not stall it (ArduCopter SITL logged "loop stalled 1.4 s" at take-off when this
+            # ran in a thread beside the loop, holding the interpreter while numba loaded)
+            planner.prepare()
 
     # -- inputs ------------------------------------------------------------------
     def on_message(self, env: M.Envelope) -> None:
@@ -153,6 +166,8 @@ class Companion(Replanning, Holds, Output, AutopilotDialogue, Targets, Position)
                 self._event(env.t_ns, "status", f"EKF origin {new.lat_deg:.7f}, {new.lon_deg:.7f}, {new.alt_m:.1f} m")
         elif isinstance(msg, M.Attitude):
             self._attitude = msg
+        elif isinstance(msg, (M.Wind, M.WindCov)):
+            self._take_wind(msg)
         elif isinstance(msg, M.HomePosition):
             if -1000.0 <= msg.altitude * 1e-3 <= 10000.0:  # MSL m; a corrupt one is left out
                 self._home_alt_m = msg.altitude * 1e-3
@@ -217,8 +232,8 @@ class Companion(Replanning, Holds, Output, AutopilotDialogue, Targets, Position)
             else:
                 return out + self._arrive(t_ns)
         need = (self.state is State.WAITING and t_ns >= self._next_retry_ns) or (self.replanning and (
-            (self.state is State.HOLD and t_ns >= self._next_retry_ns)
-            or self._flown_since_replan >= self.s.replan_distance_m))
+            (self.state is State.HOLD and t_ns >= self._next_retry_ns and self._hold_may_end(t_ns))
+            or (self.state is not State.HOLD and self._flown_since_replan >= self.s.replan_distance_m)))
         # While flying, this tick's setpoint goes out first and the replan runs after it,
         # so the setpoint stream keeps its period whatever the replan costs.
         deferred = need and self.state is State.FLYING
@@ -254,6 +269,11 @@ class Companion(Replanning, Holds, Output, AutopilotDialogue, Targets, Position)
             self._trajectory_blocked = False
             self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
             return out + self._enter_hold(t_ns, "trajectory leads into a zone margin: holding")
+        if self.state is State.FLYING and self._way_blocked_too_long(t_ns):
+            # the gate has refused the way back to the path for a while and replans did not mend it
+            self._way_blocked_ns = None
+            self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
+            return out + self._enter_hold(t_ns, "no safe way back to the path: holding")
         if self.state is State.FLYING:
             # (a mission's next leg is planned in after_tick: until then the last leg's end is the setpoint)
             if self.streamer.remaining_m() <= 0.5 and self.streamer.last is not None and not self._goal_pending:
@@ -265,6 +285,7 @@ class Companion(Replanning, Holds, Output, AutopilotDialogue, Targets, Position)
             p = self.pose
             sp = self.streamer.sample(t_ns, self._up(), np.array([p.east_m, p.north_m]),
                                       np.array([p.v_east_mps, p.v_north_mps]))
+            self._measure_tracking(t_ns, sp.s_m, self.streamer.nearest_s(np.array([p.east_m, p.north_m])))
             if deferred:
                 self._pending_trigger = self._pending_trigger or "distance"
             out += self._emit(t_ns, sp)

@@ -19,8 +19,9 @@ from companion.core.base import (
     PLANE_TECS_TIME_CONST_S,
     State,
 )
+from companion.core.gate import GATE_STEP_M
 from companion.link.commands import reposition_command
-from companion.streamer import Setpoint, hold_setpoint
+from companion.streamer import Setpoint
 
 
 class Output:
@@ -28,24 +29,23 @@ class Output:
 
     # -- output ------------------------------------------------------------------
     def _emit(self, t_ns: int, sp: Setpoint | None) -> list:
-        """Check a setpoint against the airspace, then encode it for the autopilot."""
+        """Pass a setpoint through the gate (:mod:`companion.core.gate`), then encode what passed for
+        the autopilot: a copter's position target, or a plane's carrot."""
         if sp is None:
             return []
-        if self._clearance(self._setpoint_xyz(sp)) <= 0:
-            self._event(t_ns, "setpoint_blocked", f"setpoint ({sp.east_m:.1f}, {sp.north_m:.1f}, {sp.up_m:.1f}) is "
-                        "inside a zone margin or outside the domain: not sent")
-            self._trajectory_blocked = not sp.hold and self.state is State.FLYING
-            safe = self.space.escape_point(self._setpoint_xyz(sp), self.s.escape_clearance_m)
-            up = float(safe[2]) if self.space.dims == 3 else sp.up_m
-            sp = hold_setpoint(t_ns, float(safe[0]), float(safe[1]), up, sp.psi)
-            if self._clearance(self._setpoint_xyz(sp)) <= 0:
-                return []
+        if self._profile() == "plane":
+            return self._carrot(t_ns, sp)
+        sp = self._gated_setpoint(t_ns, sp)
+        if sp is None:
+            return []
+        self._count_sent(t_ns)
+        self._last_target_xyz = self._setpoint_xyz(sp)
+        return [self._copter_target(sp)]
+
+    def _count_sent(self, t_ns: int) -> None:
         if self._stream_start_ns is None:
             self._stream_start_ns = t_ns
         self.sent_setpoints += 1
-        if self._profile() == "plane":
-            return self._carrot(t_ns, sp)
-        return [self._copter_target(sp)]
 
     def _copter_target(self, sp: Setpoint):
         mask = MASK_POS_VEL_YAW if sp.hold else MASK_POS_VEL_ACC_YAW
@@ -68,22 +68,52 @@ class Output:
             float(frames.psi_to_mavlink_yaw(sp.psi)), 0.0)
 
     def _carrot(self, t_ns: int, sp: Setpoint) -> list:
-        """Plane profile: a DO_REPOSITION point that ArduPlane flies *towards* (see :meth:`carrot_point`).
+        """Plane profile: a DO_REPOSITION point that ArduPlane flies *towards* (see :meth:`carrot_point`),
+        through the gate.
 
-        A hold setpoint is sent as it is: the plane circles it at its loiter radius.
-        """
+        A hold setpoint is sent as it is, with its loiter circle checked: the plane circles it at its
+        loiter radius."""
         if sp.hold or not self.streamer.active:
-            xy, up = sp.xy, sp.up_m
+            sp = self._gated_setpoint(t_ns, sp, keep_m=abs(self._plane_param("WP_LOITER_RAD")))
+            xyz = None if sp is None else self._setpoint_xyz(sp)
         else:
-            s_v = self.streamer.nearest_s(np.array([self.pose.east_m, self.pose.north_m]))  # once per tick
-            xy, up = self.carrot_point(s_v), self._carrot_up(sp, s_v)
-        xyz = np.array([*xy, up])
+            xyz = self._checked_carrot(t_ns)
+        if xyz is None:
+            return []
+        self._count_sent(t_ns)
         moved = self._carrot_sent is None or np.linalg.norm(xyz - self._carrot_sent) >= self.s.carrot_min_step_m
         if not moved and t_ns - self._carrot_t_ns < 1e9:
             return []
         self._carrot_sent, self._carrot_t_ns = xyz, t_ns
-        lat, lon, alt = frames.enu_to_global_int(float(xy[0]), float(xy[1]), up, self.origin)
+        lat, lon, alt = frames.enu_to_global_int(float(xyz[0]), float(xyz[1]), float(xyz[2]), self.origin)
         return [reposition_command(self.autopilot, lat, lon, alt, frame=M.MAV_FRAME_GLOBAL_INT)]
+
+    def _checked_carrot(self, t_ns: int) -> np.ndarray | None:
+        """The carrot (ENU (3,) m) that passes the gate, or None: the plane follows the path up to the
+        carrot distance ahead, so that stretch (with the plane's error fading out) is its way; the
+        carrot is the bearing point of :meth:`carrot_point`, else the path's point that far ahead. A
+        way refused while a replan is asked for sends nothing (the last carrot, which passed, stands);
+        else, and when the path ahead itself is in a margin, the plane's hold point is sent."""
+        s_v = self.streamer.nearest_s(np.array([self.pose.east_m, self.pose.north_m]))  # once per tick
+        s_end = min(s_v + self.carrot_distance_m(), self.streamer.traj.length_m)
+        ways, paths = self._tracking_ways(s_v, [s_end])
+        up = self._carrot_up(None, s_v)
+        cands = np.array([[*self.carrot_point(s_v), up], [*self.streamer.point_ahead(s_end), up]])
+        ok = self._points_pass(cands)
+        way_ok = bool(self._ways_pass(ways)[0])
+        if way_ok and ok.any():
+            self._gate_clear(t_ns)
+            return cands[int(np.argmax(ok))]
+        if not ok.any() or self.space.way_clearance(paths, -GATE_STEP_M / 2)[0] <= -GATE_STEP_M / 2:
+            self._event(t_ns, "setpoint_blocked", f"carrot ({cands[1][0]:.1f}, {cands[1][1]:.1f}): the path ahead "
+                        "leads into a zone margin or out of the domain: not sent")
+            self._trajectory_blocked = self.state is State.FLYING
+        else:
+            self._way_refused(t_ns, "the plane's way to its carrot crosses a zone margin")
+            if self._pending_trigger:
+                return None
+        hold = self._gated_setpoint(t_ns, self._hold_at_vehicle(t_ns), keep_m=abs(self._plane_param("WP_LOITER_RAD")))
+        return None if hold is None else self._setpoint_xyz(hold)
 
     def carrot_point(self, s_v: float | None = None) -> np.ndarray:
         """The plane's carrot (ENU, m): a path-following law expressed as a far reposition point.
@@ -101,9 +131,9 @@ class Output:
         (taken one course time constant ahead, for the lag), plus the ν that gives the path's
         turn rate in capture (sin ν = κ·L1/K), minus a cross-track correction of at most
         ``CARROT_APPROACH_DEG`` (2/π·atan(e/L1)). Within that distance of the path's end the carrot
-        is the end (the target), where the plane then loiters. A bearing point inside a margin is
-        replaced by the point on the path that far ahead (admissible, so clear). ``s_v``: the plane's
-        projection on the path (arc length, m), when the caller has it.
+        is the end (the target), where the plane then loiters. The gate checks it (see
+        :meth:`_checked_carrot`). ``s_v``: the plane's projection on the path (arc length, m), when the
+        caller has it.
         """
         tr = self.streamer.traj
         pos = np.array([self.pose.east_m, self.pose.north_m])
@@ -121,10 +151,7 @@ class Output:
         lead = math.asin(max(-1.0, min(1.0, float(k_a[0]) * l1 / (4.0 * damping * damping))))
         correction = math.radians(CARROT_APPROACH_DEG) * (2.0 / math.pi) * math.atan(cross / l1)
         chi = math.atan2(t_a[0][1], t_a[0][0]) + lead - correction
-        xy = pos + dist * np.array([math.cos(chi), math.sin(chi)])
-        if self._clearance(np.array([*xy, self._carrot_up(None, s_v)])) <= 0:
-            xy = tr.position([min(s_v + dist, tr.length_m)])[0]
-        return xy
+        return pos + dist * np.array([math.cos(chi), math.sin(chi)])
 
     def _carrot_up(self, sp: Setpoint | None, s_v: float) -> float:
         """The carrot's altitude (m); 2-D: the setpoint's (the flight altitude).

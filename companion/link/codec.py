@@ -19,6 +19,8 @@ _MODELLED: dict[str, type] = {
     "HEARTBEAT": M.Heartbeat,
     "GLOBAL_POSITION_INT": M.GlobalPositionInt,
     "ATTITUDE": M.Attitude,
+    "WIND": M.Wind,
+    "WIND_COV": M.WindCov,
     "GPS_GLOBAL_ORIGIN": M.GpsGlobalOrigin,
     "HOME_POSITION": M.HomePosition,
     "SET_POSITION_TARGET_LOCAL_NED": M.SetPositionTargetLocalNed,
