@@ -271,3 +271,34 @@ def test_a_ways_clearance_is_a_certified_bound_and_not_a_timid_one(space, pts, f
     assert lb <= exact + 1e-6
     if exact > floor + 0.5:
         assert lb > floor
+
+
+def test_a_new_target_across_a_zone_from_the_last_one_is_reached_by_way_of_the_vehicle(graph):
+    """ArduCopter shapes its own target from the last one it was sent towards a new one: a replan that
+    moves the target across a zone leads it (and the vehicle behind it) across. The last target sent is
+    north of circle C, the vehicle has been blown south-west of it, and the new trajectory runs east from
+    there: every target sent is joined to the one before by a segment clear of every margin, or is a
+    hold where the vehicle is (which brings the autopilot's own target back the way it came)."""
+    comp, ap = start(graph, replanning=False, east=250.0, north=600.0)
+    comp.streamer.set_trajectory(straight(250.0, 600.0, 0.0, 200.0), ap.t_ms * 1_000_000, np.array([250.0, 600.0]),
+                                 v_start=5.0)
+    for _ in range(10):
+        ap.step()
+    first = len(setpoints(ap.sent))
+    last = setpoints(ap.sent)[-1]
+    assert abs(last[1] - 600.0) < 1.0 and 250.0 < last[0] < 320.0  # the last target: north of C
+    ap.e, ap.n = 100.0, 300.0
+    comp.on_message(ap.envelope(ap.position()))
+    comp.streamer.set_trajectory(straight(100.0, 300.0, 0.0, 400.0), ap.t_ms * 1_000_000, np.array([100.0, 300.0]),
+                                 v_start=5.0)
+    at_vehicle = []
+    for _ in range(30):
+        vehicle = (ap.e, ap.n)
+        out = ap.step()
+        at_vehicle += [bool(np.hypot(*(p - vehicle)) < 0.05) for p in setpoints(out)]
+    sps = setpoints(ap.sent)
+    assert len(sps) - first >= 25
+    crossing = _segments_not_free(sps[first - 1:-1], sps[first:])
+    assert crossing[0] and at_vehicle[0]  # the first: a hold where the vehicle is
+    assert not (crossing & ~np.array(at_vehicle)).any()
+    assert sps[-1][0] > 120.0  # and it flies on along the new trajectory
