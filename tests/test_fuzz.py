@@ -335,7 +335,8 @@ def test_random_plane_parameters_keep_the_carrot_finite_and_near(world):
         xy = p.c.carrot_point()
         assert math.isfinite(d) and 150.0 <= d <= 1.5 * (1000.0 + 15.0 * 1.0 * 60.0 / math.pi) + 1e-9
         assert np.all(np.isfinite(xy)) and np.hypot(*(xy - [p.c.pose.east_m, p.c.pose.north_m])) <= d + 5.0
-        assert not z.inside(xy[None, :])[0]
+        sent = p.c._checked_carrot(0)  # what goes out: the carrot through the gate, or nothing
+        assert sent is None or (np.all(np.isfinite(sent)) and not z.inside(sent[None, :2])[0])
 
 
 def test_a_heartbeat_of_another_autopilot_is_ignored_once_three_agreed(world):

@@ -25,8 +25,8 @@ straight at a setpoint across a building's corner):
 
 A refused point is replaced by the first of these that passes, or by nothing (the autopilot keeps the
 last point, which passed): the farthest of a few points of the path between the vehicle and the refused
-setpoint, the vehicle's escape point (outside every margin, a plane's whole loiter circle too), the
-vehicle's own position (which needs no way from the last target: see ``_replacement``). The
+setpoint, the nearest free point to the refused one, the vehicle's escape point (outside every margin,
+a plane's whole loiter circle too), the vehicle's own position (which needs no way from the last target: see ``_replacement``). The
 replacement is a hold (zero velocity). When the trajectory itself leads into a
 margin the loop holds (a fault upstream, see ``_trajectory_blocked``); when only the way is refused (the
 vehicle is off its path) a replan from where it is is asked for, and after ``WAY_BLOCKED_HOLD_S`` of refusals
@@ -129,7 +129,8 @@ class Gate:
 
     def _replacement(self, t_ns: int, sp: Setpoint, s_v: float | None, keep_m: float) -> Setpoint | None:
         """The first checked hold of: points of the path between the vehicle and ``sp`` (farthest first),
-        the vehicle's escape point, the vehicle's position; None if none passes."""
+        the nearest free point to ``sp``, the vehicle's escape point, the vehicle's position; None if none
+        passes."""
         cands, ways = [], []
         if s_v is not None and sp.s_m > s_v:
             s_k = s_v + (sp.s_m - s_v) * np.arange(GATE_PATH_CANDIDATES - 1, 0, -1) / GATE_PATH_CANDIDATES
@@ -137,10 +138,10 @@ class Gate:
             cands += list(w[:, -1, :])
             ways += list(w)
         clear = self.s.escape_clearance_m + (PLANE_HOLD_RADII * keep_m if keep_m > 0 else 0.0)
+        own = self.space.escape_point(self._setpoint_xyz(sp), clear)  # the nearest free point to the one refused
         escape = self.space.escape_point(self._vehicle_xyz(), clear)
-        straight = self._straight_ways(np.array([escape, self._vehicle_xyz()]))
-        cands += [escape, self._vehicle_xyz()]
-        ways += list(straight)
+        cands += [own, escape, self._vehicle_xyz()]
+        ways += list(self._straight_ways(np.array(cands[-3:])))
         k = max(len(w) for w in ways)
         padded = np.array([np.vstack([w, np.repeat(w[-1:], k - len(w), axis=0)]) for w in ways])
         ok = self._points_pass(np.array(cands), keep_m) & self._ways_pass(padded, np.array(cands))
