@@ -1,43 +1,62 @@
-"""Mutation check: do the tests fail when a safety-critical line is broken?
+"""Mutation check: does the suite notice each safety rule broken?
 
-Each mutant below is a deliberate fault in one safety property (a term dropped
-from a proof, a check skipped, an offset ignored). For each, the project is
-copied to a fresh temporary directory (tracked files only: no built graphs, no
-caches, so nothing built by the unbroken code can hide the fault), the fault is
-applied there, and the tests named for it run against that copy. A mutant is
-*killed* when those tests fail; it *survives* when they pass. A survivor means
-the suite would not notice that safety property breaking: write the test that
-kills it.
+Each mutant below breaks one safety rule on purpose (a term dropped from a proof, a check
+skipped, an offset ignored) and names the tests written to catch it, as pytest node ids
+(``file::test``; a parametrized test's every case, or one case ``file::test[id]``). For each,
+the project is copied to a fresh temporary directory (tracked files only: no built graphs,
+no caches, so nothing built by the unbroken code can hide the fault), the fault is applied
+there, and its named tests (and its ``also`` tests, if any) run against that copy.
 
-Before the mutants, the same tests run on an unmutated copy (the baseline): a
-kill counts only if the baseline passes.
+* *killed*: one of the named tests failed (a failure or an error);
+* *survived*: every named test passed, whatever else failed. Write the test that kills it;
+* other tests that fail (``also`` tests, or any test not named) are reported, never a kill:
+  a test that fails for another reason (a wall-clock timing, a fixture) proves nothing
+  about the rule;
+* *error*: the run could not decide (a timeout, a named test not collected or skipped);
+* *stale*: the text the mutant replaces is no longer in the code: update it here.
 
-Usage (from the repository root; about 10 minutes on 2 cores)::
+Before the mutants, every named and ``also`` test runs on an unmutated copy (the baseline).
+A named test that fails, errors or is skipped there proves nothing: its mutants are
+reported as errors (with the test) and not run, and the exit status is 2.
 
-    python tools/mutants.py            # all mutants, a table at the end
+Usage (from the repository root; about 15 minutes on 2 cores for all)::
+
+    python tools/mutants.py               # all mutants: out/mutants.json, a table at the end
     python tools/mutants.py -k margin,A-  # the mutants whose name contains 'margin' or 'A-'
-    python tools/mutants.py --list     # names, faults and tests, nothing run
+                                          # (results in out/mutants-k.json)
+    python tools/mutants.py --list        # names, faults and tests, nothing run
+    python tools/mutants.py --table       # docs/testing.md's table from MUTANTS and the last full run
 
-Exit status: 0 when every mutant run was killed, 1 when one survived, 2 when a
-fault no longer applies (the code it breaks has changed: update its text here)
-or the baseline fails. Not part of the default test run (it runs the tests
-many times); results are also written to ``out/mutants.json``.
+Exit status: 0 when every mutant run was killed, 1 when one survived or could not be decided,
+2 when a mutant's text no longer applies (the code it breaks has changed) or a named test
+does not pass on the baseline. Not part of the default test run (it runs tests many times);
+``tests/test_mutants_table.py`` checks, cheaply, that every mutant still applies, that every
+named test exists and that docs/testing.md's table is MUTANTS'.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs" / "testing.md"
+FULL_JSON = ROOT / "out" / "mutants.json"  # the last full run (the docs table's outcomes)
+PARTIAL_JSON = ROOT / "out" / "mutants-k.json"  # the last run with -k
+REPORT_ENV = "CPG_MUTANTS_REPORT"  # where the pytest plugin below writes each test's outcome
+TABLE_BEGIN = "<!-- mutants table: made by `python tools/mutants.py --table` from MUTANTS; edit those, not this -->"
+TABLE_END = "<!-- end of the mutants table -->"
 
 
 @dataclass(frozen=True)
@@ -53,130 +72,223 @@ class Edit:
 @dataclass(frozen=True)
 class Mutant:
     name: str
-    fault: str  # what the mutant breaks, in words
+    rule: str  # the safety rule it breaks, in words
+    fault: str  # what the mutant does to it, in words
     edits: tuple[Edit, ...]
-    tests: tuple[str, ...]  # pytest node ids / files that must kill it
+    tests: tuple[str, ...]  # pytest node ids: one of them failing is a kill
+    also: tuple[str, ...] = ()  # more tests (files or ids) run with it: failures reported, never a kill
+
+    @property
+    def key(self) -> str:
+        """A digest of the edits and tests: a result belongs to this mutant only if its key is this."""
+        text = json.dumps([[asdict(e) for e in self.edits], list(self.tests), list(self.also)])
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 MUTANTS = (
-    Mutant("A-curvature-term", "the curvature deviation 2·h²/8·max|y''| dropped from the admissibility proof (all rounds)",
+    Mutant("A-curvature-term", "an arc is admitted only if the whole curve is proven in Δ (the bulge between samples)",
+           "the curvature deviation 2·h²/8·max|y''| dropped from the admissibility proof (all rounds)",
            (Edit("cpgplan/arcs/admissibility.py", "seg + 2 * (h * h / 8) * d2max", "seg + 0 * (h * h / 8) * d2max"),
             Edit("cpgplan/arcs/admissibility.py", "k = h * h / 4  # 2·dev", "k = 0 * h * h / 4  # 2·dev")),
-           ("tests/test_admissibility.py",)),
-    Mutant("B-setpoint-check", "the per-setpoint airspace check before sending skipped (companion/core/output.py _emit)",
+           ("tests/test_admissibility.py::test_needle_tips_poking_centimetres_into_curved_arcs_are_caught",
+            "tests/test_admissibility.py::test_curved_arc_that_bulges_into_a_zone_is_refused")),
+    Mutant("B-setpoint-check", "no setpoint inside a zone margin or outside the domain is sent (the setpoint gate)",
+           "the per-setpoint airspace check before sending skipped (companion/core/output.py _emit)",
            (Edit("companion/core/output.py", "        if self._clearance(self._setpoint_xyz(sp)) <= 0:\n"
                  "            self._event(t_ns, \"setpoint_blocked\"",
                  "        if False:\n            self._event(t_ns, \"setpoint_blocked\""),),
-           ("tests/test_safety.py", "sitl_tests/test_closed_loop.py",
+           ("tests/test_safety.py::test_a_trajectory_through_a_zone_never_reaches_the_vehicle",
             "tests/test_companion_3d.py::test_the_gate_refuses_a_setpoint_in_a_band_and_sends_one_outside")),
-    Mutant("C-margin", "the safety margin left out of the clearance (zones not inflated)",
+    Mutant("C-margin", "zones are inflated by the safety margin", "the safety margin left out of the clearance",
            (Edit("cpgplan/airspace/planar.py", "        m = self.margin_m\n        dom, zones = self._kernel(0)",
                  "        m = 0.0\n        dom, zones = self._kernel(0)"),
             Edit("cpgplan/airspace/planar.py", "d = np.minimum(d, self._zones_distance(x, y, pts) - self.margin_m)",
                  "d = np.minimum(d, self._zones_distance(x, y, pts))"),
             Edit("cpgplan/airspace/planar.py", "np.hypot(x - cx, y - cy) - (r + self.margin_m))",
                  "np.hypot(x - cx, y - cy) - r)")),
-           ("tests/test_clearance.py", "tests/test_admissibility.py")),
-    Mutant("D1-airspace-hash", "a graph built for other zones accepted (Graph.check_airspace skipped)",
+           ("tests/test_clearance.py::test_kernel_equals_shapely_distance",
+            "tests/test_admissibility.py::test_margin_is_respected_to_the_centimetre")),
+    Mutant("D1-airspace-hash", "a stored graph is flown only in the airspace it was built for",
+           "a graph built for other zones accepted (Graph.check_airspace skipped)",
            (Edit("cpgplan/graph/storage.py", "        if mine != theirs:\n            raise AirspaceMismatchError(\n",
                  "        if False:\n            raise AirspaceMismatchError(\n"),),
-           ("tests/test_graph.py", "sitl_tests/test_closed_loop.py")),
-    Mutant("D2-graph-header-hash", "a graph file whose stored airspace does not match its hash loaded",
+           ("tests/test_graph.py::test_graph_for_another_airspace_is_refused",)),
+    Mutant("D2-graph-header-hash", "a graph file's stored airspace is the one its hash names",
+           "a graph file whose stored airspace does not match its hash loaded",
            (Edit("cpgplan/graph/storage.py", "if airspace.fingerprint() != header.get(\"airspace_hash\"):",
                  "if False:"),),
-           ("tests/test_graph.py",)),
-    Mutant("E-stale-hold", "stale telemetry not detected: the loop keeps streaming from the last pose",
+           ("tests/test_graph.py::test_header_airspace_edited_without_its_hash_is_refused",)),
+    Mutant("E-stale-hold", "stale telemetry makes the loop hold where the stream stopped",
+           "stale telemetry not detected: the loop keeps streaming from the last pose",
            (Edit("companion/core/loop.py", "        if stale:\n            return out + self._on_stale(t_ns)",
                  "        if False:\n            return out + self._on_stale(t_ns)"),),
-           ("tests/test_safety.py", "sitl_tests/test_closed_loop.py")),
-    Mutant("F-qp-curvature-verify", "the dense curvature verification of solved QP arcs skipped",
+           ("tests/test_safety.py::test_stale_telemetry_holds_in_place_and_says_so",
+            "sitl_tests/test_closed_loop.py::test_stale_telemetry_leads_to_a_hold_then_the_flight_resumes")),
+    Mutant("F-qp-curvature-verify", "solved QP arcs keep the curvature limit (dense verification)",
+           "the dense curvature verification of solved QP arcs skipped",
            (Edit("cpgplan/arcs/qp.py", "        status[ok[bad]] = ArcStatus.CURVATURE", "        pass"),),
-           ("tests/test_qp_arcs.py",)),
-    Mutant("G-climb-angle", "the certified climb-angle check of 3-D arcs skipped (build and query)",
+           ("tests/test_qp_arcs.py::test_arcs_failing_the_dense_check_are_rejected_not_returned",)),
+    Mutant("G-climb-angle", "3-D arcs keep the climb-angle limit (build and query)",
+           "the certified climb-angle check of 3-D arcs skipped",
            (Edit("cpgplan/graph/build3d.py", "good = slope_within(h_chord[cand], h_coef[cand], zc, tan)",
                  "good = np.ones(len(cand), bool)"),
             Edit("cpgplan/query/planner3d.py", "ok[k] = slope_within(chord[k], coef[k], zc[k], v.tan_max)", "ok[k] = True")),
-           ("tests/test_3d.py",)),
-    Mutant("H-ekf-origin", "the EKF-origin offset ignored: LOCAL_NED setpoints about the graph origin",
+           ("tests/test_3d.py::test_graph_arcs_obey_climb_limit_and_layers",)),
+    Mutant("H-ekf-origin", "LOCAL_NED setpoints are about the autopilot's EKF origin",
+           "the EKF-origin offset ignored: LOCAL_NED setpoints about the graph origin",
            (Edit("companion/frames.py", "x, y, z = geodetic_to_ekf_ned(lat, lon, alt, ekf_origin, ned_model)",
                  "x, y, z = geodetic_to_ekf_ned(lat, lon, alt, graph_origin, ned_model)"),),
-           ("tests/test_frames.py", "sitl_tests/test_closed_loop.py")),
+           ("tests/test_frames.py::test_setpoint_about_a_different_ekf_origin_equals_the_geodetic_round_trip",)),
     # beyond the issue's list: the other limits a setpoint must keep
-    Mutant("I-turn-speed", "the v²κ turn-speed limit left out of the speed profile",
+    Mutant("I-turn-speed", "the speed profile keeps the v²κ turn limit",
+           "the v²κ turn-speed limit left out of the speed profile",
            (Edit("companion/profile.py", "cap = np.minimum(limits.cruise_mps, _bend_cap(kappa, limits.lat_accel_max_mps2))",
                  "cap = np.full_like(kappa, limits.cruise_mps)"),),
-           ("tests/test_streamer.py",)),
-    Mutant("J-lead-clamp", "the setpoint no longer waits for a lagging vehicle (MAX_LEAD_M clamp skipped)",
+           ("tests/test_streamer.py::test_profile_keeps_cruise_turn_and_acceleration_limits",)),
+    Mutant("J-lead-clamp", "the setpoint waits for a lagging vehicle (the lead limit)",
+           "the setpoint no longer waits for a lagging vehicle (MAX_LEAD_M clamp skipped)",
            (Edit("companion/streamer.py", "            s = max(self._s, min(s, s_v + MAX_LEAD_M))",
                  "            s = max(self._s, s)"),),
-           ("tests/test_streamer.py",)),
-    Mutant("K-other-senders", "telemetry accepted from any system/component, not only the configured autopilot",
+           ("tests/test_streamer.py::test_a_lagging_vehicle_holds_the_setpoint_within_the_lead_limit",)),
+    Mutant("K-other-senders", "only the configured autopilot's telemetry is used",
+           "telemetry accepted from any system/component",
            (Edit("companion/core/loop.py", "if env.src_system != self.s.target_system or "
                  "self.s.target_component not in (0, env.src_component):", "if False:"),),
-           ("tests/test_signing.py", "tests/test_fuzz.py", "sitl_tests/test_closed_loop.py")),
+           ("tests/test_signing.py::test_other_systems_and_components_reach_neither_the_link_state_nor_the_companion",)),
     # issue 12, the companion in 3-D
-    Mutant("L-band-blind", "3-D clearance blind to the zones' bands: a point in a band read as free",
+    Mutant("L-band-blind", "3-D clearance sees the zones' altitude bands",
+           "3-D clearance blind to the zones' bands: a point in a band read as free",
            (Edit("cpgplan/airspace/volumes.py", "dv = np.maximum(self._lo[None] - z[:, None], z[:, None] - self._hi[None])",
                  "dv = np.full((len(z), self.n_zones), np.inf)"),),
            ("tests/test_companion_3d.py::test_the_gate_refuses_a_setpoint_in_a_band_and_sends_one_outside",
             "tests/test_companion_3d.py::test_signed_distance_agrees_with_the_config_read_by_shapely")),
-    Mutant("M-setpoint-altitude", "3-D setpoints at the flight altitude, not the trajectory's",
+    Mutant("M-setpoint-altitude", "3-D setpoints follow the trajectory's altitude",
+           "3-D setpoints at the flight altitude, not the trajectory's",
            (Edit("companion/streamer.py", "up_m, v_up, a_up = z, v_along * tg,", "v_up, a_up = v_along * tg,"),),
            ("tests/test_companion_3d.py::test_streamer_setpoints_follow_the_trajectorys_altitude_and_climb",
             "tests/test_companion_3d.py::test_flies_over_a_low_building_and_under_a_ceiling")),
-    Mutant("N-replan-altitude", "a replan while tracking starts at the measured altitude (the lead's offset added each time)",
+    Mutant("N-replan-altitude", "a replan while tracking a 3-D path starts on the path's altitude",
+           "a replan while tracking starts at the measured altitude (the lead's offset added each time)",
            (Edit("companion/core/replanning.py", "        on_path = self._path_vertical(xyz) if not from_escape else None",
                  "        on_path = None"),),
            ("tests/test_companion_3d.py::test_fig10_mission_with_the_papers_disturbance",)),
-    Mutant("O-vertical-profile", "the climb-rate and vertical-acceleration caps left out of the speed profile",
+    Mutant("O-vertical-profile", "the speed profile keeps the climb-rate and vertical-acceleration limits",
+           "the climb-rate and vertical-acceleration caps left out of the speed profile",
            (Edit("companion/profile.py", "limits.cruise_mps / np.sqrt(1 + tg**2), vz,", "limits.cruise_mps / np.sqrt(1 + tg**2),"),
             Edit("companion/profile.py", "_bend_cap(np.abs(dtg), limits.vert_accel_max_mps2)])", "])")),
            ("tests/test_companion_3d.py::test_speed_profile_keeps_the_vertical_limits",)),
-    Mutant("P-altitude-hold", "a measured altitude beyond the graph's limits not recognised (no hold with its reason)",
+    Mutant("P-altitude-hold", "a vehicle beyond the altitude limits holds and says why",
+           "a measured altitude beyond the graph's limits not recognised",
            (Edit("companion/core/position.py",
                  "        return self.space.altitude_problem(self.pose.up_m, self.s.altitude_limit_slack_m)",
                  "        return \"\""),),
            ("tests/test_companion_3d.py::test_a_vehicle_above_the_altitude_limits_holds_and_says_why",)),
     # issue 15, the general cost
-    Mutant("Q-cost-weights", "the stored costs left out of the search: every weight the arc's length",
+    Mutant("Q-cost-weights", "searches weigh arcs by their stored costs",
+           "the stored costs left out of the search: every weight the arc's length",
            (Edit("cpgplan/graph/storage.py", "return self.length if self.cost is None else self.cost",
                  "return self.length"),),
-           ("tests/test_cost.py",)),
-    Mutant("R-cost-refusal", "a graph built with other [cost] settings accepted",
+           ("tests/test_cost.py::test_a_dear_crowd_is_flown_round_and_a_cheap_one_crossed_at_the_hand_computed_cost",)),
+    Mutant("R-cost-refusal", "a graph built with other [cost] settings is refused",
+           "a graph built with other [cost] settings accepted",
            (Edit("cpgplan/graph/storage.py",
                  "        if mine != theirs:\n            raise AirspaceMismatchError(self.settings.get",
                  "        if False:\n            raise AirspaceMismatchError(self.settings.get"),),
-           ("tests/test_cost.py",)),
+           ("tests/test_cost.py::test_a_graph_built_with_other_costs_is_refused_and_its_costs_survive_the_file",)),
     # issue 13, city scale
-    Mutant("S-astar-heuristic", "A*'s heuristic overestimates (3x the straight line): paths no longer optimal",
+    Mutant("S-astar-heuristic", "A* returns the optimum (its heuristic never overestimates)",
+           "A*'s heuristic overestimates (3x the straight line): paths no longer optimal",
            (Edit("cpgplan/query/search.py", "nv + h_per_m * np.sqrt(ex * ex + ey * ey), v)",
                  "nv + 3 * h_per_m * np.sqrt(ex * ex + ey * ey), v)"),),
-           ("tests/test_restrictions.py::test_astar_equals_dijkstra_on_random_queries", "tests/test_query.py")),
-    Mutant("T-popup-closure", "a pop-up zone's arcs left open (only poses and new arcs checked)",
+           ("tests/test_restrictions.py::test_astar_equals_dijkstra_on_random_queries",)),
+    Mutant("T-popup-closure", "a pop-up zone closes every stored arc it may touch",
+           "a pop-up zone's arcs left open (only poses and new arcs checked)",
            (Edit("cpgplan/query/planner.py", "        self._enabled[ids] = False\n", "        pass\n"),),
-           ("tests/test_restrictions.py",)),
-    Mutant("U-lazy-qp-stop", "a lazy full query stops when one end arc is solved, not both",
+           ("tests/test_restrictions.py::test_a_zone_across_the_route_is_flown_around_and_its_expiry_restores_the_route",
+            "tests/test_restrictions.py::test_every_arc_that_enters_the_grown_zone_is_closed_and_every_reopened_one_is_clear")),
+    Mutant("U-lazy-qp-stop", "a lazy full query (QP graphs) stops only when both end arcs are solved",
+           "a lazy full query stops when one end arc is solved, not both",
            (Edit("cpgplan/query/planner.py", "if solved[0][ks] and solved[1][kg]:", "if solved[0][ks] or solved[1][kg]:"),),
-           ("tests/test_bounds.py",)),
-    Mutant("V-bound-too-high", "the enlargement's length lower bound lifted 5 % (no longer a bound)",
+           ("tests/test_bounds.py::test_lazy_full_query_on_a_qp_graph_equals_the_full_enlargement",)),
+    Mutant("V-bound-too-high", "the enlargement's length bound is a lower bound",
+           "the enlargement's length lower bound lifted 5 % (no longer a bound)",
            (Edit("cpgplan/arcs/bounds.py", "    return out * (1 - 1e-9)", "    return out * 1.05"),),
-           ("tests/test_bounds.py",)),
-    Mutant("W-derived-geometry", "a stored graph's chord angle derived from the wrong end",
+           ("tests/test_bounds.py::test_the_bound_is_below_every_solved_curvature_limited_arc_and_not_just_the_chord",)),
+    Mutant("W-derived-geometry", "a stored graph's derived geometry is the built one",
+           "a stored graph's chord angle derived from the wrong end",
            (Edit("cpgplan/graph/storage.py", "d = positions[pos[dst]] - positions[pos[src]]",
                  "d = positions[pos[src]] - positions[pos[dst]]"),),
-           ("tests/test_graph.py",)),
-    Mutant("X-fan-chain-unproven", "the turning fan's chain arcs accepted without the admissibility and pop-up proofs",
+           ("tests/test_graph.py::test_save_load_round_trip",)),
+    Mutant("X-fan-chain-unproven", "a turning fan's chain arcs are proven admissible and clear of pop-up zones",
+           "the fan's chain arcs accepted without the admissibility and pop-up proofs",
            (Edit("cpgplan/query/enlargement.py", "ok = sigma_ok & self._certified(x0, y0, theta, chord, coef)",
                  "ok = sigma_ok"),),
-           ("tests/test_fans.py",)),
-    Mutant("Y-fan-chain-weightless", "a route through a fan not charged for its chain",
+           ("tests/test_fans.py::test_fan_chain_arcs_are_proven_and_a_mutant_that_skips_it_is_caught",)),
+    Mutant("Y-fan-chain-weightless", "a route through a turning fan is charged for its chain",
+           "a route through a fan not charged for its chain",
            (Edit("cpgplan/query/enlargement.py", "np.where(ok, self._weigh(x0, y0, theta, chord, coef, length), np.inf)",
                  "np.where(ok, 0.0, np.inf)"),),
-           ("tests/test_fans.py",)),
-    Mutant("Z-taylor-term-dropped", "the compiled Taylor bound of |p| without its last term",
+           ("tests/test_fans.py::test_a_start_pointing_away_turns_through_a_fan_shorter_and_as_safe",)),
+    Mutant("Z-taylor-term-dropped", "the compiled Taylor bound of |p| is an upper bound",
+           "the compiled Taylor bound of |p| without its last term",
            (Edit("cpgplan/arcs/polynomials.py", "        for k in range(d1):", "        for k in range(d1 - 1):"),),
-           ("tests/test_arcs.py",)),
+           ("tests/test_arcs.py::test_abs_bound_is_never_below_the_polynomials_size_on_the_interval",)),
 )
+
+
+# -- the pytest plugin of the runs (``-p tools.mutants``): every test's outcome, a JSON line each ---------
+def pytest_runtest_logreport(report) -> None:
+    _record(report.nodeid, report.when, report.outcome)
+
+
+def pytest_collectreport(report) -> None:
+    if report.failed:
+        _record(report.nodeid, "collect", "failed")
+
+
+def _record(nodeid: str, when: str, outcome: str) -> None:
+    path = os.environ.get(REPORT_ENV)
+    if path:
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(json.dumps({"id": nodeid, "when": when, "outcome": outcome}) + "\n")
+
+
+def read_report(path: Path) -> tuple[dict[str, str], list[str]]:
+    """({node id: 'passed' | 'failed' | 'skipped'} of the tests that ran, the ids that failed to collect).
+
+    A test failed if any of its phases (setup, call, teardown) failed (an error counts)."""
+    tests: dict[str, str] = {}
+    broken: list[str] = []
+    lines = path.read_text(encoding="utf-8").splitlines() if path.is_file() else []
+    for line in lines:
+        r = json.loads(line)
+        if r["when"] == "collect":
+            broken.append(r["id"])
+            continue
+        seen = {tests.get(r["id"], "passed"), r["outcome"]}
+        tests[r["id"]] = "failed" if "failed" in seen else "skipped" if "skipped" in seen else "passed"
+    return tests, broken
+
+
+def covers(named: str, nodeid: str) -> bool:
+    """Whether pytest's ``nodeid`` is (a case of) the test ``named``."""
+    return nodeid == named or nodeid.startswith((named + "[", named + "::"))
+
+
+def status(named: str, tests: dict[str, str]) -> str:
+    """'failed' (a case failed), 'passed' (one passed, none failed), 'skipped' or 'not run'."""
+    got = {o for i, o in tests.items() if covers(named, i)}
+    return "failed" if "failed" in got else "passed" if "passed" in got else "skipped" if got else "not run"
+
+
+# -- running -------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Run:
+    code: int  # pytest's exit status; -1: timed out
+    seconds: float
+    tail: str  # the output's last lines
+    tests: dict  # node id → outcome
+    broken: tuple  # test files that failed to collect
 
 
 def tracked_files() -> list[str]:
@@ -204,21 +316,51 @@ def apply(copy: Path, mutant: Mutant) -> str | None:
     return None
 
 
-def run_tests(copy: Path, tests: tuple[str, ...], timeout_s: float) -> tuple[int, float, str]:
-    """(pytest exit status, seconds, last lines of output) for ``tests`` in ``copy``."""
+def selection(mutants) -> list[str]:
+    """The named and ``also`` tests of ``mutants``, once each (ids inside an ``also`` file left to it)."""
+    items = list(dict.fromkeys(t for m in mutants for t in (*m.tests, *m.also)))
+    files = [t for t in items if "::" not in t]
+    return [t for t in items if t in files or not any(t.startswith(f + "::") for f in files)]
+
+
+def run_tests(copy: Path, args: list[str], timeout_s: float) -> Run:
+    """pytest on ``args`` in ``copy``, every test's outcome recorded by the plugin above."""
+    report = copy.with_name(copy.name + ".report.jsonl")  # beside the copy, not in it
+    report.unlink(missing_ok=True)
     # the copy is not beside ../shared: point the tests at the real-world data where it is
     env = dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1",
-               CPG_SHARED_DATA=str(ROOT.parent / "shared" / "data"))
+               CPG_SHARED_DATA=str(ROOT.parent / "shared" / "data"), **{REPORT_ENV: str(report)})
     env.pop("ARDUPILOT_SITL_BIN", None)  # the SITL tests are not what kills these mutants
     env.pop("PX4_SITL_BUILD", None)
     t0 = time.perf_counter()
     try:
-        p = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
-                           cwd=copy, env=env, capture_output=True, text=True, timeout=timeout_s)
+        p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "tools.mutants",
+                            *args], cwd=copy, env=env, capture_output=True, text=True, timeout=timeout_s)
         code, out = p.returncode, p.stdout + p.stderr
     except subprocess.TimeoutExpired as e:
-        code, out = -1, f"timed out after {timeout_s:.0f} s\n{e.stdout or ''}"
-    return code, time.perf_counter() - t0, "\n".join(out.strip().splitlines()[-6:])
+        code, out = -1, f"{e.stdout or ''}\ntimed out after {timeout_s:.0f} s"
+    tests, broken = read_report(report)
+    return Run(code, time.perf_counter() - t0, "\n".join(out.strip().splitlines()[-8:]), tests, tuple(broken))
+
+
+def judge(m: Mutant, run: Run, baseline: dict[str, str]) -> dict:
+    """The mutant's outcome from its run: killed only by its named tests (see the module docstring)."""
+    named = {t: status(t, run.tests) for t in m.tests}
+    killers = sorted(i for i, o in run.tests.items() if o == "failed" and any(covers(t, i) for t in m.tests))
+    others = sorted(i for i, o in run.tests.items() if o == "failed" and not any(covers(t, i) for t in m.tests)
+                    and baseline.get(i) != "failed")
+    if killers:
+        outcome = "killed"
+    elif run.code == -1:
+        outcome = "error: timed out"
+    elif run.broken:
+        outcome = f"error: not collected: {', '.join(run.broken)}"
+    elif all(s == "passed" for s in named.values()):
+        outcome = "survived"
+    else:
+        outcome = "error: " + ", ".join(f"{t} {s}" for t, s in named.items() if s != "passed")
+    return {"outcome": outcome, "killed_by": killers, "also_failed": others, "seconds": round(run.seconds, 1),
+            "detail": run.tail}
 
 
 def check_imports_from(copy: Path) -> None:
@@ -230,56 +372,162 @@ def check_imports_from(copy: Path) -> None:
         raise SystemExit(f"the copy's packages are not the ones imported ({got}): is an installed copy shadowing them?")
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("-k", default="", help="run only the mutants whose name contains this text "
-                    "(several: comma-separated)")
-    ap.add_argument("--list", action="store_true", help="list the mutants and their tests; run nothing")
-    ap.add_argument("--timeout", type=float, default=900.0, help="seconds per test run (default 900)")
-    ap.add_argument("--json", type=Path, default=ROOT / "out" / "mutants.json", help="where to write the results")
-    args = ap.parse_args(argv)
-    chosen = [m for m in MUTANTS if any(k in m.name for k in args.k.split(","))]
-    if not chosen:
-        ap.error(f"no mutant name contains {args.k!r}; names: {', '.join(m.name for m in MUTANTS)}")
-    if args.list:
-        for m in chosen:
-            print(f"{m.name}: {m.fault}\n    tests: {' '.join(m.tests)}")
-        return 0
+def git_state() -> tuple[str, bool]:
+    """(HEAD's commit, whether the work tree differs from it)."""
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
+                           text=True).stdout.strip()
+    return head, bool(dirty)
+
+
+def run_mutants(chosen: list[Mutant], timeout_s: float) -> tuple[list[dict], float]:
+    """Baseline, then each mutant in its own copy; (one result per mutant, baseline seconds)."""
     files = tracked_files()
     results = []
     with tempfile.TemporaryDirectory(prefix="cpg-mutants-") as tmp:
         base = Path(tmp) / "baseline"
         make_copy(base, files)
         check_imports_from(base)
-        tests = tuple(dict.fromkeys(t for m in chosen for t in m.tests))
-        print(f"baseline: {' '.join(tests)} ...", flush=True)
-        code, secs, tail = run_tests(base, tests, args.timeout)
-        if code != 0:
-            print(f"the baseline fails (exit {code}); fix the suite first:\n{tail}")
-            return 2
-        print(f"baseline passes ({secs:.0f} s)", flush=True)
+        args = selection(chosen)
+        print(f"baseline: {' '.join(args)} ...", flush=True)
+        b = run_tests(base, args, timeout_s)
         shutil.rmtree(base)
+        unfit = {t: s for t in dict.fromkeys(t for m in chosen for t in m.tests) if (s := status(t, b.tests)) != "passed"}
+        print(f"baseline in {b.seconds:.0f} s: " + ("every named test passes" if not unfit else
+              "named tests that do not pass: " + ", ".join(f"{t} {s}" for t, s in unfit.items())), flush=True)
+        if unfit and b.tail:
+            print(b.tail, flush=True)
         for i, m in enumerate(chosen, 1):
-            copy = Path(tmp) / m.name
-            make_copy(copy, files)
-            problem = apply(copy, m)
-            if problem:
-                results.append({"name": m.name, "fault": m.fault, "outcome": "stale", "detail": problem})
-                print(f"[{i}/{len(chosen)}] {m.name}: does not apply: {problem}", flush=True)
-                continue
-            code, secs, tail = run_tests(copy, m.tests, args.timeout)
-            outcome = "killed" if code == 1 else "survived" if code == 0 else f"error (exit {code})"
-            killer = next((ln for ln in tail.splitlines() if ln.startswith("FAILED")), "")
-            results.append({"name": m.name, "fault": m.fault, "outcome": outcome, "seconds": round(secs, 1),
-                            "tests": list(m.tests), "killed_by": killer, "detail": tail})
-            print(f"[{i}/{len(chosen)}] {m.name}: {outcome} in {secs:.0f} s {killer}", flush=True)
-            shutil.rmtree(copy)
-    print("\n| mutant | fault | outcome | killed by |\n|---|---|---|---|")
+            r = {"name": m.name, "key": m.key, "rule": m.rule, "fault": m.fault, "tests": list(m.tests),
+                 "also": list(m.also)}
+            bad = [t for t in m.tests if t in unfit]
+            problem = None
+            if bad:
+                r.update(outcome="error: on the baseline " + ", ".join(f"{t} {unfit[t]}" for t in bad))
+            else:
+                copy = Path(tmp) / m.name
+                make_copy(copy, files)
+                problem = apply(copy, m)
+                if problem:
+                    r.update(outcome="stale", detail=problem)
+                else:
+                    r.update(judge(m, run_tests(copy, selection([m]), timeout_s), b.tests))
+                shutil.rmtree(copy)
+            results.append(r)
+            extra = f" by {', '.join(r['killed_by'])}" if r.get("killed_by") else f": {problem}" if problem else ""
+            also = f"; other tests failed: {', '.join(r['also_failed'])}" if r.get("also_failed") else ""
+            print(f"[{i}/{len(chosen)}] {m.name}: {r['outcome']}{extra}{also}"
+                  + (f" ({r['seconds']:.0f} s)" if "seconds" in r else ""), flush=True)
+    return results, b.seconds
+
+
+# -- docs/testing.md's table -----------------------------------------------------------------------------
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def split_row(line: str) -> list[str]:
+    """The cells of a markdown table row, unescaped."""
+    cells = re.split(r"(?<!\\)\|", line.strip())[1:-1]
+    return [c.strip().replace("\\|", "|") for c in cells]
+
+
+def named_cell(cell: str) -> list[str]:
+    """The test ids of a table's named-tests cell."""
+    return [t.strip().strip("`") for t in cell.split("<br>") if t.strip()]
+
+
+def outcome_text(r: dict) -> str:
+    also = r.get("also_failed") or []
+    return r["outcome"] + (f" (other tests failed too: {len(also)})" if also else "")
+
+
+def table_lines(mutants, outcomes: dict[str, str], header: str) -> list[str]:
+    lines = [TABLE_BEGIN, header, "",
+             "| safety rule | mutant: fault | named tests (one failing is a kill) | last full run |", "|---|---|---|---|"]
+    for m in mutants:
+        tests = "<br>".join(f"`{t}`" for t in m.tests)
+        lines.append(f"| {_cell(m.rule)} | `{m.name}`: {_cell(m.fault)} | {tests} | "
+                     f"{_cell(outcomes.get(m.name, 'not run yet'))} |")
+    return lines + [TABLE_END]
+
+
+def table_block(text: str) -> tuple[int, int, list[str]]:
+    """(first line, line after the last, the lines) of the marked table in ``text``."""
+    lines = text.splitlines()
+    try:
+        a, b = lines.index(TABLE_BEGIN), lines.index(TABLE_END)
+    except ValueError:
+        raise SystemExit(f"{DOCS.relative_to(ROOT)} has no marked mutants table ({TABLE_BEGIN} ... {TABLE_END})")
+    return a, b + 1, lines[a:b + 1]
+
+
+def table_rows(block: list[str]) -> list[list[str]]:
+    """The body rows of the table in ``block`` (header and rule lines left out), as cells."""
+    rows = [split_row(ln) for ln in block if ln.startswith("|")]
+    return rows[2:]
+
+
+def write_table(mutants=MUTANTS, docs: Path = DOCS, results: Path = FULL_JSON) -> None:
+    """docs/testing.md's table from ``mutants``, with the outcomes of the last full run (``results``):
+    a mutant changed since (or not in it) keeps the outcome the table showed, if its tests are unchanged."""
+    text = docs.read_text(encoding="utf-8")
+    a, b, old = table_block(text)
+    before = {row[1].split("`")[1]: row for row in table_rows(old) if "`" in row[1]}
+    header = next((ln for ln in old[1:] if ln.startswith("Last full run")), "Last full run: none yet.")
+    outcomes = {}
+    run = json.loads(results.read_text()) if results.is_file() else None
+    for m in mutants:
+        prev = before.get(m.name)
+        if prev is not None and named_cell(prev[2]) == list(m.tests):
+            outcomes[m.name] = prev[3]
+    if run is not None:
+        header = (f"Last full run: {run['date']}, commit {run['commit'][:10]}"
+                  + (" with uncommitted changes" if run["changes"] else "") + f", baseline {run['baseline_s']:.0f} s.")
+        for r in run["mutants"]:
+            m = next((m for m in mutants if m.name == r["name"]), None)
+            if m is not None:
+                outcomes[m.name] = outcome_text(r) if r["key"] == m.key else "not run since it changed"
+    lines = text.splitlines()
+    lines[a:b] = table_lines(mutants, outcomes, header)
+    docs.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("-k", default="", help="run only the mutants whose name contains this text "
+                    "(several: comma-separated)")
+    ap.add_argument("--list", action="store_true", help="list the mutants and their tests; run nothing")
+    ap.add_argument("--table", action="store_true", help=f"write the table in {DOCS.relative_to(ROOT)} "
+                    f"(outcomes from {FULL_JSON.relative_to(ROOT)}); run nothing")
+    ap.add_argument("--timeout", type=float, default=900.0, help="seconds per test run (default 900)")
+    ap.add_argument("--json", type=Path, help=f"where to write the results (default {FULL_JSON.relative_to(ROOT)}, "
+                    f"with -k {PARTIAL_JSON.relative_to(ROOT)})")
+    args = ap.parse_args(argv)
+    if args.table:
+        write_table()
+        return 0
+    chosen = [m for m in MUTANTS if any(k in m.name for k in args.k.split(","))]
+    if not chosen:
+        ap.error(f"no mutant name contains {args.k!r}; names: {', '.join(m.name for m in MUTANTS)}")
+    if args.list:
+        for m in chosen:
+            print(f"{m.name}: {m.rule}\n    fault: {m.fault}\n    named tests: {' '.join(m.tests)}"
+                  + (f"\n    also: {' '.join(m.also)}" if m.also else ""))
+        return 0
+    head, changes = git_state()
+    date = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    results, baseline_s = run_mutants(chosen, args.timeout)
+    print("\n| mutant | outcome | killed by | other tests failed |\n|---|---|---|---|")
     for r in results:
-        print(f"| {r['name']} | {r['fault']} | {r['outcome']} | {r.get('killed_by', '').removeprefix('FAILED ')} |")
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(results, indent=1))
-    if any(r["outcome"] == "stale" for r in results):
+        print(f"| {r['name']} | {_cell(r['outcome'])} | {' '.join(r.get('killed_by', []))} | "
+              f"{' '.join(r.get('also_failed', []))} |")
+    out = args.json or (PARTIAL_JSON if args.k else FULL_JSON)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"date": date, "commit": head, "changes": changes, "full": not args.k,
+                               "baseline_s": round(baseline_s, 1), "mutants": results}, indent=1))
+    print(f"results in {out}" + ("; `python tools/mutants.py --table` puts them in the docs" if not args.k else ""))
+    if any(r["outcome"] == "stale" or r["outcome"].startswith("error: on the baseline") for r in results):
         return 2
     return 0 if all(r["outcome"] == "killed" for r in results) else 1
 
