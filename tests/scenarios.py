@@ -5,8 +5,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import pymap3d
 from shapely.geometry import Polygon, box
 
+from companion import ap_location as AL
+from companion import messages as M
 from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.graph.nodes import NodeRules
@@ -122,6 +125,46 @@ def fly_lockstep(graph, airspace, *, observer=None, duration_s: float = FLIGHT_S
         sim.close()
         link.close()
     return companion, stats
+
+
+class Wire:
+    """An observer: every position setpoint the companion sent, as ENU (E, N, U) m about ``origin``
+    (lat, lon, alt), read as ArduCopter reads it (LOCAL_NED about the EKF origin, assumed at ``origin``,
+    in its Location arithmetic: :mod:`companion.ap_location`, which the companion's frames do not use),
+    with the loop time it was sent at (``times``, ns); and the STATUSTEXTs."""
+
+    def __init__(self, lat0: float, lon0: float, alt0: float):
+        self.o = (lat0, lon0, alt0)
+        self.setpoints: list[tuple[float, float, float]] = []
+        self.times: list[int] = []
+        self.texts: list[str] = []
+
+    def on_received(self, env) -> None:
+        pass
+
+    def on_event(self, ev) -> None:
+        pass
+
+    def on_sent(self, msg, raw: bytes, t_ns: int) -> None:
+        n = len(self.setpoints)
+        self._read(msg)
+        self.times += [t_ns] * (len(self.setpoints) - n)
+
+    def _read(self, msg) -> None:
+        lat0, lon0, alt0 = self.o
+        if isinstance(msg, M.SetPositionTargetLocalNed):  # x north, y east of the EKF origin (= the origin here)
+            lat_e7, lon_e7 = AL.offset((round(lat0 * 1e7), round(lon0 * 1e7)), float(msg.x), float(msg.y))
+            e, n, u = pymap3d.geodetic2enu(lat_e7 * 1e-7, lon_e7 * 1e-7, alt0 - float(msg.z), lat0, lon0, alt0)
+            self.setpoints.append((float(e), float(n), float(u)))
+        elif isinstance(msg, M.SetPositionTargetGlobalInt):
+            e, n, u = pymap3d.geodetic2enu(msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt, lat0, lon0, alt0)
+            self.setpoints.append((float(e), float(n), float(u)))
+        elif isinstance(msg, M.CommandInt) and msg.command == M.MAV_CMD_DO_REPOSITION:  # a plane's carrot
+            assert msg.frame == M.MAV_FRAME_GLOBAL_INT  # altitude above sea level
+            e, n, u = pymap3d.geodetic2enu(msg.x * 1e-7, msg.y * 1e-7, msg.z, lat0, lon0, alt0)
+            self.setpoints.append((float(e), float(n), float(u)))
+        elif isinstance(msg, M.StatusText):
+            self.texts.append(msg.text)
 
 
 # -- a 3-D city block from real footprints with heights (issue 12) ----------------------

@@ -16,7 +16,6 @@ import pytest
 import shapely
 
 from checks import Zones3D
-from companion import ap_location as AL
 from companion import messages as M
 from companion import sim as S
 from companion.core.base import State
@@ -24,7 +23,7 @@ from companion.settings import CompanionSettings
 from cpgplan.graph.build import cached_graph
 from cpgplan.config import load_config
 from cpgplan.poses import Pose3D
-from scenarios import BLOCK_ORIGIN, CEILING_FLOOR_M, CEILING_ZONE, ROOT, block_config, fly_lockstep
+from scenarios import BLOCK_ORIGIN, CEILING_FLOOR_M, CEILING_ZONE, ROOT, Wire, block_config, fly_lockstep
 
 PAPER_3D = ROOT / "configs" / "paper_3d.toml"
 CLIMB_TOLERANCE_DEG = 1.0  # flown flight-path angle over the graph's limit allowed for tracking
@@ -54,38 +53,6 @@ def block(tmp_path_factory):
     path = block_config(tmp_path_factory.mktemp("block"))
     cfg = load_config(path)
     return path, cfg, cached_graph(cfg, path.parent / "block.cpg.npz", progress=False)
-
-
-class Wire:
-    """An observer: every position setpoint the companion sent, as ENU (E, N, U) m about ``origin``
-    (lat, lon, alt), read as ArduCopter reads it; and the STATUSTEXTs."""
-
-    def __init__(self, lat0: float, lon0: float, alt0: float):
-        self.o = (lat0, lon0, alt0)
-        self.setpoints: list[tuple[float, float, float]] = []
-        self.texts: list[str] = []
-
-    def on_received(self, env) -> None:
-        pass
-
-    def on_event(self, ev) -> None:
-        pass
-
-    def on_sent(self, msg, raw: bytes, t_ns: int) -> None:
-        lat0, lon0, alt0 = self.o
-        if isinstance(msg, M.SetPositionTargetLocalNed):  # x north, y east of the EKF origin (= the origin here)
-            lat_e7, lon_e7 = AL.offset((round(lat0 * 1e7), round(lon0 * 1e7)), float(msg.x), float(msg.y))
-            e, n, u = pymap3d.geodetic2enu(lat_e7 * 1e-7, lon_e7 * 1e-7, alt0 - float(msg.z), lat0, lon0, alt0)
-            self.setpoints.append((float(e), float(n), float(u)))
-        elif isinstance(msg, M.SetPositionTargetGlobalInt):
-            e, n, u = pymap3d.geodetic2enu(msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt, lat0, lon0, alt0)
-            self.setpoints.append((float(e), float(n), float(u)))
-        elif isinstance(msg, M.CommandInt) and msg.command == M.MAV_CMD_DO_REPOSITION:  # a plane's carrot
-            assert msg.frame == M.MAV_FRAME_GLOBAL_INT  # altitude above sea level
-            e, n, u = pymap3d.geodetic2enu(msg.x * 1e-7, msg.y * 1e-7, msg.z, lat0, lon0, alt0)
-            self.setpoints.append((float(e), float(n), float(u)))
-        elif isinstance(msg, M.StatusText):
-            self.texts.append(msg.text)
 
 
 def fly(graph, target, origin, *, start, duration_s, wind=S.WindConfig(), settings=None, waypoints=(), setup=None,
