@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import shapely
 from shapely.geometry import LineString, Polygon, box
 
 from cpgplan.arcs.admissibility import admissible
@@ -186,3 +187,23 @@ def test_needle_tips_poking_centimetres_into_curved_arcs_are_caught():
         admitted_clear += (not curve.intersects(far)) and check(air_far, (zero, zero, zero, np.array([L]), c), cell_m=25.0)
     assert poking == n  # every constructed needle does enter its arc
     assert admitted_clear >= 0.9 * n  # and the proof is not simply refusing everything near a needle
+
+
+def test_an_arc_the_proof_cannot_decide_is_refused():
+    """A needle's tip 1 mm across a straight arc, its section there 0.2 µm wide: no sample of the
+    proof (7.6 mm apart at the finest: pieces stop below MIN_PIECE_M, 1 cm) lands in it, and the
+    stretch across it is never proven clear. Undecided is refused, not admitted (shapely: the arc
+    enters the needle). The same needle 1 mm short of the arc is proven clear: the refusal is the poke's."""
+    def needle(tip_north):
+        return Polygon([(499.9937, 300.0), (500.0137, 300.0), (500.0037, tip_north)])
+
+    def air(tip_north):
+        return Airspace(O, box(-10, -10, 1010, 1010), polygons=(PolygonZone(needle(tip_north)),), margin_m=0.0)
+
+    arc = straight(0, 400, 1000, 400)
+    line = LineString([(0, 400), (1000, 400)])
+    assert line.intersects(needle(400.001)) and not line.intersects(needle(399.999))
+    samples = world(*arc, np.linspace(0, 1, 2**17 + 1))[0]  # the proof's finest samples, and more
+    assert not shapely.contains_xy(needle(400.001), samples[:, 0], samples[:, 1]).any()
+    assert not check(air(400.001), arc, cell_m=25.0)
+    assert check(air(399.999), arc, cell_m=25.0)
