@@ -275,6 +275,63 @@ def test_the_gate_refuses_a_setpoint_in_a_band_and_sends_one_outside(paper3d):
     assert np.linalg.norm(sent[0] - bad) < 120.0  # the nearest free point, not somewhere else
 
 
+def copter_at(comp, origin, east_m: float, north_m: float, up_m: float, t_ns: int) -> list:
+    """The test's autopilot: a HEARTBEAT (ArduCopter, GUIDED, armed) and a GLOBAL_POSITION_INT at
+    (E, N, U) m about ``origin`` (pymap3d), at rest, then one tick; what the companion sent."""
+    lat, lon, alt = pymap3d.enu2geodetic(east_m, north_m, up_m, origin.lat_deg, origin.lon_deg, origin.alt_m)
+    for msg in (M.Heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                            | M.MAV_MODE_FLAG_SAFETY_ARMED, 4),
+                M.GlobalPositionInt(t_ns // 1_000_000, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                                    round(up_m * 1000), 0, 0, 0, 0)):
+        comp.on_message(M.Envelope(msg, 1, 1, t_ns))
+    return comp.tick(t_ns) + comp.after_tick(t_ns)
+
+
+def test_an_arrival_in_3d_needs_the_targets_altitude_too(paper3d):
+    """Right above or below the Fig. 10 waypoint (4 tolerances off in altitude, none across): no
+    arrival, however many positions come; at it (within the tolerance in 3-D), two positions arrive."""
+    from companion.core.loop import Companion
+    from cpgplan.query.planner3d import Planner3D
+
+    cfg, graph = paper3d
+    via = cfg.queries[0].via[0]
+    settings = CompanionSettings()
+    comp = Companion(Planner3D(graph), via, settings)
+    off = 4 * settings.target_tolerance_m
+    sent = []
+    for k in range(20):
+        sent += copter_at(comp, cfg.origin, via.east_m, via.north_m, via.up_m + (off if k % 2 else -off), (k + 1) * 10**8)
+        assert comp.state is not State.ARRIVED
+    assert not any(isinstance(m, M.StatusText) and "target reached" in m.text for m in sent)
+    for k in range(2):
+        copter_at(comp, cfg.origin, via.east_m + 1.0, via.north_m, via.up_m - 1.0, (21 + k) * 10**8)
+    assert comp.state is State.ARRIVED
+
+
+def test_a_stale_hold_in_3d_is_where_the_stream_stopped_at_its_altitude(paper3d):
+    """Telemetry lost on the climb of the first Fig. 10 leg: the hold is the last setpoint streamed, in
+    3-D, at the altitude the stream had reached (41 m above the start here), not at the flight's first."""
+    cfg, graph = paper3d
+    q = cfg.queries[0]
+    o = cfg.origin
+    pause_s, start_up = 120.0, 10.0
+    wire = Wire(o.lat_deg, o.lon_deg, o.alt_m)
+
+    def on_step(sim, link, t):
+        if t < 0.03:
+            sim.telemetry_pause(pause_s, 4.0)
+
+    comp, _ = fly_lockstep(graph, graph.airspace, observer=wire, duration_s=pause_s + 3.5, target=q.via[0],
+                           on_step=on_step, sim_kw=dict(start_east_m=q.start.east_m, start_north_m=q.start.north_m,
+                                                        start_heading_deg=q.start.heading_deg, start_alt_m=start_up))
+    held = [e.t_ns for e in comp.events if e.kind == "state" and e.data.get("to") == "hold" and e.t_ns > pause_s * 1e9]
+    assert held, "no hold after the telemetry stopped"
+    sps, times = np.array(wire.setpoints), np.array(wire.times)
+    before, hold = sps[times < held[0]], sps[times >= held[0]]
+    assert len(hold) >= 10 and before[-1, 2] > start_up + 10.0  # it holds, and had climbed
+    np.testing.assert_allclose(hold, np.broadcast_to(before[-1], hold.shape), atol=0.05)  # float32 on the wire
+
+
 def test_a_recorded_3d_flight_replays_bit_exactly(block, tmp_path):
     """The recorder keeps the 3-D target (E, N, ψ, U, γ) and replay plans on the 3-D graph again."""
     from companion.recorder import open_recorder
