@@ -64,8 +64,9 @@ def test_the_comparison_sees_a_dropped_test_a_reworded_rule_and_keeps_escaped_ba
 
 
 @pytest.mark.parametrize("m", T.MUTANTS, ids=lambda m: m.name)
-def test_every_named_test_exists(m):
+def test_every_mutant_says_its_rule_and_names_tests_that_exist(m):
     assert m.tests, "a mutant names the tests that must kill it"
+    assert m.rule, f"{m.name}: say which safety rule it breaks (rule=...): the docs table's first column"
     for t in (*m.tests, *m.also):
         path, _, _ = t.partition("::")
         assert (ROOT / path).is_file(), f"{m.name}: no test file {path}"
@@ -93,7 +94,7 @@ def test_mutant_names_are_unique():
 def test_the_runner_counts_only_named_tests_as_kills():
     """judge(): a failing test that is not named is reported, not a kill; a named case failing is one;
     a named test that failed on the baseline too is not judged here (the run reports it first)."""
-    m = T.Mutant("x", "rule", "fault", (), ("tests/test_a.py::test_named",))
+    m = T.Mutant("x", "fault", (), ("tests/test_a.py::test_named",), rule="rule")
     run = lambda tests: T.Run(1, 1.0, "", tests, ())  # noqa: E731
     other = T.judge(m, run({"tests/test_a.py::test_named": "passed", "tests/test_a.py::test_other": "failed"}), {})
     assert other["outcome"] == "survived" and other["also_failed"] == ["tests/test_a.py::test_other"]
