@@ -47,7 +47,10 @@ def test_a_wall_no_replan_can_pass_stops_the_kept_trajectory_at_its_margin(graph
     folder.mkdir()
     wire = Wire(o.lat_deg, o.lon_deg, o.alt_m)
 
+    track = []
+
     def on_step(sim, link, t):
+        track.append((sim.state.east_m, sim.state.north_m))
         if 6.0 <= t < 6.02:
             write_zone(folder, "wall", WALL, o)
 
@@ -59,6 +62,9 @@ def test_a_wall_no_replan_can_pass_stops_the_kept_trajectory_at_its_margin(graph
     assert len(pts) > 100
     assert shapely.distance(WALL, shapely.points(pts[:, :2])).min() > MARGIN - 0.01
     assert comp.state.name != "ARRIVED"
+    # and the vehicle itself stops short: the kept trajectory is left as soon as the wall is taken (it
+    # was kept until its setpoints reached the margin, and the copter, at 7 m/s, overshot 2 m into the wall)
+    assert not shapely.intersects(WALL, shapely.points(np.array(track))).any()
 
 
 def test_the_flight_space_clearance_the_gate_reads_sees_a_pop_up_zone(graph):

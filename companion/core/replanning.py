@@ -17,6 +17,7 @@ from companion.core.base import (
     MARGIN_LOOKAHEAD_S,
     State,
 )
+from companion.core.gate import GATE_STEP_M
 from cpgplan.errors import CpgError
 from cpgplan.query.results import QueryStatus
 
@@ -93,9 +94,17 @@ class Replanning:
         return self._enter_hold(t_ns, f"no admissible path ({res.status.value}): holding")
 
     def _can_keep(self, from_escape: bool) -> bool:
-        """After a failed replan, whether the trajectory being flown may be kept (see :meth:`_replan`)."""
-        return self.state is State.FLYING and not from_escape and self.streamer.active \
-            and self.streamer.remaining_m() > KEEP_TRAJECTORY_MIN_M and self._on_trajectory()
+        """After a failed replan, whether the trajectory being flown may be kept (see :meth:`_replan`):
+        the vehicle is on it and what is left of it is still clear, pop-up zones that came since included
+        (a kept trajectory through a new zone was left only when its setpoints reached the zone's margin,
+        too late to stop)."""
+        if not (self.state is State.FLYING and not from_escape and self.streamer.active
+                and self.streamer.remaining_m() > KEEP_TRAJECTORY_MIN_M and self._on_trajectory()):
+            return False
+        st = self.streamer
+        s_v = st.nearest_s(self._vehicle_xyz()[:2])
+        s = np.linspace(s_v, st.traj.length_m, max(2, int(np.ceil((st.traj.length_m - s_v) / GATE_STEP_M)) + 1))
+        return bool(self.space.way_clearance(self._path_xyz(s)[None], -GATE_STEP_M / 2)[0] > -GATE_STEP_M / 2)
 
     def _on_trajectory(self) -> bool:
         """The vehicle tracks the trajectory being flown: within half a margin of it (a vehicle

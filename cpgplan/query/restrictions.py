@@ -49,9 +49,12 @@ class Restriction:
     def clearance(self, xy: np.ndarray) -> np.ndarray:
         """Signed clearance (n,) m of ENU points (n, 2) from this zone and the margin (> 0: free)."""
         xy = np.atleast_2d(np.asarray(xy, float))
-        d = shapely.distance(self.polygon, shapely.points(xy))
+        pts = shapely.points(xy)
         inside = shapely.contains_xy(self.polygon, xy[:, 0], xy[:, 1])
-        return np.where(inside, -d, d) - self.proof.margin_m
+        # outside: the distance to the polygon; inside: minus the depth, the distance to its boundary
+        # (the distance to the polygon itself is 0 there, which would read every depth as the margin's)
+        d = np.where(inside, -shapely.distance(self.polygon.boundary, pts), shapely.distance(self.polygon, pts))
+        return d - self.proof.margin_m
 
 
 def check_polygon(polygon, name: str) -> Polygon:
