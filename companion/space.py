@@ -93,8 +93,8 @@ class FlightSpace:
             rows = np.repeat(wi, counts)
             cols = np.repeat(lo, counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
             cf = self.clearance(ways[rows, cols])
-            fine = 0.5 * (cf[1:] + cf[:-1] - step[rows[:-1], cols[:-1]])
-            last = np.cumsum(counts) - 1  # each stretch's last sample: no segment starts there
+            fine = 0.5 * (cf[1:] + cf[:-1] - step[rows[:-1], np.minimum(cols[:-1], k - 2)])
+            last = np.cumsum(counts) - 1  # each stretch's last sample: no segment starts there (set below)
             fine[last[:-1]] = np.inf
             seg = np.repeat(np.arange(len(wi)), counts)[:-1]
             refined = np.full(len(wi), np.inf)

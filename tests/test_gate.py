@@ -263,8 +263,11 @@ def test_a_ways_clearance_is_a_certified_bound_and_not_a_timid_one(space, pts, f
         return
     k = int(np.ceil(line.length / 0.25)) + 1
     samples = np.array([line.interpolate(d).coords[0] for d in np.linspace(0.0, line.length, k)])
-    way = np.column_stack([samples, np.full(k, 30.0)])[None]
-    lb = space.way_clearance(way, floor, stride=stride)[0]
+    way = np.column_stack([samples, np.full(k, 30.0)])
+    both = space.way_clearance(np.stack([way, way[::-1]]), floor, stride=stride)  # several ways in one call
+    lb = both[0]
+    if lb > floor:
+        assert both[1] > floor  # the same way backwards (its coarse samples differ)
     exact = min(shapely.distance(ZONES, line), shapely.distance(DOMAIN.exterior, line)) - MARGIN
     if not shapely.contains(DOMAIN, line) or shapely.intersects(ZONES, line):
         exact = -MARGIN  # at least this deep somewhere (the exact depth is less)
