@@ -147,7 +147,7 @@ def _fly_with_popup(graph, airspace, tmp_path, zone_at, duration_s):
     """Lock-step flight (simulator over loopback UDP) with a watched folder; 6 s in, the polygon
     ``zone_at(east, north)`` (ENU m, from the vehicle's position then) is written into it as GeoJSON.
     Returns (companion, zone, the setpoints sent after the companion took it (E, N) m, the track
-    after it (E, N) m)."""
+    after it (E, N) m, the STATUSTEXTs sent)."""
     import json
 
     import pymap3d
@@ -192,7 +192,8 @@ def _fly_with_popup(graph, airspace, tmp_path, zone_at, duration_s):
     e, n, _ = pymap3d.geodetic2enu(lat, lon, o.alt_m, o.lat_deg, o.lon_deg, o.alt_m)
     pts = np.column_stack([e, n])
     flown = np.array([(e, n) for t, e, n in track if t > t_taken])
-    return comp, zone[0], pts, flown
+    texts = [m.text for t, m in sent if isinstance(m, M.StatusText)]
+    return comp, zone[0], pts, flown, texts
 
 
 def test_a_zone_popping_up_across_the_path_in_flight_is_flown_around(graph, airspace, tmp_path):
@@ -202,30 +203,36 @@ def test_a_zone_popping_up_across_the_path_in_flight_is_flown_around(graph, airs
 
     first = Planner(graph).plan(Pose2D.from_compass(100.0, 100.0, 45.0), Pose2D.from_compass(900.0, 700.0, 45.0))
     ahead = _zone_across(first.trajectory, 70.0)
-    comp, zone, pts, flown = _fly_with_popup(graph, airspace, tmp_path, lambda e, n: ahead, 150.0)
+    comp, zone, pts, flown, texts = _fly_with_popup(graph, airspace, tmp_path, lambda e, n: ahead, 150.0)
     assert len(pts) > 100
     d = shapely.distance(zone, shapely.points(pts))
     assert d.min() > MARGIN - 0.01, d.min()
     assert shapely.distance(zone, shapely.points(flown)).min() > 0.0
     assert comp.state.name == "ARRIVED"
-    ms = [e.data["latency_ms"] for e in comp.events if "latency_ms" in e.data and e.kind == "status"]
-    assert ms and ms[0] < 1000.0  # taken and replanned (the benchmark gives the figure)
+    # taken and replanned at once: in the same loop turn, a replan around the zone (its path, read
+    # here with shapely, keeps the margin), announced once (how long it takes: the benchmark)
+    t_taken = next(e.t_ns for e in comp.events if e.kind == "popup")
+    replans = [e for e in comp.events if e.kind == "replan" and e.data["trigger"] == "pop-up zone"]
+    assert len(replans) == 1 and replans[0].t_ns == t_taken and replans[0].data["status"] == "ok"
+    assert shapely.distance(zone, shapely.points(replans[0].data["path"])).min() > MARGIN - 0.01
+    assert texts.count("CPG: pop-up zone tfr: replanning") == 1
 
 
 def test_a_zone_popping_up_on_the_vehicle_is_left_by_the_nearest_way_and_the_flight_goes_on(graph, airspace, tmp_path):
     """A zone (with its margin) arrives around the flying vehicle: it leaves it towards the nearest
-    free point, as after a gust, and still arrives; setpoints inside it only while it leaves."""
+    free point, as after a gust, and still arrives; no setpoint is ever sent inside the zone itself
+    (docs/popup-zones.md), only inside its margin while it leaves."""
     import shapely
 
-    comp, poly, pts, after = _fly_with_popup(graph, airspace, tmp_path,
-                                             lambda e, n: box(e - 12, n - 30, e + 40, n + 30), 260.0)
+    comp, poly, pts, after, _ = _fly_with_popup(graph, airspace, tmp_path,
+                                                lambda e, n: box(e - 12, n - 30, e + 40, n + 30), 260.0)
     depth = -shapely.distance(poly.exterior, shapely.points(after)) * shapely.contains_xy(poly, after[:, 0], after[:, 1])
     out_at = np.argmax(depth == 0)
     assert depth[out_at] == 0 and out_at * 0.02 < 15.0  # out of the zone within 15 s
     assert (depth[out_at:] == 0).all()  # and it stays out
     assert comp.state.name == "ARRIVED", [e.text for e in comp.events if e.kind != "param"][-25:]
-    inside = shapely.contains_xy(poly, pts[:, 0], pts[:, 1])
-    assert not inside[int(0.2 * len(pts)):].any()
+    assert len(pts) > 100
+    assert not shapely.intersects(poly, shapely.points(pts)).any()  # not even on its boundary
 
 
 def test_the_component_shortcut_never_calls_a_joined_pair_unreachable(stored):
