@@ -1,4 +1,10 @@
-"""The exact clearance kernel equals shapely, and the grid bounds bracket the exact clearance."""
+"""The exact clearance kernel and the module's shapely path equal an independent reference, and
+the grid bounds bracket the exact clearance.
+
+The reference (:func:`reference_clearance`) is built here from the raw coordinates: its own shapely
+shapes of the domain and every zone, the signed distance (m, + inside the domain) to the domain's
+boundary, the distance to each zone (0 inside), to each circle (centre distance - radius), the least
+of them, minus the margin (which applies at the domain's edge as at the zones')."""
 
 import numpy as np
 import pytest
@@ -15,6 +21,8 @@ from cpgplan.geodesy import GeoOrigin
 
 O = GeoOrigin(0.0, 0.0, 0.0)
 SETTINGS = dict(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+DOMAIN = ([(0, 0), (1000, 0), (1000, 800), (600, 800), (500, 650), (400, 800), (0, 800)],
+          [[(450, 300), (550, 300), (500, 380)]])  # (shell, holes), ENU m
 
 
 def star(rng, cx, cy, r, n, rmin=0.35):
@@ -24,22 +32,39 @@ def star(rng, cx, cy, r, n, rmin=0.35):
     return np.column_stack([cx + rr * np.cos(a), cy + rr * np.sin(a)])
 
 
-def random_airspace(seed: int, n_zones: int, margin: float, holes: bool, circles: int) -> Airspace:
+def reference_clearance(pts, domain, rings, circles, margin):
+    """Signed clearance (m) of ``pts`` (n, 2) ENU m, from raw coordinates: ``domain`` and each of
+    ``rings`` a (shell, holes) pair of vertex lists, ``circles`` (cx, cy, r) m, ``margin`` m."""
+    x, y = pts[:, 0], pts[:, 1]
+    p = shapely.points(x, y)
+    dom = Polygon(*domain)
+    d = shapely.distance(shapely.LinearRing(domain[0]), p)
+    for h in domain[1]:
+        d = np.minimum(d, shapely.distance(shapely.LinearRing(h), p))
+    d = np.where(shapely.contains_xy(dom, x, y), d, -d)
+    for shell, holes in rings:
+        d = np.minimum(d, shapely.distance(Polygon(shell, holes), p))
+    for cx, cy, r in circles:
+        d = np.minimum(d, np.hypot(x - cx, y - cy) - r)
+    return d - margin
+
+
+def random_airspace(seed: int, n_zones: int, margin: float, holes: bool, circles: int):
+    """(the airspace, its raw coordinates as :func:`reference_clearance` takes them after ``pts``)."""
     rng = np.random.default_rng(seed)
-    zones = []
+    rings = []
     for _ in range(n_zones):
         cx, cy, r = rng.uniform(100, 900), rng.uniform(100, 700), rng.uniform(20, 200)
         outer = star(rng, cx, cy, r, int(rng.integers(5, 14)))
-        rings = [star(rng, cx, cy, 0.25 * r, int(rng.integers(3, 8)), 0.6)] if holes else []
-        p = Polygon(outer, rings)
-        if not p.is_valid:  # hole not inside: drop it
-            p = Polygon(outer)
-        if p.is_valid:
-            zones.append(PolygonZone(p))
-    domain = Polygon([(0, 0), (1000, 0), (1000, 800), (600, 800), (500, 650), (400, 800), (0, 800)],
-                     [[(450, 300), (550, 300), (500, 380)]])
-    circ = tuple(CircleZone(rng.uniform(0, 1000), rng.uniform(0, 800), rng.uniform(5, 80)) for _ in range(circles))
-    return Airspace(O, domain, polygons=tuple(zones), circles=circ, margin_m=margin)
+        inner = [star(rng, cx, cy, 0.25 * r, int(rng.integers(3, 8)), 0.6)] if holes else []
+        if not Polygon(outer, inner).is_valid:  # hole not inside: drop it
+            inner = []
+        if Polygon(outer, inner).is_valid:
+            rings.append((outer.tolist(), [h.tolist() for h in inner]))
+    circ = [tuple(rng.uniform([0, 0, 5], [1000, 800, 80])) for _ in range(circles)]
+    air = Airspace(O, Polygon(*DOMAIN), polygons=tuple(PolygonZone(Polygon(*r)) for r in rings),
+                   circles=tuple(CircleZone(*c) for c in circ), margin_m=margin)
+    return air, (DOMAIN, rings, circ, margin)
 
 
 def sample_points(air: Airspace, rng, n: int = 3000) -> np.ndarray:
@@ -58,11 +83,11 @@ def sample_points(air: Airspace, rng, n: int = 3000) -> np.ndarray:
 @given(seed=st.integers(0, 2**31), n_zones=st.integers(0, 6), margin=st.sampled_from([0.0, 0.5, 3.0, 25.0]),
        holes=st.booleans(), circles=st.integers(0, 3))
 def test_kernel_equals_shapely_distance(seed, n_zones, margin, holes, circles):
-    air = random_airspace(seed, n_zones, margin, holes, circles)
+    air, raw = random_airspace(seed, n_zones, margin, holes, circles)
     pts = sample_points(air, np.random.default_rng(seed + 1))
-    got = air.clearance(pts)
-    ref = air._clearance_shapely(pts)
-    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9)
+    ref = reference_clearance(pts, *raw)
+    np.testing.assert_allclose(air.clearance(pts), ref, rtol=1e-9, atol=1e-9)  # the kernel (many points)
+    np.testing.assert_allclose(air._clearance_shapely(pts), ref, rtol=1e-9, atol=1e-9)  # the module's shapely path
     # small calls take the shapely path directly and agree too
     np.testing.assert_allclose(air.clearance(pts[:5]), ref[:5], rtol=1e-9, atol=1e-9)
 
@@ -109,13 +134,15 @@ def test_overfull_buckets_fall_back(monkeypatch):
     air = Airspace(O, box(0, 0, 1000, 800), polygons=(PolygonZone(ring),), margin_m=2.0)
     pts = np.random.default_rng(0).uniform([400, 300], [600, 500], (5000, 2))
     assert air._kernel()[1].full.any()
-    np.testing.assert_allclose(air.clearance(pts), air._clearance_shapely(pts), rtol=1e-9, atol=1e-9)
+    ref = reference_clearance(pts, ([(0, 0), (1000, 0), (1000, 800), (0, 800)], []),
+                              [(shapely.get_coordinates(ring.exterior).tolist(), [])], [], 2.0)
+    np.testing.assert_allclose(air.clearance(pts), ref, rtol=1e-9, atol=1e-9)
 
 
 @settings(**SETTINGS)
 @given(seed=st.integers(0, 2**31), max_nodes=st.sampled_from([500, 5000, 40000]))
 def test_grid_bounds_bracket_the_exact_clearance(seed, max_nodes):
-    air = random_airspace(seed, 4, 5.0, True, 2)
+    air, _ = random_airspace(seed, 4, 5.0, True, 2)
     grid = ClearanceGrid.build(air, max_nodes=max_nodes)
     rng = np.random.default_rng(seed)
     pts = np.concatenate([rng.uniform([-300, -300], [1300, 1100], (4000, 2)), sample_points(air, rng, 500)])
