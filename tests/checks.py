@@ -34,10 +34,15 @@ def dense_path(traj, per_arc: int = 400) -> np.ndarray:
 
 
 def violations(airspace, pts: np.ndarray, tol: float = 1e-6) -> dict:
-    """Counts of samples outside the domain or within a zone's margin."""
+    """Counts of samples ``pts`` (n, 2) ENU m that are not admissible: outside the domain, inside it
+    but within the margin of its boundary (outer ring or a hole's: the project's rule, as in
+    cpgplan.airspace.planar's clearance, is that the margin shrinks the domain as it grows the zones,
+    since a domain is often a fence the autopilot enforces), or within a zone's margin; ``tol`` m."""
     x, y = pts[:, 0], pts[:, 1]
-    out = {"outside_domain": int((~shapely.contains_xy(airspace.domain, x, y)).sum())}
+    inside = shapely.contains_xy(airspace.domain, x, y)
     p = shapely.points(x, y)
+    edge = shapely.distance(shapely.boundary(airspace.domain), p) < airspace.margin_m - tol
+    out = {"outside_domain": int((~inside).sum()), "domain_margin": int((inside & edge).sum())}
     n = 0
     for z in airspace.polygons:
         n += int((shapely.distance(z.polygon, p) < airspace.margin_m - tol).sum())

@@ -53,7 +53,7 @@ def test_a_start_pointing_away_turns_through_a_fan_shorter_and_as_safe(graph, ai
     assert fanned, fanned.reason
     assert not plain or fanned.length_m < plain.length_m - 100.0, (fanned.length_m, plain.length_m)
     t = fanned.trajectory
-    assert violations(airspace, dense_path(t)) == {"outside_domain": 0, "in_zone": 0}
+    assert violations(airspace, dense_path(t)) == {"outside_domain": 0, "domain_margin": 0, "in_zone": 0}
     gap, jump = joint_errors(t)
     assert gap < 1e-6 and jump < 1e-9
     np.testing.assert_allclose(t.position([0.0])[0], start.xy, atol=1e-9)

@@ -145,7 +145,7 @@ def test_every_returned_path_stays_in_the_domain_and_out_of_every_zone(scn):
         assert r.status in QueryStatus and r.trajectory is None
     assume(bool(r))  # a scenario without a path proves nothing here; hypothesis fails if most have none
     v = violations(air, dense_path(r.trajectory))
-    assert v == {"outside_domain": 0, "in_zone": 0}, v
+    assert v == {"outside_domain": 0, "domain_margin": 0, "in_zone": 0}, v
     gap, jump = joint_errors(r.trajectory)
     assert gap < 1e-6 and jump < 1e-9
     np.testing.assert_allclose(r.trajectory.position([0.0])[0], start.xy, atol=1e-6)
