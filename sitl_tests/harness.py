@@ -47,22 +47,35 @@ class Flight:
     sim: Simulator
     track: np.ndarray  # (n, 3): sim time s, east m, north m (truth)
     sent: list = field(default_factory=list)  # messages the companion sent
+    sent_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # when each was sent, sim time s
+
+    def setpoint_times(self) -> np.ndarray:
+        """Sim times (s) of the position setpoints sent (SET_POSITION_TARGET_*, DO_REPOSITION)."""
+        return np.array([t for t, m in zip(self.sent_t, self.sent) if is_setpoint(m)])
 
     def events(self, kind: str):
         return [e for e in self.companion.events if e.kind == kind]
 
 
+def is_setpoint(msg) -> bool:
+    """A position setpoint: SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT, or a plane's DO_REPOSITION."""
+    return isinstance(msg, (M.SetPositionTargetLocalNed, M.SetPositionTargetGlobalInt)) or (
+        isinstance(msg, M.CommandInt) and msg.command == M.MAV_CMD_DO_REPOSITION)
+
+
 class Capture:
-    """An observer keeping every message the companion sent (in ``sent``)."""
+    """An observer keeping every message the companion sent (in ``sent``) and when (``t_ns``, sim ns)."""
 
     def __init__(self, sent: list | None = None):
         self.sent = [] if sent is None else sent
+        self.t_ns: list[int] = []
 
     def on_received(self, env):
         pass
 
     def on_sent(self, msg, raw, t_ns):
         self.sent.append(msg)
+        self.t_ns.append(t_ns)
 
     def on_event(self, ev):
         pass
@@ -100,7 +113,7 @@ def fly(cfg, graph, *, vehicle="copter", wind=WindConfig(), copter=CopterParams(
     finally:
         sim.close()
         link.close()
-    return Flight(comp, sim, np.array(track), cap.sent)
+    return Flight(comp, sim, np.array(track), cap.sent, np.array(cap.t_ns) * 1e-9)
 
 
 def in_zone(config_path, pts: np.ndarray) -> int:

@@ -58,10 +58,19 @@ def test_stale_telemetry_leads_to_a_hold_then_the_flight_resumes(urban):
 
 
 def test_stale_telemetry_can_stop_streaming_instead(urban):
+    """stale_action = stop: from 1 s (stale_telemetry_s) after the last position to its return, not
+    one setpoint is sent; announced once; once positions come again the setpoints resume."""
     cfg, graph = urban
     s = CompanionSettings(stale_action="stop")
     f = fly(cfg, graph, settings=s, setup=lambda sim: sim.telemetry_pause(20.0, 3.0), duration_s=40)
-    assert "CPG: telemetry stale, setpoints stopped" in statustexts(f)
+    assert statustexts(f).count("CPG: telemetry stale, setpoints stopped") == 1
+    t = f.setpoint_times()
+    stop_t = next(e.t_ns for e in f.events("state") if e.data.get("to") == "stopped") * 1e-9
+    assert 21.0 <= stop_t <= 21.2  # 1 s after the last position, within one 10 Hz tick
+    assert ((t > stop_t - 0.5) & (t < stop_t)).sum() >= 4  # streaming until then ...
+    assert not ((t >= stop_t) & (t < 23.0)).any()  # ... then none while the positions are missing
+    assert ((t >= 23.0) & (t < 26.0)).sum() >= 20  # and streaming again once they are back
+    assert f.companion.state is State.FLYING
 
 
 def test_a_gust_into_a_margin_leads_to_hold_or_rejoin_and_recovery(urban):

@@ -58,11 +58,14 @@ def block(tmp_path_factory):
 
 class Wire:
     """An observer: every position setpoint the companion sent, as ENU (E, N, U) m about ``origin``
-    (lat, lon, alt), read as ArduCopter reads it; and the STATUSTEXTs."""
+    (lat, lon, alt), read as ArduCopter reads it, with when it was sent (``times``, sim s) and its
+    velocity (``velocities``, ENU m/s; NaN for a plane's carrot); and the STATUSTEXTs."""
 
     def __init__(self, lat0: float, lon0: float, alt0: float):
         self.o = (lat0, lon0, alt0)
         self.setpoints: list[tuple[float, float, float]] = []
+        self.times: list[float] = []
+        self.velocities: list[tuple[float, float, float]] = []
         self.texts: list[str] = []
 
     def on_received(self, env) -> None:
@@ -76,16 +79,22 @@ class Wire:
         if isinstance(msg, M.SetPositionTargetLocalNed):  # x north, y east of the EKF origin (= the origin here)
             lat_e7, lon_e7 = AL.offset((round(lat0 * 1e7), round(lon0 * 1e7)), float(msg.x), float(msg.y))
             e, n, u = pymap3d.geodetic2enu(lat_e7 * 1e-7, lon_e7 * 1e-7, alt0 - float(msg.z), lat0, lon0, alt0)
-            self.setpoints.append((float(e), float(n), float(u)))
         elif isinstance(msg, M.SetPositionTargetGlobalInt):
             e, n, u = pymap3d.geodetic2enu(msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt, lat0, lon0, alt0)
-            self.setpoints.append((float(e), float(n), float(u)))
         elif isinstance(msg, M.CommandInt) and msg.command == M.MAV_CMD_DO_REPOSITION:  # a plane's carrot
             assert msg.frame == M.MAV_FRAME_GLOBAL_INT  # altitude above sea level
             e, n, u = pymap3d.geodetic2enu(msg.x * 1e-7, msg.y * 1e-7, msg.z, lat0, lon0, alt0)
-            self.setpoints.append((float(e), float(n), float(u)))
         elif isinstance(msg, M.StatusText):
             self.texts.append(msg.text)
+            return
+        else:
+            return
+        self.setpoints.append((float(e), float(n), float(u)))
+        self.times.append(t_ns * 1e-9)
+        # MAVLink's NED velocities (vx north, vy east, vz down) as ENU
+        v = (msg.vy, msg.vx, -msg.vz) if isinstance(msg, M.SetPositionTargetLocalNed | M.SetPositionTargetGlobalInt) \
+            else (math.nan,) * 3
+        self.velocities.append(tuple(map(float, v)))
 
 
 def fly(graph, target, origin, *, start, duration_s, wind=S.WindConfig(), settings=None, waypoints=(), setup=None,
@@ -278,6 +287,51 @@ def test_blown_up_into_the_ceilings_margin_it_rejoins_below(block):
     assert not zones.in_margin(np.array(wire.setpoints), tol=0.01).any()
     assert any(e.kind == "replan" and e.data["trigger"] in ("margin", "retry") for e in comp.events) or \
         any(e.kind == "state" and e.data.get("to") == "hold" for e in comp.events)
+
+
+@pytest.mark.parametrize("action", ["hold", "stop"])
+def test_stale_telemetry_on_a_3d_graph_holds_at_the_vehicles_altitude_or_stops(block, action):
+    """Positions stop for 4 s while the copter climbs from 10 m to 25 m across the block (over the
+    11.1 m building). Hold: from
+    1 s (stale_telemetry_s) after the last one, one fixed point at zero velocity, at the vehicle's
+    altitude then (not the start's or the target's), within the graph's altitude limits, announced
+    once; stop: no setpoint at all until positions come back. Either way the flight goes on."""
+    path, cfg, graph = block
+    settings = CompanionSettings(cruise_speed_mps=6.0, target_tolerance_m=3.0, stale_action=action)
+    goal = Pose3D.from_compass(190.0, 65.0, 25.0, 90.0)
+    pause, stale_s = (14.0, 4.0), settings.stale_telemetry_s  # (start s, duration s): in the climb
+    wire, track = Wire(*BLOCK_ORIGIN), []
+
+    def on_step(sim, link, t):
+        if not track:
+            sim.telemetry_pause(*pause)
+        track.append((t, sim.state.up_m))
+
+    comp, _ = fly_lockstep(graph, graph.airspace, observer=wire, duration_s=150.0, target=goal, settings=settings,
+                           on_step=on_step, sim_kw=dict(start_east_m=10.0, start_north_m=65.0, start_heading_deg=90.0,
+                                                        start_alt_m=10.0))
+    t, sps, vel = np.array(wire.times), np.array(wire.setpoints), np.array(wire.velocities)
+    tr = np.array(track)
+    t0, back = pause[0] + stale_s, pause[0] + pause[1]  # stale after this (within a 10 Hz tick); positions back
+    late = (t > t0 + 0.1) & (t < back)
+    text = {"hold": "CPG: telemetry stale, holding", "stop": "CPG: telemetry stale, setpoints stopped"}[action]
+    assert wire.texts.count(text) == 1 and not any("telemetry stale" in x for x in wire.texts if x != text)
+    assert ((t > pause[0] - 0.5) & (t < pause[0])).sum() >= 4  # streaming before the pause
+    if action == "hold":
+        assert late.sum() >= 25  # 10 Hz for the ~2.9 s of stale telemetry
+        held = sps[late]
+        assert np.ptp(held, axis=0).max() < 0.01  # one fixed point (float32 on the wire)
+        assert (vel[late] == 0.0).all()
+        up_then = tr[np.searchsorted(tr[:, 0], pause[0]), 1]  # the vehicle's altitude at its last position
+        assert 14.0 < up_then < 22.0  # (climbing, from 10 m to 25 m)
+        assert abs(held[0, 2] - up_then) < 1.5
+        lo, hi = graph.vertical.floor_m, graph.vertical.ceiling_m
+        assert lo <= held[0, 2] <= hi
+    else:
+        assert not late.any()
+    assert ((t >= back) & (t < back + 3.0)).sum() >= 20  # setpoints again once positions are back
+    assert comp.state is State.ARRIVED
+    assert not Zones3D(path).in_margin(sps, tol=0.01).any()
 
 
 def test_the_gate_refuses_a_setpoint_in_a_band_and_sends_one_outside(paper3d):
