@@ -18,8 +18,9 @@ from cpgplan.geodesy import GeoOrigin
 from cpgplan.airspace.geojson import local_to_lonlat
 from cpgplan.graph.nodes import NodeRules
 from cpgplan.graph.sigma import Sigma
+from scenarios import SHARED_DATA
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "geojson"
+DATA = SHARED_DATA / "geojson"
 
 BASE = """\
 [origin]
@@ -348,7 +349,7 @@ def test_zones_geojson_with_a_domain_feature_is_refused(tmp_path):
 def test_ed269_file_as_zones_file(tmp_path):
     path = DATA / "swiss_uas_zones_ed269_sample.json"
     if not path.exists():
-        pytest.skip(f"shared test data not present: {path}")
+        pytest.skip(f"real-world data file {path} is not present (CPG_SHARED_DATA, tests/scenarios.py)")
     text = sub(ORIGIN, "[origin]\nlat_deg = 46.215\nlon_deg = 6.168\n")(BASE)
     a = load_config(write(tmp_path, text), zones_files=[path]).airspace
     assert [p.name for p in a.polygons] == ["LSXX City Sample"] and a.circles == ()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pymap3d
@@ -16,6 +15,7 @@ from companion import link as L
 from companion import messages as M
 from companion.errors import FrameError
 from cpgplan.geodesy import GeoOrigin
+from scenarios import SHARED_DATA
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
 EKF = GeoOrigin(47.412, 8.521, 470.0)  # ~2.3 km away, 18 m lower: not the graph origin
@@ -74,10 +74,9 @@ def test_slow_vehicle_uses_hdg_then_attitude_then_refuses():
 
 
 def test_no_position_fix_is_refused_not_placed_at_null_island():
-    path = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "tlog" / \
-        "real_ardusub_no_gps_corrupt_packets.tlog"
+    path = SHARED_DATA / "tlog" / "real_ardusub_no_gps_corrupt_packets.tlog"
     if not path.exists():
-        pytest.skip(f"shared test data {path} is absent (expected beside the project as ../shared/data)")
+        pytest.skip(f"real-world data file {path} is not present (CPG_SHARED_DATA, tests/scenarios.py)")
     real = next(m for m in L.decode(path.read_bytes()[:200_000]) if isinstance(m, M.GlobalPositionInt))
     assert real.lat == 0 and real.lon == 0  # an ROV without GPS
     with pytest.raises(FrameError, match="no position estimate"):

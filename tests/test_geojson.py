@@ -19,8 +19,9 @@ from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.airspace.geojson import AltitudeBand, parse_geojson, read_geojson, write_geojson
 from cpgplan.airspace.readers import read_zones
+from scenarios import SHARED_DATA
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "geojson"
+DATA = SHARED_DATA / "geojson"
 
 # WGS84
 A = 6378137.0
@@ -100,7 +101,7 @@ def test_polygon_vertices_east_at_45_deg_are_parallel_arc(tmp_path):
 def _real(name: str) -> Path:
     p = DATA / name
     if not p.exists():
-        pytest.skip(f"shared test data not present: {p}")
+        pytest.skip(f"real-world data file {p} is not present (CPG_SHARED_DATA, tests/scenarios.py)")
     return p
 
 

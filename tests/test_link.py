@@ -6,7 +6,6 @@ import collections
 import dataclasses
 import math
 import socket
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,9 +15,9 @@ from hypothesis import strategies as st
 from companion import link as L
 from companion import messages as M
 from companion.errors import CompanionError, LinkError
+from scenarios import SHARED_DATA
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
-TLOG = DATA / "tlog"
+TLOG = SHARED_DATA / "tlog"
 
 
 def f32(x: float) -> float:
@@ -148,7 +147,7 @@ def test_arbitrary_bytes_never_raise(noise, where):
 def _tlog(name: str) -> bytes:
     path = TLOG / name
     if not path.exists():
-        pytest.skip(f"shared test data {path} is absent (expected beside the project as ../shared/data)")
+        pytest.skip(f"real-world data file {path} is not present (CPG_SHARED_DATA, tests/scenarios.py)")
     return path.read_bytes()
 
 

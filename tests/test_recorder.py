@@ -20,7 +20,6 @@ from companion.recorder import McapRecorder
 from companion.replay import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
-MCAP_DATA = ROOT.parent / "shared" / "data" / "mcap"
 
 
 def _schemas_in_file(path) -> dict:
