@@ -24,14 +24,14 @@ from cpgplan.geodesy import GeoOrigin
 from cpgplan.graph.storage import CoreGraph
 from cpgplan.graph.storage3d import CoreGraph3D, load_graph
 from cpgplan.graph.nodes import NodeRules
-from cpgplan.arcs.polynomials import cubic_coef, polyval  # polyval: only where it is what is tested
+from cpgplan.arcs.polynomials import cubic_coef
 from cpgplan.poses import Pose2D, Pose3D
 from cpgplan.query.planner import Planner
 from cpgplan.query.planner3d import Planner3D
 from cpgplan.graph.sigma import Sigma
 from cpgplan.arcs.vertical import VerticalSettings, poly_range, profile_coef, shift_scale, slope_within
 
-from checks import poly
+from checks import poly, world
 
 RULES = NodeRules(directions=16, grid_spacing_m=120.0, contour_offset_m=30.0, contour_spacing_m=120.0,
                   min_separation_m=50.0, compat_distance_m=10.0)
@@ -62,14 +62,41 @@ def planner(g3):
 
 
 # -- independent checks ------------------------------------------------------------------
+# Paths are evaluated here from the stored coefficients with numpy.polynomial (checks.poly and
+# checks.world): z(u) per arc, m; y(u) in the chord frame; tan γ = dz/ds_h = z'(u) / hypot(L, y'(u)).
 def dense_xyz(tr, per_arc=400):
-    return tr.dense(per_arc)
+    """ENU points (k·(per_arc+1), 3) m, uniform in each arc's u."""
+    h, u = tr.horizontal, np.linspace(0.0, 1.0, per_arc + 1)
+    xy = world(h.x0, h.y0, h.theta, h.chord, h.coef, u)
+    return np.concatenate([xy, poly(tr.zcoef, u)[..., None]], axis=-1).reshape(-1, 3)
+
+
+def tan_gamma(tr, u) -> np.ndarray:
+    """tan of the flight-path angle (k, m) of each arc at ``u`` (m,)."""
+    h = tr.horizontal
+    return poly(tr.zcoef, u, der=1) / np.hypot(h.chord[:, None], poly(h.coef, u, der=1))
+
+
+def heading(tr, u) -> np.ndarray:
+    """ψ (k, m) rad from east CCW of each arc's tangent at ``u`` (m,): θ + atan(y'(u) / L)."""
+    h = tr.horizontal
+    return h.theta[:, None] + np.arctan2(poly(h.coef, u, der=1), h.chord[:, None])
 
 
 def assert_climb_ok(tr, tan_max):
-    s = np.linspace(0, tr.horizontal_length_m, 20_000)
-    assert np.abs(tr.tan_gamma(s)).max() <= tan_max * (1 + 1e-9)
-    # and from finite differences of the points themselves (no derivative code involved)
+    u = np.linspace(0.0, 1.0, 4001)
+    ref = tan_gamma(tr, u)
+    assert np.abs(ref).max() <= tan_max * (1 + 1e-9)
+    # the module's tan γ (by horizontal arc length) is the same function: s(u) from the test's own
+    # trapezoid sums of hypot(L, y'(u))
+    h = tr.horizontal
+    ds = np.hypot(h.chord[:, None], poly(h.coef, u, der=1))
+    s_in = np.concatenate([np.zeros((len(ds), 1)), np.cumsum((ds[:, 1:] + ds[:, :-1]) / 2 * np.diff(u), axis=1)], 1)
+    s0 = np.concatenate([[0.0], np.cumsum(s_in[:, -1])[:-1]])
+    inner = slice(1, -1)  # (the joints belong to either arc)
+    np.testing.assert_allclose(tr.tan_gamma((s0[:, None] + s_in)[:, inner].ravel()), ref[:, inner].ravel(),
+                               atol=1e-4 * tan_max)
+    # and from finite differences of the points themselves (no derivative involved)
     p = dense_xyz(tr)
     dh = np.hypot(*np.diff(p[:, :2], axis=0).T)
     dz = np.abs(np.diff(p[:, 2]))
@@ -93,18 +120,12 @@ def assert_bands_ok(tr, a3: Airspace3D):
 
 
 def assert_joints_c1(tr):
-    h = tr.horizontal
-    k = tr.n_arcs
-    z_end = poly(tr.zcoef, np.ones(1))[:, 0]
-    z_start = poly(tr.zcoef, np.zeros(1))[:, 0]
-    np.testing.assert_allclose(z_end[:-1], z_start[1:], atol=1e-6)
-    s = h.joints_s[1:-1]
-    eps = 1e-4
-    if k > 1:
-        np.testing.assert_allclose(tr.up(s - eps), tr.up(s + eps), atol=1e-3)
-        np.testing.assert_allclose(tr.tan_gamma(s - eps), tr.tan_gamma(s + eps), atol=1e-4)
-        d = np.angle(np.exp(1j * (h.psi(s - eps) - h.psi(s + eps))))
-        assert np.abs(d).max() < 1e-3
+    """Altitude, tan γ and heading agree where each arc ends and the next begins."""
+    ends = np.array([0.0, 1.0])
+    z, tg, psi = poly(tr.zcoef, ends), tan_gamma(tr, ends), heading(tr, ends)
+    np.testing.assert_allclose(z[:-1, 1], z[1:, 0], atol=1e-6)
+    np.testing.assert_allclose(tg[:-1, 1], tg[1:, 0], atol=1e-9)
+    assert np.abs(np.angle(np.exp(1j * (psi[:-1, 1] - psi[1:, 0])))).max(initial=0.0) < 1e-9
 
 
 # -- vertical primitives -----------------------------------------------------------------
@@ -120,7 +141,8 @@ def test_poly_range_and_shift_match_dense_sampling():
     np.testing.assert_allclose(lo, vals.min(axis=1), atol=1e-3)
     q = shift_scale(zc, a, b - a)
     v = np.linspace(0, 1, 7)
-    np.testing.assert_allclose(polyval(q, v), polyval(zc, a[:, None] + (b - a)[:, None] * v), atol=1e-9)
+    at = a[:, None] + (b - a)[:, None] * v  # (200, 7): each row's own abscissae
+    np.testing.assert_allclose(poly(q, v), np.polynomial.polynomial.polyval(at.T, zc.T, tensor=False).T, atol=1e-9)
 
 
 @pytest.mark.parametrize("profile", ["cubic", "linear"])
@@ -167,7 +189,6 @@ def test_banded_admissibility_against_dense_shapely():
     coef = cubic_coef(chord, rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n))
     zc = profile_coef("cubic", rng.uniform(0, 120, n), rng.uniform(0, 120, n))
     ok = admissible_3d(a3, x0, y0, theta, chord, coef, zc)
-    from checks import world
 
     u = np.linspace(0, 1, 801)
     p = world(x0, y0, theta, chord, coef, u)
@@ -239,7 +260,7 @@ def test_waypoints_c1_climb_and_bands(g3, planner):
     assert_joints_c1(tr)
     # each waypoint is on the path, with its heading
     for w in poses:
-        d = np.hypot(*(tr.dense(200)[:, :3] - [w.east_m, w.north_m, w.up_m]).T)
+        d = np.hypot(*(dense_xyz(tr, 200) - [w.east_m, w.north_m, w.up_m]).T)
         assert d.min() < 1e-6
     assert len(r.nodes) > 0
 
@@ -377,8 +398,9 @@ def test_pose_flight_path_angle_is_the_arc_end_slope(planner):
     r = planner.plan(start, goal)
     assert r, r.reason
     tr = r.trajectory
-    assert tr.tan_gamma([0.0])[0] == pytest.approx(math.tan(math.radians(5.0)), abs=1e-9)
-    assert tr.tan_gamma([tr.horizontal_length_m])[0] == pytest.approx(math.tan(math.radians(-2.0)), abs=1e-6)
+    tg = tan_gamma(tr, np.array([0.0, 1.0]))
+    assert tg[0, 0] == pytest.approx(math.tan(math.radians(5.0)), abs=1e-9)
+    assert tg[-1, 1] == pytest.approx(math.tan(math.radians(-2.0)), abs=1e-6)
     assert_climb_ok(tr, VERT.tan_max)
     assert_bands_ok(tr, planner.graph.airspace)
     r = planner.plan(Pose3D.from_compass(100, 100, 0, 45, gamma_deg=9.0), goal)
