@@ -39,8 +39,10 @@ def test_without_replanning_the_disturbance_drives_the_vehicle_off(urban):
     miss = np.hypot(*(f.track[-1, 1:] - goal.xy))
     margin_entries = int((graph.airspace.clearance(f.track[:, 1:]) <= 0).sum())
     assert f.companion.replans == 1
-    assert f.companion.state is not State.ARRIVED
-    assert miss > 50.0 or in_zone(cfg.path, f.track[:, 1:]) > 0 or margin_entries > 0
+    # the drift takes it into a zone margin (never into a zone), where, replanning off, it holds
+    assert margin_entries > 0 and in_zone(cfg.path, f.track[:, 1:]) == 0
+    assert f.companion.state is State.HOLD and miss > 50.0
+    assert statustexts(f) == ["CPG: in a zone margin, replanning off: holding out"]  # (50 characters)
 
 
 def test_stale_telemetry_leads_to_a_hold_then_the_flight_resumes(urban):
@@ -96,8 +98,11 @@ def test_a_gust_into_a_margin_leads_to_hold_or_rejoin_and_recovery(urban):
     assert "by" in pushed
     after = f.track[f.track[:, 0] > 15.05]
     assert (graph.airspace.clearance(after[:20, 1:]) <= 0).any(), "the push must land in a margin"
+    # a shallow margin: a rejoin from the nearest free point, no hold (nothing announced but the arrival)
     texts = [e.text for e in f.companion.events]
-    assert any("margin" in t for t in texts)
+    assert "inside a zone margin: replanning from the nearest free point" in texts
+    assert not any(e.data.get("to") == "hold" for e in f.events("state"))
+    assert statustexts(f) == ["CPG: target reached, holding"]
     assert in_zone(cfg.path, f.track[:, 1:]) == 0
     assert f.companion.state is State.ARRIVED
 

@@ -181,17 +181,17 @@ def test_a_vehicle_above_the_altitude_limits_holds_and_says_why(paper3d):
     goal = Pose3D.from_compass(1000.0, -2000.0, 450.0, 90.0)
     comp, track, wire = fly(graph, goal, (cfg.origin.lat_deg, cfg.origin.lon_deg, cfg.origin.alt_m),
                             start=(-1000.0, -2000.0, 560.0, 90.0), duration_s=200.0)
-    assert any(t.startswith("CPG: altitude 560 m outside the graph's altitude") for t in wire.texts), wire.texts
+    assert wire.texts[0] == "CPG: altitude 560 m outside the graph's altitude l", wire.texts  # (50 characters)
     sps = np.array(wire.setpoints)
     assert sps[:, 2].max() <= 500.0 + 1e-3
     assert track[-1, 3] <= 500.0
-    assert comp.state in (State.FLYING, State.ARRIVED)
+    assert comp.state is State.FLYING  # (200 s: on its way, the target 2 km off)
 
 
 def test_a_trajectory_through_a_band_never_reaches_the_vehicle(paper3d):
     """A fault upstream: the trajectory being flown runs through ridge R at 60 m (band 0–100 m). With
     replanning off (nothing else steers it away) it is held at the margin: its setpoints stop there
-    (refused by the gate, or the vehicle, a metre behind them, is found at the margin first)."""
+    (the vehicle, a metre behind them, is found in the margin before the gate has to refuse one)."""
     from cpgplan.query.trajectory import Trajectory3D
 
     cfg, graph = paper3d
@@ -214,7 +214,8 @@ def test_a_trajectory_through_a_band_never_reaches_the_vehicle(paper3d):
     comp, track, wire = fly(graph, goal, (cfg.origin.lat_deg, cfg.origin.lon_deg, cfg.origin.alt_m),
                             start=(-3500.0, 4000.0, 60.0, 90.0), duration_s=120.0, setup=inject, replanning=False)
     assert comp.state is State.HOLD
-    assert any(t.startswith(("CPG: trajectory leads into a zone margin", "CPG: in a zone margin")) for t in wire.texts)
+    assert wire.texts == ["CPG: in a zone margin, replanning off: holding out"]  # (50 characters)
+    assert not any(e.kind == "setpoint_blocked" for e in comp.events)
     assert not zones.in_margin(np.array(wire.setpoints), tol=0.01).any()
     assert not zones.inside(track[:, 1:4]).any()
 
@@ -253,7 +254,7 @@ def test_flies_over_a_low_building_and_under_a_ceiling(block):
 
 def test_blown_up_into_the_ceilings_margin_it_rejoins_below(block):
     """A 12 m updraught under the approach volume puts the copter into the margin under its floor:
-    it replans from below the margin (or holds there), is never sent a setpoint in the margin, and
+    it replans once from below the margin (no hold), is never sent a setpoint in the margin, and
     arrives."""
     path, cfg, graph = block
     zones = Zones3D(path)
@@ -285,8 +286,11 @@ def test_blown_up_into_the_ceilings_margin_it_rejoins_below(block):
     assert zones.in_margin(tr[:, 1:4]).any()  # it was in the margin
     assert comp.state is State.ARRIVED
     assert not zones.in_margin(np.array(wire.setpoints), tol=0.01).any()
-    assert any(e.kind == "replan" and e.data["trigger"] in ("margin", "retry") for e in comp.events) or \
-        any(e.kind == "state" and e.data.get("to") == "hold" for e in comp.events)
+    rejoins = [e for e in comp.events if e.kind == "replan" and e.data["trigger"] == "margin"]
+    assert len(rejoins) == 1 and rejoins[0].t_ns * 1e-9 >= pushed["t"]
+    assert rejoins[0].data["start_up_m"] <= CEILING_FLOOR_M - zones.margin  # from below the margin
+    assert not any(e.kind == "state" and e.data.get("to") == "hold" for e in comp.events)
+    assert wire.texts == ["CPG: target reached, holding"]
 
 
 @pytest.mark.parametrize("action", ["hold", "stop"])

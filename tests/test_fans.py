@@ -18,6 +18,7 @@ from shapely.geometry import LineString, Point
 from checks import dense_path, joint_errors, violations
 from cpgplan.errors import CpgError
 from cpgplan.query.fans import fan_poses
+from cpgplan.query.results import QueryStatus
 from cpgplan.poses import Pose2D
 from cpgplan.query.planner import Planner
 
@@ -51,7 +52,10 @@ def test_a_start_pointing_away_turns_through_a_fan_shorter_and_as_safe(graph, ai
     plain = Planner(graph, fans=False).plan(start, goal, improve=False)
     fanned = Planner(graph, fan_radius_m=40.0).plan(start, goal, improve=False)
     assert fanned, fanned.reason
-    assert not plain or fanned.length_m < plain.length_m - 100.0, (fanned.length_m, plain.length_m)
+    if heading == 225.0:  # the graph alone has no start arc towards the south-west corner that leads on
+        assert plain.status is QueryStatus.UNREACHABLE, plain
+    else:
+        assert plain and fanned.length_m < plain.length_m - 100.0, (fanned.length_m, plain.length_m)
     t = fanned.trajectory
     assert violations(airspace, dense_path(t)) == {"outside_domain": 0, "domain_margin": 0, "in_zone": 0}
     gap, jump = joint_errors(t)

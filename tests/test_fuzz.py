@@ -158,12 +158,13 @@ def test_the_fuzzer_catches_a_setpoint_outside_the_domain_and_an_exception(fuzze
 
 
 def test_garbage_leaves_the_flight_exactly_as_it_was(fuzzer):
-    res = fuzzer(11).run(1, regimes=["garbage"])
+    # seed 1: no mutated frame of the autopilot's passes the CRC by chance, so the output is compared
+    # with the clean flight's (with seed 11 one COMMAND_ACK did, and the comparison is not made)
+    res = fuzzer(1).run(1, regimes=["garbage"])
     (ep,) = res.episodes
     assert ep.final_state == "arrived"
     assert ep.hostile_frames > 5000 and ep.setpoints > 500
-    assert ep.identical_to_clean in (True, None)  # None: a mutated frame passed the CRC (counted)
-    assert ep.identical_to_clean is True or ep.accidental > 0
+    assert ep.accidental == 0 and ep.identical_to_clean is True
     assert ep.link["bytes_dropped"] > 0 and ep.link["frames_rejected"] > 0 and ep.link["unknown_ids"] > 0
     assert ep.link["from_other"] > 0
 

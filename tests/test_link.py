@@ -123,7 +123,7 @@ def test_corrupt_and_truncated_frames_are_dropped_and_counted():
     truncated = L.encode(SAMPLES[4])[:-5]
     res = L.decode_frames(b"\x00garbage" + a + bytes(b) + c + truncated)
     assert res.messages == [SAMPLES[1], SAMPLES[0]]
-    assert res.frames_rejected >= 1
+    assert res.frames_rejected == 1  # the bad CRC (the garbage and the truncated frame: bytes dropped)
     assert res.bytes_dropped == len(b"\x00garbage") + len(b) + len(truncated)
 
 
@@ -187,13 +187,21 @@ def test_parse_connection_accepts_the_documented_forms(conn, kind):
         assert ep.baud == 57600
 
 
+FORMS = ("use udpin:HOST:PORT (listen, e.g. udpin:127.0.0.1:14550), udpout:HOST:PORT (send to, e.g. "
+         "udpout:127.0.0.1:14550), tcp:HOST:PORT (connect, e.g. tcp:127.0.0.1:5760), or a serial device "
+         "/dev/ttyX[,BAUD] (e.g. /dev/ttyACM0,115200)")
+
+
 @pytest.mark.parametrize("conn", ["udp:127.0.0.1:14550", "udpin:127.0.0.1", "tcp:host:99999", "ttyS0",
                                   "udpout:127.0.0.1:0", "", "/dev/ttyS0,fast"])
 def test_parse_connection_rejects_with_the_accepted_forms(conn):
     with pytest.raises(LinkError) as err:
         L.parse_connection(conn)
     assert isinstance(err.value, CompanionError)
-    assert "udpin" in str(err.value) or "port" in str(err.value)
+    if conn in ("tcp:host:99999", "udpout:127.0.0.1:0"):
+        assert str(err.value) == f"bad port in {conn!r}: use 1..65535 (0 = any free port, udpin only)"
+    else:
+        assert str(err.value) == f"cannot understand connection {conn!r}; {FORMS}"
 
 
 def test_serial_without_device_says_what_to_do():
@@ -291,7 +299,7 @@ def test_corrupt_datagrams_on_a_live_link_are_counted_not_raised(pair):
     ap.send(SAMPLES[2])
     env = comp.recv(1.0)
     assert env.msg == SAMPLES[2]
-    assert comp.stats.frames_rejected >= 1 and comp.stats.bytes_dropped == len(b"\xfd\x05junk") + len(raw)
+    assert comp.stats.frames_rejected == 2 and comp.stats.bytes_dropped == len(b"\xfd\x05junk") + len(raw)
 
 
 def test_drain_returns_everything_already_received_in_order(pair):

@@ -141,8 +141,19 @@ def test_every_returned_path_stays_in_the_domain_and_out_of_every_zone(scn):
                                       contour_spacing_m=100, min_separation_m=40, compat_distance_m=5),
                        Sigma(350, 70, 10))
     r = Planner(g).plan(start, goal)
-    if not r:
-        assert r.status in QueryStatus and r.trajectory is None
+    if not r:  # the goal (its pose, then its arcs) is judged first, then the start
+        assert r.trajectory is None and r.length_m == float("inf")
+        goal_out, start_out = (sum(violations(air, p.xy[None], tol=0.0).values()) > 0 for p in (goal, start))
+        if goal_out:  # the test's own check: outside the domain, in its edge's margin or a zone's
+            assert r.status is QueryStatus.GOAL_BLOCKED and r.reason.startswith(f"{goal} is "), r.reason
+        else:
+            why = {QueryStatus.GOAL_BLOCKED: (f"{goal} points into", f"no admissible arc reaches the goal {goal}")}
+            if start_out:
+                why[QueryStatus.START_BLOCKED] = (f"{start} is ",)
+            else:
+                why[QueryStatus.START_BLOCKED] = (f"{start} points into", f"no admissible arc leaves the start {start}")
+                why[QueryStatus.UNREACHABLE] = (f"the graph joins no arc from {start} to the goal {goal}",)
+            assert r.status in why and r.reason.startswith(why[r.status]), (r.status, r.reason)
     assume(bool(r))  # a scenario without a path proves nothing here; hypothesis fails if most have none
     v = violations(air, dense_path(r.trajectory))
     assert v == {"outside_domain": 0, "domain_margin": 0, "in_zone": 0}, v

@@ -26,10 +26,6 @@ def _dense(x0, y0, th, L, coef, n=129):
     return np.stack([x0[:, None] + x * c - y * s, y0[:, None] + x * s + y * c], -1)  # (k, n, 2)
 
 
-def _grown(poly):
-    return poly.buffer(MARGIN, 64)
-
-
 def _min_dist(pts, poly):
     import shapely
 
@@ -57,8 +53,7 @@ def test_a_zone_across_the_route_is_flown_around_and_its_expiry_restores_the_rou
     before = pl.plan(START, GOAL, improve=False)
     assert before
     zone = _zone_across(before.trajectory)
-    assert _grown(zone).intersects(Polygon(_route_samples(before.trajectory)).exterior) or \
-        _min_dist(_route_samples(before.trajectory)[None], zone)[0] < MARGIN
+    assert _min_dist(_route_samples(before.trajectory)[None], zone)[0] == 0.0  # the route runs through it
     pl.restrict("tfr", zone)
     after = pl.plan(START, GOAL)
     assert after and after.length_m > before.length_m
@@ -99,11 +94,8 @@ def test_goal_arcs_through_a_new_zone_are_dropped(stored):
     assert pl.replan(START)
     pl.restrict("ring", box(880, 650, 1000, 800).difference(box(930, 720, 970, 760)))
     r = pl.replan(START, search_if_stale=True)
-    if r:  # any path found must keep out of the zone
-        assert _min_dist(_route_samples(r.trajectory)[None], box(880, 650, 1000, 800).difference(
-            box(930, 720, 970, 760)))[0] > MARGIN
-    else:
-        assert r.status in (QueryStatus.GOAL_BLOCKED, QueryStatus.UNREACHABLE)
+    # the goal sits in the ring's 40 m hole (20 m free within the margin): no arc of the goal's leaves it
+    assert r.status is QueryStatus.GOAL_BLOCKED and r.reason.endswith("past the pop-up zones"), r.reason
 
 
 def test_bad_polygons_are_refused_with_a_message(stored):
