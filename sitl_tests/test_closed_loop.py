@@ -75,7 +75,7 @@ def test_stale_telemetry_can_stop_streaming_instead(urban):
     assert f.companion.state is State.FLYING
 
 
-def test_a_gust_into_a_margin_leads_to_hold_or_rejoin_and_recovery(urban):
+def test_a_gust_into_a_margin_leads_to_a_rejoin_and_recovery(urban):
     cfg, graph = urban
     # 15 s in, push the copter sideways to a point 3 m deep in the nearest zone margin
     pushed = {}
