@@ -1,7 +1,7 @@
 """The loop under hostile MAVLink (``tools/fuzz.py``): a short seeded run of each regime, the fuzzer's
 own checks shown to catch what they claim to, and a regression test for every bug it found.
 
-The full run is ``python -m tools.fuzz --frames 100000 --seed 1`` (figures in the README).
+The full run is ``python -m tools.fuzz --frames 100000 --seed 1`` (figures in docs/fuzzing.md).
 """
 
 from __future__ import annotations

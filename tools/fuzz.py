@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python -m tools.fuzz --frames 100000 --seed 1      # the full run (figures in the README)
+    python -m tools.fuzz --frames 100000 --seed 1      # the full run (figures in docs/fuzzing.md)
     python -m tools.fuzz --frames 3000 --seed 7 --json out/fuzz.json
 
 Set-up
@@ -86,9 +86,12 @@ reboot                2-5 s of positions with time_boot_ms restarting at 0 (then
 gps_loss              2-6 s of positions with lat = lon = 0 (the real stream paused)          hold [11]
 ====================  ======================================================================  ============
 
-[1] ``MavlinkLink._fill`` stops reading at an empty datagram (``_UdpIn.read`` returns b"" for both
-    "nothing waiting" and "empty datagram"): the datagrams behind it wait for the next drain. Two per
-    drain and the backlog grows without bound. A link.py bug, reported; sent at a low rate here.
+[1] found by this fuzzer and fixed (fdf40e3): ``MavlinkLink._fill`` stopped reading at an empty datagram
+    (the transport's read returned b"" for both "nothing waiting" and "empty datagram"), so the datagrams
+    behind it waited for the next drain and two per drain grew the backlog without bound; the read now
+    returns None for "nothing waiting" and ``_fill`` reads on past an empty one (regression test:
+    ``tests/test_fuzz.py::test_empty_datagrams_do_not_hold_back_the_datagrams_behind_them``). The case keeps
+    the low rate, and its absence from garbage episodes, chosen while the bug was open.
 [2] the direction comes from ATTITUDE (if within 0.5 s), else the position is dropped (FrameError).
 [3] the replan start is predicted ``planning_latency_s`` ahead (up to 16 m) along that velocity.
 [4] taken until the next real position (one telemetry period): a replan from there, a hold at the nearest
@@ -116,10 +119,12 @@ gps_loss              2-6 s of positions with lat = lon = 0 (the real stream pau
 [12] SET_POSITION_TARGET_GLOBAL_INT setpoints (no EKF origin needed) until the origin comes (the companion
     asks for it every 2 s), LOCAL_NED about it from then on.
 
-Not a case, a known limit: one forged position within ``target_tolerance_m`` of the target makes the
-state machine ARRIVED (terminal) and hold there, so the vehicle flies to the target in a straight line.
-``gpi_jump`` keeps ``JUMP_TARGET_CLEAR_M`` away from the target, and an ARRIVED episode must have its truth
-at the target. (A confirmation over two positions received at different loop times would close it.)
+Not a case, a limit found by this fuzzer and narrowed (43ff8ed): one forged position within
+``target_tolerance_m`` of the target made the state machine ARRIVED (terminal), so the vehicle flew to the
+target in a straight line; an arrival now needs ``ARRIVAL_SAMPLES`` (2) positions in a row within the
+tolerance (``tests/test_safety.py::test_one_forged_position_at_the_target_is_not_an_arrival``). Two forged
+positions in a row still would, which only MAVLink 2 signing (``--signing-key``) stops: ``gpi_jump`` keeps
+``JUMP_TARGET_CLEAR_M`` away from the target, and an ARRIVED episode must have its truth at the target.
 
 "Plausible" GPS_GLOBAL_ORIGIN (the fuzzer's own statement of the rule it checks): not lat = lon = 0,
 |lat| <= 90°, |lon| <= 180°, altitude -1000..10000 m MSL. Each delivered plausible one from the
