@@ -39,8 +39,10 @@ def test_without_replanning_the_disturbance_drives_the_vehicle_off(urban):
     miss = np.hypot(*(f.track[-1, 1:] - goal.xy))
     margin_entries = int((graph.airspace.clearance(f.track[:, 1:]) <= 0).sum())
     assert f.companion.replans == 1
-    assert f.companion.state is not State.ARRIVED
-    assert miss > 50.0 or in_zone(cfg.path, f.track[:, 1:]) > 0 or margin_entries > 0
+    # the drift takes it into a zone margin (never into a zone), where, replanning off, it holds
+    assert margin_entries > 0 and in_zone(cfg.path, f.track[:, 1:]) == 0
+    assert f.companion.state is State.HOLD and miss > 50.0
+    assert statustexts(f) == ["CPG: in a zone margin, replanning off: holding out"]  # (50 characters)
 
 
 def test_stale_telemetry_leads_to_a_hold_then_the_flight_resumes(urban):
@@ -58,13 +60,22 @@ def test_stale_telemetry_leads_to_a_hold_then_the_flight_resumes(urban):
 
 
 def test_stale_telemetry_can_stop_streaming_instead(urban):
+    """stale_action = stop: from 1 s (stale_telemetry_s) after the last position to its return, not
+    one setpoint is sent; announced once; once positions come again the setpoints resume."""
     cfg, graph = urban
     s = CompanionSettings(stale_action="stop")
     f = fly(cfg, graph, settings=s, setup=lambda sim: sim.telemetry_pause(20.0, 3.0), duration_s=40)
-    assert "CPG: telemetry stale, setpoints stopped" in statustexts(f)
+    assert statustexts(f).count("CPG: telemetry stale, setpoints stopped") == 1
+    t = f.setpoint_times()
+    stop_t = next(e.t_ns for e in f.events("state") if e.data.get("to") == "stopped") * 1e-9
+    assert 21.0 <= stop_t <= 21.2  # 1 s after the last position, within one 10 Hz tick
+    assert ((t > stop_t - 0.5) & (t < stop_t)).sum() >= 4  # streaming until then ...
+    assert not ((t >= stop_t) & (t < 23.0)).any()  # ... then none while the positions are missing
+    assert ((t >= 23.0) & (t < 26.0)).sum() >= 20  # and streaming again once they are back
+    assert f.companion.state is State.FLYING
 
 
-def test_a_gust_into_a_margin_leads_to_hold_or_rejoin_and_recovery(urban):
+def test_a_gust_into_a_margin_leads_to_a_rejoin_and_recovery(urban):
     cfg, graph = urban
     # 15 s in, push the copter sideways to a point 3 m deep in the nearest zone margin
     pushed = {}
@@ -87,8 +98,11 @@ def test_a_gust_into_a_margin_leads_to_hold_or_rejoin_and_recovery(urban):
     assert "by" in pushed
     after = f.track[f.track[:, 0] > 15.05]
     assert (graph.airspace.clearance(after[:20, 1:]) <= 0).any(), "the push must land in a margin"
+    # a shallow margin: a rejoin from the nearest free point, no hold (nothing announced but the arrival)
     texts = [e.text for e in f.companion.events]
-    assert any("margin" in t for t in texts)
+    assert "inside a zone margin: replanning from the nearest free point" in texts
+    assert not any(e.data.get("to") == "hold" for e in f.events("state"))
+    assert statustexts(f) == ["CPG: target reached, holding"]
     assert in_zone(cfg.path, f.track[:, 1:]) == 0
     assert f.companion.state is State.ARRIVED
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -131,12 +132,14 @@ class Wire:
     """An observer: every position setpoint the companion sent, as ENU (E, N, U) m about ``origin``
     (lat, lon, alt), read as ArduCopter reads it (LOCAL_NED about the EKF origin, assumed at ``origin``,
     in its Location arithmetic: :mod:`companion.ap_location`, which the companion's frames do not use),
-    with the loop time it was sent at (``times``, ns); and the STATUSTEXTs."""
+    with the loop time it was sent at (``times``, ns) and its velocity (``velocities``, ENU m/s; NaN for
+    a plane's carrot); and the STATUSTEXTs."""
 
     def __init__(self, lat0: float, lon0: float, alt0: float):
         self.o = (lat0, lon0, alt0)
         self.setpoints: list[tuple[float, float, float]] = []
         self.times: list[int] = []
+        self.velocities: list[tuple[float, float, float]] = []
         self.texts: list[str] = []
 
     def on_received(self, env) -> None:
@@ -148,7 +151,12 @@ class Wire:
     def on_sent(self, msg, raw: bytes, t_ns: int) -> None:
         n = len(self.setpoints)
         self._read(msg)
-        self.times += [t_ns] * (len(self.setpoints) - n)
+        if len(self.setpoints) > n:
+            self.times.append(t_ns)
+            # MAVLink's NED velocities (vx north, vy east, vz down) as ENU
+            v = (msg.vy, msg.vx, -msg.vz) if isinstance(msg, (M.SetPositionTargetLocalNed, M.SetPositionTargetGlobalInt)) \
+                else (math.nan,) * 3
+            self.velocities.append(tuple(map(float, v)))
 
     def _read(self, msg) -> None:
         lat0, lon0, alt0 = self.o

@@ -139,17 +139,19 @@ def test_a_vehicle_above_the_altitude_limits_holds_and_says_why(paper3d):
     goal = Pose3D.from_compass(1000.0, -2000.0, 450.0, 90.0)
     comp, track, wire = fly(graph, goal, (cfg.origin.lat_deg, cfg.origin.lon_deg, cfg.origin.alt_m),
                             start=(-1000.0, -2000.0, 560.0, 90.0), duration_s=200.0)
-    assert any(t.startswith("CPG: altitude 560 m outside the graph's altitude") for t in wire.texts), wire.texts
+    assert wire.texts[0] == "CPG: altitude 560 m outside the graph's altitude l", wire.texts  # (50 characters)
+    # said once, not again for each metre it descends (559 m, 558 m, ...)
+    assert sum(t.startswith("CPG: altitude ") for t in wire.texts) == 1, wire.texts
     sps = np.array(wire.setpoints)
     assert sps[:, 2].max() <= 500.0 + 1e-3
     assert track[-1, 3] <= 500.0
-    assert comp.state in (State.FLYING, State.ARRIVED)
+    assert comp.state is State.FLYING  # (200 s: on its way, the target 2 km off)
 
 
 def test_a_trajectory_through_a_band_never_reaches_the_vehicle(paper3d):
     """A fault upstream: the trajectory being flown runs through ridge R at 60 m (band 0–100 m). With
     replanning off (nothing else steers it away) it is held at the margin: its setpoints stop there
-    (refused by the gate, or the vehicle, a metre behind them, is found at the margin first)."""
+    (the vehicle, a metre behind them, is found in the margin before the gate has to refuse one)."""
     from cpgplan.query.trajectory import Trajectory3D
 
     cfg, graph = paper3d
@@ -172,7 +174,8 @@ def test_a_trajectory_through_a_band_never_reaches_the_vehicle(paper3d):
     comp, track, wire = fly(graph, goal, (cfg.origin.lat_deg, cfg.origin.lon_deg, cfg.origin.alt_m),
                             start=(-3500.0, 4000.0, 60.0, 90.0), duration_s=120.0, setup=inject, replanning=False)
     assert comp.state is State.HOLD
-    assert any(t.startswith(("CPG: trajectory leads into a zone margin", "CPG: in a zone margin")) for t in wire.texts)
+    assert wire.texts == ["CPG: in a zone margin, replanning off: holding out"]  # (50 characters)
+    assert not any(e.kind == "setpoint_blocked" for e in comp.events)
     assert not zones.in_margin(np.array(wire.setpoints), tol=0.01).any()
     assert not zones.inside(track[:, 1:4]).any()
 
@@ -211,7 +214,7 @@ def test_flies_over_a_low_building_and_under_a_ceiling(block):
 
 def test_blown_up_into_the_ceilings_margin_it_rejoins_below(block):
     """A 12 m updraught under the approach volume puts the copter into the margin under its floor:
-    it replans from below the margin (or holds there), is never sent a setpoint in the margin, and
+    it replans once from below the margin (no hold), is never sent a setpoint in the margin, and
     arrives."""
     path, cfg, graph = block
     zones = Zones3D(path)
@@ -243,8 +246,56 @@ def test_blown_up_into_the_ceilings_margin_it_rejoins_below(block):
     assert zones.in_margin(tr[:, 1:4]).any()  # it was in the margin
     assert comp.state is State.ARRIVED
     assert not zones.in_margin(np.array(wire.setpoints), tol=0.01).any()
-    assert any(e.kind == "replan" and e.data["trigger"] in ("margin", "retry") for e in comp.events) or \
-        any(e.kind == "state" and e.data.get("to") == "hold" for e in comp.events)
+    rejoins = [e for e in comp.events if e.kind == "replan" and e.data["trigger"] == "margin"]
+    assert len(rejoins) == 1 and rejoins[0].t_ns * 1e-9 >= pushed["t"]
+    assert rejoins[0].data["start_up_m"] <= CEILING_FLOOR_M - zones.margin  # from below the margin
+    assert not any(e.kind == "state" and e.data.get("to") == "hold" for e in comp.events)
+    assert wire.texts == ["CPG: target reached, holding"]
+
+
+@pytest.mark.parametrize("action", ["hold", "stop"])
+def test_stale_telemetry_on_a_3d_graph_holds_at_the_vehicles_altitude_or_stops(block, action):
+    """Positions stop for 4 s while the copter climbs from 10 m to 25 m across the block (over the
+    11.1 m building). Hold: from
+    1 s (stale_telemetry_s) after the last one, one fixed point at zero velocity, at the vehicle's
+    altitude then (not the start's or the target's), within the graph's altitude limits, announced
+    once; stop: no setpoint at all until positions come back. Either way the flight goes on."""
+    path, cfg, graph = block
+    settings = CompanionSettings(cruise_speed_mps=6.0, target_tolerance_m=3.0, stale_action=action)
+    goal = Pose3D.from_compass(190.0, 65.0, 25.0, 90.0)
+    pause, stale_s = (14.0, 4.0), settings.stale_telemetry_s  # (start s, duration s): in the climb
+    wire, track = Wire(*BLOCK_ORIGIN), []
+
+    def on_step(sim, link, t):
+        if not track:
+            sim.telemetry_pause(*pause)
+        track.append((t, sim.state.up_m))
+
+    comp, _ = fly_lockstep(graph, graph.airspace, observer=wire, duration_s=150.0, target=goal, settings=settings,
+                           on_step=on_step, sim_kw=dict(start_east_m=10.0, start_north_m=65.0, start_heading_deg=90.0,
+                                                        start_alt_m=10.0))
+    t, sps, vel = np.array(wire.times) * 1e-9, np.array(wire.setpoints), np.array(wire.velocities)
+    tr = np.array(track)
+    t0, back = pause[0] + stale_s, pause[0] + pause[1]  # stale after this (within a 10 Hz tick); positions back
+    late = (t > t0 + 0.1) & (t < back)
+    text = {"hold": "CPG: telemetry stale, holding", "stop": "CPG: telemetry stale, setpoints stopped"}[action]
+    assert wire.texts.count(text) == 1 and not any("telemetry stale" in x for x in wire.texts if x != text)
+    assert ((t > pause[0] - 0.5) & (t < pause[0])).sum() >= 4  # streaming before the pause
+    if action == "hold":
+        assert late.sum() >= 25  # 10 Hz for the ~2.9 s of stale telemetry
+        held = sps[late]
+        assert np.ptp(held, axis=0).max() < 0.01  # one fixed point (float32 on the wire)
+        assert (vel[late] == 0.0).all()
+        up_then = tr[np.searchsorted(tr[:, 0], pause[0]), 1]  # the vehicle's altitude at its last position
+        assert 14.0 < up_then < 22.0  # (climbing, from 10 m to 25 m)
+        assert abs(held[0, 2] - up_then) < 1.5
+        lo, hi = graph.vertical.floor_m, graph.vertical.ceiling_m
+        assert lo <= held[0, 2] <= hi
+    else:
+        assert not late.any()
+    assert ((t >= back) & (t < back + 3.0)).sum() >= 20  # setpoints again once positions are back
+    assert comp.state is State.ARRIVED
+    assert not Zones3D(path).in_margin(sps, tol=0.01).any()
 
 
 def test_the_gate_refuses_a_setpoint_in_a_band_and_sends_one_outside(paper3d):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from companion import messages as M
 from companion.core.base import (
     HOLD_MIN_DWELL_S,
@@ -36,7 +38,9 @@ class Holds:
         return self._emit(t_ns, self._hold)
 
     def _enter_hold(self, t_ns: int, why: str) -> list:
-        first = self.state is not State.HOLD or self._hold_reason != why
+        # said once per kind of hold: a reason that differs only in its numbers ("altitude 560 m ...",
+        # "altitude 559 m ...") is the same hold (one STATUSTEXT per change, not per metre)
+        first = self.state is not State.HOLD or _kind(self._hold_reason) != _kind(why)
         if self.state is not State.HOLD:
             self._hold_since_ns = t_ns
         self._hold = self._hold_at_vehicle(t_ns)
@@ -79,3 +83,8 @@ class Holds:
         xyz = self.space.escape_point(self._vehicle_xyz(), clear)
         up = float(xyz[2]) if self.space.dims == 3 else self._up()
         return hold_setpoint(t_ns, float(xyz[0]), float(xyz[1]), up, self.pose.psi)
+
+
+def _kind(reason: str) -> str:
+    """A hold's reason without its numbers."""
+    return re.sub(r"[-+]?\d[\d.]*", "#", reason)
