@@ -104,7 +104,10 @@ MUTANTS = (
             Edit("cpgplan/airspace/planar.py", "d = np.minimum(d, self._zones_distance(x, y, pts) - self.margin_m)",
                  "d = np.minimum(d, self._zones_distance(x, y, pts))"),
             Edit("cpgplan/airspace/planar.py", "np.hypot(x - cx, y - cy) - (r + self.margin_m))",
-                 "np.hypot(x - cx, y - cy) - r)")),
+                 "np.hypot(x - cx, y - cy) - r)"),
+            # and the domain's edge in the shapely path too, so that both paths agree (the mutant was killed
+            # before only because they did not: the test's reference was the module's own shapely path)
+            Edit("cpgplan/airspace/planar.py", "d = np.where(inside, d, -d) - self.margin_m", "d = np.where(inside, d, -d)")),
            ("tests/test_clearance.py::test_kernel_equals_shapely_distance",
             "tests/test_admissibility.py::test_margin_is_respected_to_the_centimetre"),
            rule="zones are inflated by the safety margin"),
