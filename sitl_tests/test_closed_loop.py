@@ -42,7 +42,12 @@ def test_without_replanning_the_disturbance_drives_the_vehicle_off(urban):
     # the drift takes it into a zone margin (never into a zone), where, replanning off, it holds
     assert margin_entries > 0 and in_zone(cfg.path, f.track[:, 1:]) == 0
     assert f.companion.state is State.HOLD and miss > 50.0
-    assert statustexts(f) == ["CPG: in a zone margin, replanning off: holding out"]  # (50 characters)
+    # the gate sees the drift first (the way to the setpoint crosses the margin: a reachable point is
+    # sent), then the hold; each said once per episode, nothing else said
+    texts = statustexts(f)
+    assert texts[0] == "CPG: way blocked, flying a safe point"
+    assert texts.count("CPG: in a zone margin, replanning off: holding out") == 1  # (50 characters)
+    assert set(texts) == {"CPG: way blocked, flying a safe point", "CPG: in a zone margin, replanning off: holding out"}
 
 
 def test_stale_telemetry_leads_to_a_hold_then_the_flight_resumes(urban):

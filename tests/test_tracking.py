@@ -44,11 +44,15 @@ def test_cross_and_along_track_errors_are_measured_against_the_path(graph):
     assert tr.cross_m == pytest.approx(4.0, abs=0.05)
     sp = setpoints(out)[-1]
     assert tr.along_m == pytest.approx(sp[0] - 100.0, abs=0.05)  # the setpoint's lead over the vehicle, m
-    ap.n = 98.0  # 2 m right of the path: negative, and the peak stays near 4 m
+    ap.n = 99.5  # 0.5 m right of the path: negative, and the peak stays near 4 m
     out = ap.step(follow=False)
-    assert comp.tracking.cross_m == pytest.approx(-2.0, abs=0.05)
-    assert comp.tracking.cross_rate_mps == pytest.approx(-6.0 / 0.1, rel=0.02)
+    assert comp.tracking.cross_m == pytest.approx(-0.5, abs=0.05)
+    assert comp.tracking.cross_rate_mps == pytest.approx(-4.5 / 0.1, rel=0.02)
     assert 3.9 < comp.tracking.peak_m <= 4.0
+    ap.n = 130.0  # a position 30 m away in one tick (a re-anchor, a reboot): not a tracking error
+    out = ap.step(follow=False)
+    assert comp.tracking.cross_m == pytest.approx(30.0, abs=0.05)
+    assert comp.tracking.peak_m < 4.0
 
 
 def test_an_extra_cap_slows_the_profile_before_the_capped_stretch():

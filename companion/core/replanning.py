@@ -80,6 +80,7 @@ class Replanning:
             v0 = p.ground_speed_mps if self.state is not State.FLYING else None
             self.streamer.limits = self.speed_limits()
             cap = self._near_margin_cap(res.trajectory, self.streamer.limits.cruise_mps)
+            self._tracking_restart()
             self.streamer.set_trajectory(res.trajectory, t_ns, np.array([p.east_m, p.north_m]), v0, extra_cap=cap)
             if self.state is not State.FLYING:
                 self._set_state(t_ns, State.FLYING, "path found: flying")

@@ -6,8 +6,9 @@ trajectory (graph ENU, m):
 
 * the cross-track error e⊥ (> 0: the vehicle is left of the path), the along-track lag (the
   setpoint's arc length minus the vehicle's projection's) and de⊥/dt (m/s, over one tick);
-* the peak |e⊥| remembered with a decay time ``TRACKING_MEMORY_S`` (a gust is remembered for a while,
-  not for the whole flight);
+* the peak |e⊥| on the trajectory being flown, remembered with a decay time ``TRACKING_MEMORY_S``;
+  a new trajectory starts it afresh (once its speed cap has taken it), and a jump of more than
+  ``TRACKING_JUMP_M`` in one tick (a re-anchored position, not the controller's error) is not counted;
 * the wind the autopilot reports: ArduPilot's WIND (speed, the direction it comes from), PX4's
   WIND_COV (its velocity, NED), when they come; logged with the errors.
 
@@ -32,6 +33,7 @@ TRACKING_MEMORY_S = 20.0  # the peak cross-track error decays with this time con
 TRACKING_MIN_SPEED_SHARE = 0.3  # the adapted cruise speed is never below this share of the set one
 TRACKING_EVENT_S = 5.0  # the tracking state goes to the log this often while it limits the speed, s
 CLEARANCE_SAMPLE_M = 2.0  # the trajectory's clearance is sampled this often for the near-margin cap, m
+TRACKING_JUMP_M = 5.0  # a cross-track error that changes more than this from one tick to the next is a jump, m
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +75,8 @@ class Tracking:
         rate = (cross - prev.cross_m) / dt if prev is not None and 0.0 < dt < 1.0 else 0.0
         peak = abs(cross)
         if prev is not None:
+            if abs(cross - prev.cross_m) > TRACKING_JUMP_M:  # a position that jumped (a re-anchor, a reboot),
+                peak, rate = 0.0, 0.0  # not tracking: it is not the controller's error
             peak = max(peak, prev.peak_m * math.exp(-max(dt, 0.0) / TRACKING_MEMORY_S))
         self.tracking = TrackingError(t_ns, cross, float(sp_s_m - s_v), float(rate), float(peak))
         if self._speed_share() < 1.0 and t_ns - self._tracking_logged_ns >= TRACKING_EVENT_S * 1e9:
@@ -84,6 +88,12 @@ class Tracking:
                         {"cross_m": cross, "along_m": sp_s_m - s_v, "cross_rate_mps": rate, "peak_m": peak,
                          "speed_share": self._speed_share(), "wind_enu_mps": list(w) if w is not None else None})
         return self.tracking
+
+    def _tracking_restart(self) -> None:
+        """A new trajectory (a replan, after its speed cap took the peak): measure afresh on it, so that
+        one episode (a gust, a re-anchored position) slows one replan's trajectory, not the flight."""
+        if self.tracking is not None:
+            self.tracking = TrackingError(self.tracking.t_ns, 0.0, 0.0, 0.0, 0.0)
 
     def _take_wind(self, msg) -> None:
         w = wind_from_message(msg)
