@@ -92,7 +92,8 @@ def main(argv=None) -> int:
     print(f"{Path(a.config).name}: {a.repeat} lock-step flights each, paper wind")
     print(f"{'variant':10} {'tick p50 ms':>12} {'tick p99 ms':>12} {'ticks':>7} {'way blocked':>12}  state")
     for name, r in rows.items():
-        print(f"{name:10} {r['tick_ms_median']:12.3f} {r['tick_ms_p99']:12.3f} {r['ticks']:7d} {r['way_blocked']:12d}  {r['state']}")
+        print(f"{name:10} {r['tick_ms_median']:12.3f} {r['tick_ms_p99']:12.3f} {r['ticks']:7d} "
+              f"{r['way_blocked']:12d}  {r['state']}")
     print(f"gate / no gate, median tick: {ratio:.2f}")
     out = Path(a.out or ROOT / "benchmarks" / "results" / ("gate_3d.json" if cfg.dims == 3 else "gate.json"))
     out.parent.mkdir(parents=True, exist_ok=True)
