@@ -148,6 +148,23 @@ def draw_mission(sc: Scenario, zones, planner: Planner, rng: np.random.Generator
             "rejected_draws": rejected}
 
 
+def sent_geodetic(m, ekf) -> tuple[float, float, float | None] | None:
+    """(lat deg, lon deg, alt m MSL or None) of the horizontal position a message the companion sent
+    asks for, read from its fields (None: not a position message). SET_POSITION_TARGET_LOCAL_NED x, y
+    are metres about the EKF origin ``ekf`` (a GeoOrigin) in ArduPilot's spherical ``Location``
+    arithmetic (``companion/ap_location.py``, the simulator's model, not the companion's ``frames.py``)."""
+    from companion import ap_location as AL
+
+    if isinstance(m, M.SetPositionTargetGlobalInt):
+        return m.lat_int * 1e-7, m.lon_int * 1e-7, None
+    if isinstance(m, M.SetPositionTargetLocalNed):
+        lat_e7, lon_e7 = AL.offset((round(ekf.lat_deg * 1e7), round(ekf.lon_deg * 1e7)), float(m.x), float(m.y))
+        return lat_e7 * 1e-7, lon_e7 * 1e-7, ekf.alt_m - float(m.z)
+    if isinstance(m, M.CommandInt) and m.command == M.MAV_CMD_DO_REPOSITION:
+        return m.x * 1e-7, m.y * 1e-7, None
+    return None
+
+
 def sent_positions(flight, zones) -> tuple[np.ndarray, float]:
     """(n, 2) ENU m about the config origin of every horizontal position the companion sent,
     decoded from the message fields, and the largest difference (m) between reading a
@@ -158,25 +175,18 @@ def sent_positions(flight, zones) -> tuple[np.ndarray, float]:
     arithmetic (``companion/ap_location.py``, the simulator's model, which the companion's
     ``frames.py`` does not use): that is where the autopilot flies to. Read with pymap3d's tangent
     plane instead, they are ~0.2 % off (about 1 m at 500 m from the origin)."""
-    from companion import ap_location as AL
-
     ekf = flight.sim.ekf_origin
-    ekf_e7 = (round(ekf.lat_deg * 1e7), round(ekf.lon_deg * 1e7))
     lat, lon, alt, tangent = [], [], [], []
     for m in flight.sent:
-        if isinstance(m, M.SetPositionTargetGlobalInt):
-            la, lo, al = m.lat_int * 1e-7, m.lon_int * 1e-7, None
-        elif isinstance(m, M.SetPositionTargetLocalNed):
-            lat_e7, lon_e7 = AL.offset(ekf_e7, float(m.x), float(m.y))
-            la, lo, al = lat_e7 * 1e-7, lon_e7 * 1e-7, ekf.alt_m - float(m.z)
-            tangent.append((len(lat), pymap3d.ned2geodetic(m.x, m.y, m.z, ekf.lat_deg, ekf.lon_deg, ekf.alt_m)))
-        elif isinstance(m, M.CommandInt) and m.command == M.MAV_CMD_DO_REPOSITION:
-            la, lo, al = m.x * 1e-7, m.y * 1e-7, None
-        else:
+        got = sent_geodetic(m, ekf)
+        if got is None:
             continue
-        lat.append(float(la))
-        lon.append(float(lo))
-        alt.append(zones.alt0 if al is None else float(al))
+        la, lo, al = got
+        if isinstance(m, M.SetPositionTargetLocalNed):
+            tangent.append((len(lat), pymap3d.ned2geodetic(m.x, m.y, m.z, ekf.lat_deg, ekf.lon_deg, ekf.alt_m)))
+        lat.append(la)
+        lon.append(lo)
+        alt.append(zones.alt0 if al is None else al)
     if not lat:
         return np.zeros((0, 2)), 0.0
     xy = zones.enu(np.array(lat), np.array(lon), np.array(alt))

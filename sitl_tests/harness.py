@@ -47,22 +47,29 @@ class Flight:
     sim: Simulator
     track: np.ndarray  # (n, 3): sim time s, east m, north m (truth)
     sent: list = field(default_factory=list)  # messages the companion sent
+    # per message in ``sent``: the last GLOBAL_POSITION_INT the companion had received before it (or None)
+    seen: list = field(default_factory=list)
 
     def events(self, kind: str):
         return [e for e in self.companion.events if e.kind == kind]
 
 
 class Capture:
-    """An observer keeping every message the companion sent (in ``sent``)."""
+    """An observer keeping every message the companion sent (in ``sent``) and, beside each, the
+    last GLOBAL_POSITION_INT it had received from the autopilot (in ``seen``)."""
 
     def __init__(self, sent: list | None = None):
         self.sent = [] if sent is None else sent
+        self.seen: list = []
+        self._position = None
 
     def on_received(self, env):
-        pass
+        if env.from_target and isinstance(env.msg, M.GlobalPositionInt):
+            self._position = env.msg
 
     def on_sent(self, msg, raw, t_ns):
         self.sent.append(msg)
+        self.seen.append(self._position)
 
     def on_event(self, ev):
         pass
@@ -100,7 +107,7 @@ def fly(cfg, graph, *, vehicle="copter", wind=WindConfig(), copter=CopterParams(
     finally:
         sim.close()
         link.close()
-    return Flight(comp, sim, np.array(track), cap.sent)
+    return Flight(comp, sim, np.array(track), cap.sent, cap.seen)
 
 
 def in_zone(config_path, pts: np.ndarray) -> int:

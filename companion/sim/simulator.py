@@ -129,7 +129,7 @@ class Simulator(MavlinkFace, VehicleModels):
         self._shaped = ([e, n], list(self.vel[:2]), [0.0, 0.0])  # the shaped target: pos, vel, acc (E, N)
         self._gusts = _Gusts(config.wind.gust_sigma_mps, config.wind.gust_seed,
                              sigma_up=config.wind.gust_up_sigma_mps)
-        self._pushes: list[tuple[int, float, float, float]] = []
+        self._pushes: list[tuple[int, float, float, float, bool]] = []
         self._pauses: list[tuple[int, int, bool]] = []
         self.target = self._hold_here()
         self.centre = (self.pos[0], self.pos[1])  # plane loiter centre / carrot
@@ -205,10 +205,16 @@ class Simulator(MavlinkFace, VehicleModels):
         self._snapshot = VehicleState(self.t_s, p[0], p[1], p[2], v[0], v[1], v[2], self.psi, self.bank,
                                       self.mode, self.armed, self.flown_m)
 
-    def push(self, east_m: float, north_m: float, at_s: float | None = None, up_m: float = 0.0) -> None:
-        """Displace the truth position by (east, north, up) m once, at sim time ``at_s`` (None = now)."""
+    def push(self, east_m: float, north_m: float, at_s: float | None = None, up_m: float = 0.0, *,
+             target_follows: bool = False) -> None:
+        """Displace the truth position by (east, north, up) m once, at sim time ``at_s`` (None = now).
+
+        A gust: the copter's position controller then pulls it back to its (shaped) target. With
+        ``target_follows`` the copter's shaped horizontal target moves by as much, keeping its error, as
+        ArduCopter's ``AC_PosControl::handle_ekf_NE_reset`` moves it after an EKF position reset: the
+        copter goes on from where it now is, where the setpoints it is sent take it."""
         at_us = self._t_us if at_s is None else int(round(at_s * 1e6))
-        self._pushes.append((at_us, float(east_m), float(north_m), float(up_m)))
+        self._pushes.append((at_us, float(east_m), float(north_m), float(up_m), bool(target_follows)))
         self._pushes.sort()
 
     def telemetry_pause(self, start_s: float, duration_s: float, *, heartbeat: bool = True) -> None:
@@ -300,10 +306,13 @@ class Simulator(MavlinkFace, VehicleModels):
 
     def _apply_pushes(self) -> None:
         while self._pushes and self._pushes[0][0] <= self._t_us:
-            _, de, dn, du = self._pushes.pop(0)
+            _, de, dn, du, follows = self._pushes.pop(0)
             self.pos[0] += de
             self.pos[1] += dn
             self.pos[2] = max(0.0, self.pos[2] + du)
+            if follows:
+                sp, sv, sa = self._shaped
+                self._shaped = ([sp[0] + de, sp[1] + dn], sv, sa)
 
 
 def _default_params(cfg: SimConfig) -> dict:

@@ -16,7 +16,8 @@ Wind
   ``numpy.random.default_rng(gust_seed)``: a function of the simulated time only, so any step
   sequence yields the same gusts. The plane moves with the vertical gust (its TECS corrects the
   altitude error it makes); the copter's climb-rate loop rejects it as it does the horizontal wind.
-* ``push(east_m, north_m, at_s)``: a one-off displacement of the truth position.
+* ``push(east_m, north_m, at_s)``: a one-off displacement of the truth position (``target_follows``:
+  the copter's position target moves with it, as after an EKF position reset).
 """
 
 from __future__ import annotations
