@@ -8,7 +8,9 @@ margin), two routes of about 300 m whose corners turn along building edges (:dat
 the companion (``CompanionSettings()``: urban.toml has no ``[companion]`` table, so 10 m/s cruise) in
 lock step with the internal simulator's ArduCopter (``sitl_tests/harness.py::fly``, dt 0.02 s) in
 wind from 0, 45, ..., 315° (compass, where the wind comes FROM, as SIM_WIND_DIR) at 4, 6, 8 and
-10 m/s, and once in calm air; always with the simulator's gusts (:data:`GUST_SIGMA_MPS` per axis).
+10 m/s, and once in calm air; the speeds are SIM_WIND_SPD's, with SITL's height profile (at the 30 m
+flown, 0.71 of it: ``WindConfig.sitl``); always with the simulator's gusts (:data:`GUST_SIGMA_MPS`
+per axis, stronger than SITL's SIM_WIND_TURB).
 
 Per flight (:func:`figures`, judged by ``sitl_tests/oracle.py``: the zones read from the TOML with
 tomllib and shapely, positions with pymap3d; nothing of cpgplan's clearance or the companion): the
@@ -24,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -139,15 +140,10 @@ def wind_id(speed: float, from_deg: float) -> str:
     return "calm" if speed == 0 else f"{speed:g}mps_from{from_deg:03.0f}"
 
 
-def wind_enu(speed_mps: float, from_deg: float) -> tuple[float, float]:
-    """The wind's velocity (east, north) m/s: blowing from compass ``from_deg``, towards its opposite."""
-    w = math.radians(from_deg)
-    return -speed_mps * math.sin(w), -speed_mps * math.cos(w)
-
-
 def wind_config(speed_mps: float, from_deg: float) -> WindConfig:
-    return WindConfig(constant_enu_mps=wind_enu(speed_mps, from_deg), gust_sigma_mps=GUST_SIGMA_MPS,
-                      gust_seed=int(1000 * speed_mps + from_deg))
+    """The grid's wind: SITL's SIM_WIND_SPD / SIM_WIND_DIR (its height profile: at 30 m, 0.71 of the
+    speed) and the simulator's gusts, seeded by the wind."""
+    return WindConfig.sitl(speed_mps, from_deg, gust_sigma_mps=GUST_SIGMA_MPS, gust_seed=int(1000 * speed_mps + from_deg))
 
 
 def fly_route(cfg, graph, route: str, speed_mps: float, from_deg: float, **kw):

@@ -14,8 +14,10 @@ Wind: ArduCopter ``SIM_WIND_SPD`` = the grid's speed, ``SIM_WIND_DIR`` = where i
 ``SIM_WIND_TURB`` = 1, the rest as SITL's defaults (as issue 29 flew): SITL's wind grows with height
 as the square root up to SIM_WIND_T_ALT = 60 m, so at the 30 m the copter flies it is 0.71 of
 SIM_WIND_SPD. PX4 SIH: ``SIH_WIND_N`` / ``SIH_WIND_E`` = the speed times the cosine / sine of where it
-comes from (simulator_sih: the air-relative velocity is the ground velocity plus this vector), at any
-height, and SIH has no turbulence.
+comes from (PX4's simulator_sih, where they exist: "wind velocity from north / east direction", the
+air-relative velocity the ground velocity plus this vector), at any height; SIH has no turbulence.
+PX4 builds older than those parameters (the main of 2026-03-02 built here has none) fly calm air only:
+the windy cases are skipped, saying so.
 
 A subset: ``pytest -s sitl_tests/test_ardupilot_wind.py -k '6mps_from100'``. ``SITL_SPEEDUP`` (default 4)
 and ``PX4_SPEEDUP`` (PX4_SIM_SPEED_FACTOR, default 1) set the simulators' speed; the companion keeps pace
@@ -171,7 +173,12 @@ def px4(tmp_path_factory):
     config, graph, zones = _city("wind_city_sih", SIH_HOME)
     with A.px4_sih(workdir, speed_factor=PX4_SPEEDUP) as (link, _):
         take_off(link, ALT_M)
-        yield link, config, graph, zones, workdir
+        try:
+            link.set_param("SIH_WIND_N", 0.0)
+            has_wind = True
+        except TimeoutError:  # SIH's wind parameters came with PX4 after this build (main of 2026-03-02 has none)
+            has_wind = False
+        yield link, config, graph, zones, workdir, has_wind
 
 
 def _px4_to(link, zones, pose, timeout_s: float) -> None:
@@ -189,10 +196,13 @@ def _px4_to(link, zones, pose, timeout_s: float) -> None:
 
 @pytest.mark.parametrize("speed, from_deg", GRID, ids=IDS)
 def test_px4_wind_grid(px4, speed, from_deg):
-    link, config, graph, zones, workdir = px4
+    link, config, graph, zones, workdir, has_wind = px4
+    if speed > 0 and not has_wind:
+        pytest.skip("this PX4 build's SIH has no SIH_WIND_N / SIH_WIND_E parameters: no wind to fly in")
     w = math.radians(from_deg)
-    link.set_param("SIH_WIND_N", speed * math.cos(w))
-    link.set_param("SIH_WIND_E", speed * math.sin(w))
+    if has_wind:
+        link.set_param("SIH_WIND_N", speed * math.cos(w))
+        link.set_param("SIH_WIND_E", speed * math.sin(w))
     rows = []
     for route, (start, _) in W.ROUTES.items():
         _px4_to(link, zones, start, 600.0 / PX4_SPEEDUP + 60)
@@ -200,3 +210,74 @@ def test_px4_wind_grid(px4, speed, from_deg):
         rows.append(_flight(link, zones, config, graph, route, speed, from_deg, workdir,
                             ["--connect", "udpin:127.0.0.1:14540", "--request-mode"], PX4_SPEEDUP, "px4"))
     _check(rows, zones.margin_m, f"PX4 SIH, wind {W.wind_id(speed, from_deg)}")
+
+
+# -- how ArduCopter follows GUIDED targets in wind, against the simulator ----------------------------
+
+RESPONSE_WINDS = ((0.0, 100.0), (6.0, 100.0))  # SIM_WIND_SPD m/s, SIM_WIND_DIR deg: calm, and issue 29's wind
+
+
+def _arducopter_samples(link, m, hover_s: float = 10.0) -> np.ndarray:
+    """Fly manoeuvre ``m`` (wind_response) from where the copter hovers, streaming its target at every
+    LOCAL_POSITION_NED (20 Hz of SITL time); the samples (t s, north m, east m) about that point."""
+    mask = 0b0000_1101_1100_0000  # position + velocity: ignore acceleration, yaw, yaw rate
+    p = link.wait("LOCAL_POSITION_NED", 10)
+    hold = (p.x, p.y, p.z)
+    t_start = p.time_boot_ms / 1000.0 + hover_s
+    out, last_ms = [], p.time_boot_ms
+    while True:
+        p = link.wait("LOCAL_POSITION_NED", 10, lambda q, after=last_ms: q.time_boot_ms > after)
+        last_ms = p.time_boot_ms
+        t = p.time_boot_ms / 1000.0 - t_start
+        if t > m.seconds:
+            break
+        n, e, vn, ve = m.target(t)
+        link.m.mav.set_position_target_local_ned_send(p.time_boot_ms, *link.target, MAV.MAV_FRAME_LOCAL_NED, mask,
+                                                      hold[0] + n, hold[1] + e, hold[2], vn, ve, 0, 0, 0, 0, 0, 0)
+        if t >= 0.0:
+            out.append((t, p.x - hold[0], p.y - hold[1]))
+    here = link.last("LOCAL_POSITION_NED")
+    link.m.mav.set_position_target_local_ned_send(here.time_boot_ms, *link.target, MAV.MAV_FRAME_LOCAL_NED,
+                                                  0b0000_1101_1111_1000, here.x, here.y, hold[2], 0, 0, 0, 0, 0, 0, 0, 0)
+    return np.array(out)
+
+
+def test_arducopter_follows_targets_in_wind_as_the_simulator_models(arducopter):
+    """Calm air and issue 29's wind (SIM_WIND 6 m/s from 100°), turbulence 1: ArduCopter SITL and
+    companion.sim, given the same GUIDED targets (wind_response.manoeuvres), trail a 10 m/s target into,
+    with and across the wind and answer 20 m jumps alike. SITL is the reference; the simulator blows the
+    same wind (``WindConfig.sitl``: SITL's height profile, 0.71 of SIM_WIND_SPD at 30 m), its gusts off
+    (SITL's turbulence is white noise of random direction at its 1.2 kHz physics step: nothing a copter
+    feels)."""
+    import wind_response as R
+
+    from companion.sim.wind import WindConfig
+
+    link = arducopter[0]
+    link.interval("LOCAL_POSITION_NED", 20)
+    rows = []
+    for speed, frm in RESPONSE_WINDS:
+        for name, value in (("SIM_WIND_SPD", speed), ("SIM_WIND_DIR", frm), ("SIM_WIND_TURB", 1.0)):
+            link.set_param(name, value)
+        wind = WindConfig.sitl(speed, frm)  # as SITL blows it: weaker at 30 m than SIM_WIND_SPD
+        at_30m = float(np.hypot(*wind.constant_at(ALT_M)))
+        for m in R.manoeuvres(frm):
+            samples = _arducopter_samples(link, m)
+            np.savetxt(OUT / f"arducopter_response_{speed:g}mps_{m.name}.csv", samples, delimiter=",",
+                       header="t_s,north_m,east_m", fmt="%.3f")
+            sitl = R.figures(m, samples)
+            sim = R.figures(m, R.sim_samples(m, wind))
+            rows.append({"SIM_WIND_SPD": speed, "SIM_WIND_DIR": frm, "at_30m_mps": round(at_30m, 2),
+                         "manoeuvre": m.name, "sitl": sitl, "sim": sim})
+            print(f"{speed:g} m/s from {frm:g}: {m.name} SITL {sitl} sim {sim}")
+    (OUT / "arducopter_wind_response.json").write_text(json.dumps({"SIM_WIND_TURB": 1.0, "rows": rows}, indent=1))
+    bad = []
+    for r in rows:
+        for k, v in r["sitl"].items():
+            s = r["sim"][k]
+            if v is None or s is None:
+                if v != s:
+                    bad.append(f"{r['SIM_WIND_SPD']:g} m/s {r['manoeuvre']} {k}: SITL {v}, sim {s}")
+            elif abs(s - v) > max(2.0, 0.3 * abs(v)):
+                bad.append(f"{r['SIM_WIND_SPD']:g} m/s {r['manoeuvre']} {k}: SITL {v}, sim {s}")
+    assert not bad, "; ".join(bad)

@@ -28,7 +28,7 @@ from companion.link.commands import AutopilotState
 from companion.link.connection import MavlinkLink, open_link
 from companion.sim.face import MavlinkFace, _e7
 from companion.sim.missions import MissionStore
-from companion.sim.vehicles import CopterParams, PlaneParams, VehicleModels
+from companion.sim.vehicles import CopterParams, PlaneParams, VehicleModels, _inv_sqrt_controller
 from companion.sim.wind import WindConfig, _Gusts
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import compass_deg_to_psi
@@ -127,6 +127,12 @@ class Simulator(MavlinkFace, VehicleModels):
         self.flown_m = 0.0
         self._wind_comp = [0.0, 0.0, 0.0]
         self._shaped = ([e, n], list(self.vel[:2]), [0.0, 0.0])  # the shaped target: pos, vel, acc (E, N)
+        # the copter's NE position controller (vehicles._copter_horizontal): the acceleration demand the
+        # lean limit cut (zero when none), the position and (filtered) velocity errors, the integrator
+        self._pc_limit, self._pc_pos_err, self._pc_vel_err = (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)
+        self._pc_vel_i = [0.0, 0.0]
+        c = config.copter
+        self._pc_error_max = _inv_sqrt_controller(c.max_speed_mps, c.pos_gain, c.max_accel_mps2)
         self._gusts = _Gusts(config.wind.gust_sigma_mps, config.wind.gust_seed,
                              sigma_up=config.wind.gust_up_sigma_mps)
         self._pushes: list[tuple[int, float, float, float, bool]] = []
@@ -273,9 +279,9 @@ class Simulator(MavlinkFace, VehicleModels):
 
     def _wind(self) -> tuple[float, float, float]:
         """Wind (east, north, up) m/s: the constant part and the gusts."""
-        w = self.cfg.wind
+        ce, cn = self.cfg.wind.constant_at(self.pos[2])
         ge, gn, gu = self._gusts.at(self.t_s)
-        return w.constant_enu_mps[0] + ge, w.constant_enu_mps[1] + gn, gu
+        return ce + ge, cn + gn, gu
 
     def _integrate(self, dt: float) -> None:
         on_ground = self.pos[2] <= 0.0 and not self.armed

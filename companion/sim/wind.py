@@ -8,9 +8,11 @@ Wind
   flying a distance d the vehicle is therefore displaced by (k·d, k·d) from
   where control alone would have put it (k = -0.1: 10 cm south-west per metre).
   The velocity loop does not see this drift; the copter's position loop does.
-* ``constant_enu_mps``: a steady wind (east, north) m/s. The plane drifts with
-  it fully (ground = air + wind); the copter's velocity loop rejects it with an
-  integrator of time constant ``wind_comp_time_s`` (a transient displacement).
+* ``constant_enu_mps``: a steady wind (east, north) m/s, optionally weaker near the ground as
+  ArduPilot SITL's (``profile_alt_m``; :meth:`WindConfig.sitl` takes SIM_WIND_SPD / SIM_WIND_DIR).
+  The plane drifts with it fully (ground = air + wind); the copter feels it as drag on its
+  air-relative velocity, which its velocity loop's integrator takes up, within its lean limit
+  (``companion.sim.vehicles``: into the wind it flies at most ~10 m/s of airspeed, as SITL's copter).
 * gusts: ``gust_sigma_mps`` per horizontal axis and ``gust_up_sigma_mps`` vertically, a sum
   of 6 sinusoids per axis (0.02-0.5 Hz) with phases from
   ``numpy.random.default_rng(gust_seed)``: a function of the simulated time only, so any step
@@ -37,6 +39,24 @@ class WindConfig:
     gust_sigma_mps: float = 0.0
     gust_seed: int = 0
     gust_up_sigma_mps: float = 0.0
+    # m: below this height (above home) the constant wind is constant_enu_mps·sqrt(height / profile_alt_m),
+    # as ArduPilot SITL's default SIM_WIND_T (sqrt) with SIM_WIND_T_ALT = 60 m blows SIM_WIND_SPD; None:
+    # the same at every height
+    profile_alt_m: float | None = None
+
+    @classmethod
+    def sitl(cls, speed_mps: float, from_deg: float, **kw) -> "WindConfig":
+        """ArduPilot SITL's SIM_WIND_SPD ``speed_mps`` from SIM_WIND_DIR ``from_deg`` (compass, where it
+        comes from), with its default height profile (SIM_WIND_T = sqrt, SIM_WIND_T_ALT = 60 m)."""
+        w = math.radians(from_deg)
+        return cls(constant_enu_mps=(-speed_mps * math.sin(w), -speed_mps * math.cos(w)), profile_alt_m=60.0, **kw)
+
+    def constant_at(self, up_m: float) -> tuple[float, float]:
+        """The constant wind (east, north) m/s at ``up_m`` above home."""
+        if self.profile_alt_m is None or up_m >= self.profile_alt_m:
+            return self.constant_enu_mps
+        k = math.sqrt(max(0.0, up_m) / self.profile_alt_m)
+        return self.constant_enu_mps[0] * k, self.constant_enu_mps[1] * k
 
     @classmethod
     def paper(cls) -> "WindConfig":
