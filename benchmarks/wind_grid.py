@@ -64,6 +64,7 @@ ROUTES = {
 }
 DIRECTIONS_DEG = tuple(range(0, 360, 45))  # compass, where the wind comes from
 SPEEDS_MPS = (0.0, 4.0, 6.0, 8.0, 10.0)
+ISSUE_WINDS = ((6.0, 100.0), (8.0, 100.0))  # (SIM_WIND_SPD m/s, from deg) in which issue 29's copter entered a building
 GUST_SIGMA_MPS = 1.0  # per horizontal axis, RMS (the simulator's gusts)
 WAY_TOL_M = 0.1  # a way counts as crossing when it comes this much nearer a zone than it must
 FLIGHT_LIMIT_S = 150.0  # simulated seconds per flight (a flight that arrives stops there)

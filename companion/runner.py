@@ -76,13 +76,19 @@ class AutopilotClock:
         self._mono = monotonic
         self._base_ap_ns = 0
         self._base_wall_ns = monotonic()
+        # ns the clock jumped at the first time_boot_ms (from time since creation to the autopilot's
+        # time since boot): not time that passed. None until then.
+        self.sync_jump_ns: int | None = None
 
     def observe(self, env: M.Envelope) -> None:
         tb = getattr(env.msg, "time_boot_ms", None)
         if tb is not None and env.from_target:
             ap = int(tb) * 1_000_000
-            if ap >= self.now():
+            before = self.now()
+            if ap >= before:
                 self._base_ap_ns, self._base_wall_ns = ap, self._mono()
+                if self.sync_jump_ns is None:
+                    self.sync_jump_ns = self.now() - before
 
     def now(self) -> int:
         return self._base_ap_ns + (self._mono() - self._base_wall_ns)
@@ -158,8 +164,11 @@ def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: flo
         link.wait_readable(min(max(wait_s, 0.0), period_s))
         envs = link.drain()
         if ap_clock:
+            unsynced = ap_clock.sync_jump_ns is None
             for env in envs:
                 ap_clock.observe(env)
+            if unsynced and ap_clock.sync_jump_ns is not None and t_start is not None:
+                t_start += ap_clock.sync_jump_ns  # --duration counts loop time flown, not the autopilot's uptime
         t = now()
         if ap_clock:  # stamp receptions on the loop clock, so staleness and recordings use one clock
             envs = [dataclasses.replace(e, t_ns=t) for e in envs]

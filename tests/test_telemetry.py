@@ -142,3 +142,27 @@ def test_firmware_that_refuses_message_interval_is_served_through_request_data_s
     assert any(isinstance(m, M.RequestDataStream) and m.req_stream_id == M.MAV_DATA_STREAM_POSITION for m in sent)
     assert comp.telemetry.wants["GLOBAL_POSITION_INT"].answer == "UNSUPPORTED"
     assert comp.state is State.FLYING and comp.sent_setpoints > 30
+
+
+def test_duration_on_the_autopilot_clock_counts_the_loop_time_not_the_autopilots_uptime(graph):
+    """`companion run --clock autopilot --duration D` beside an autopilot up for longer than D (a SITL
+    that flew before): the clock jumps from its own start to the autopilot's time since boot at the
+    first time_boot_ms; the loop still runs D seconds of it (it used to stop at once)."""
+    from companion.runner import run_live
+    from companion.sim.simulator import SimThread
+
+    link = L.open_link("udpin:127.0.0.1:0")
+    sim = Simulator.open(f"udpout:127.0.0.1:{link.local_address[1]}", SimConfig(
+        origin=graph.airspace.origin, start_east_m=100.0, start_north_m=100.0, start_alt_m=30.0))
+    try:
+        sim.step(40.0)  # up for 40 s before the companion starts
+        comp = Companion(Planner(graph), Pose2D.from_compass(900.0, 700.0, 45.0), CompanionSettings())
+        with SimThread(sim):
+            t0 = sim.t_s
+            stats = run_live(comp, link, clock="autopilot", duration_s=3.0)
+            flown = sim.t_s - t0
+    finally:
+        sim.close()
+        link.close()
+    assert 2.7 <= flown <= 3.5
+    assert 25 <= stats.ticks <= 32  # 3 s of 10 Hz ticks
