@@ -1,6 +1,7 @@
 """The wind grid (issue 29): a copter flown along short city routes in wind from 8 directions.
 
 Run:  python -m benchmarks.wind_grid [--speeds 0,4,6,8,10] [--dirs 0,45,...] [--routes north,south]
+      (default: the tests' grid, :data:`GRID`, issue 29's 6 and 8 m/s from 100° in it)
 
 A small city of blocks (:func:`city_toml`: 3 × 2 blocks of ``benchmarks/cityblocks.py``'s building
 shapes, 36 m between buildings, ``configs/urban.toml``'s origin, node, Σ and arc rules and 8 m
@@ -137,6 +138,9 @@ def winds(speeds=SPEEDS_MPS, directions=DIRECTIONS_DEG) -> list[tuple[float, flo
     return [(0.0, 0.0)] * (0.0 in speeds) + [(float(s), float(d)) for s in speeds if s > 0 for d in directions]
 
 
+GRID = winds() + list(ISSUE_WINDS)  # the tests' grid: 8 directions x 4-10 m/s, calm air, issue 29's winds
+
+
 def wind_id(speed: float, from_deg: float) -> str:
     return "calm" if speed == 0 else f"{speed:g}mps_from{from_deg:03.0f}"
 
@@ -240,6 +244,46 @@ def table(rows: list[dict]) -> str:
     return "\n".join([line(head), "|" + "|".join("-" * (w + 2) for w in width) + "|"] + [line(c) for c in cells])
 
 
+_WORKER: dict = {}  # per process: (config, graph, zones) of the files it was handed, loaded once
+
+
+def fly_wind(config_path: str, graph_path: str, speed_mps: float, from_deg: float) -> list[dict]:
+    """Both routes in one wind, in this process: their :func:`figures` rows (for :func:`fly_grid`)."""
+    from oracle import read_zones
+
+    from cpgplan.config import load_config
+    from cpgplan.graph.storage import CoreGraph
+
+    key = (config_path, graph_path)
+    if _WORKER.get("key") != key:
+        _WORKER.update(key=key, cfg=load_config(config_path), graph=CoreGraph.load(graph_path),
+                       zones=read_zones(config_path))
+    cfg, graph, zones = _WORKER["cfg"], _WORKER["graph"], _WORKER["zones"]
+    rows = []
+    for route in ROUTES:
+        t = time.perf_counter()
+        rows.append({**figures(fly_route(cfg, graph, route, speed_mps, from_deg), zones, route, speed_mps, from_deg),
+                     "wall_s": round(time.perf_counter() - t, 2)})
+    return rows
+
+
+def fly_grid(config_path: Path, graph, grid, jobs: int = 2) -> dict[tuple[float, float], list[dict]]:
+    """Every wind of ``grid`` flown (:func:`fly_wind`) in ``jobs`` processes: the lock-step flights are
+    independent and deterministic, so the machine's cores share them. {(speed, from): rows}."""
+    import multiprocessing
+    import tempfile
+    from concurrent.futures import ProcessPoolExecutor
+
+    grid = list(grid)
+    with tempfile.TemporaryDirectory() as tmp:
+        graph_path = str(graph.save(Path(tmp) / "wind_city.cpg.npz"))
+        args = [(str(config_path), graph_path, s, d) for s, d in grid]
+        if jobs <= 1 or len(grid) <= 1:
+            return {w: fly_wind(*a) for w, a in zip(grid, args)}
+        with ProcessPoolExecutor(min(jobs, len(grid)), mp_context=multiprocessing.get_context("spawn")) as pool:
+            return dict(zip(grid, pool.map(fly_wind, *zip(*args))))
+
+
 def failures(row: dict, margin_m: float = MARGIN_M) -> list[str]:
     """What the CI grid asserts of one flight, as the reasons it fails (empty: it passes)."""
     out = []
@@ -252,33 +296,29 @@ def failures(row: dict, margin_m: float = MARGIN_M) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--speeds", default=",".join(f"{s:g}" for s in SPEEDS_MPS), help="m/s, comma separated")
-    ap.add_argument("--dirs", default=",".join(map(str, DIRECTIONS_DEG)), help="compass deg the wind comes from")
-    ap.add_argument("--routes", default=",".join(ROUTES))
+    ap.add_argument("--speeds", help="SIM_WIND_SPD m/s, comma separated (default: the tests' grid, GRID)")
+    ap.add_argument("--dirs", help="compass deg the wind comes from, comma separated (default: the tests' grid)")
+    ap.add_argument("--routes", default=",".join(ROUTES), help="the routes to tabulate (both are flown)")
+    ap.add_argument("--jobs", type=int, default=2, help="processes flying the winds (the flights are deterministic)")
     ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "wind_grid.json"))
     args = ap.parse_args(argv)
     import tempfile
-
-    from oracle import read_zones
 
     from cpgplan.config import load_config
     from cpgplan.graph.build import build_graph
 
     t0 = time.perf_counter()
+    grid = GRID if args.speeds is None and args.dirs is None else winds(
+        [float(v) for v in (args.speeds or ",".join(map(str, SPEEDS_MPS))).split(",")],
+        [float(v) for v in (args.dirs or ",".join(map(str, DIRECTIONS_DEG))).split(",")])
     with tempfile.TemporaryDirectory() as tmp:
         path = write_city(Path(tmp))
-        cfg, zones = load_config(path), read_zones(path)
+        cfg = load_config(path)
         graph, _ = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs)
-    build_s = time.perf_counter() - t0
-    rows = []
-    grid = winds([float(s) for s in args.speeds.split(",")], [float(d) for d in args.dirs.split(",")])
-    for speed, frm in grid:
-        for route in args.routes.split(","):
-            t = time.perf_counter()
-            f = fly_route(cfg, graph, route, speed, frm)
-            rows.append({**figures(f, zones, route, speed, frm), "wall_s": round(time.perf_counter() - t, 2)})
-            rows[-1]["fails"] = failures(rows[-1])
-            print(table(rows[-1:]).splitlines()[-1], flush=True)
+        build_s = time.perf_counter() - t0
+        flown = fly_grid(path, graph, grid, args.jobs)
+    routes = args.routes.split(",")
+    rows = [{**r, "fails": failures(r)} for w in grid for r in flown[w] if r["route"] in routes]
     print(table(rows))
     failed = sorted({r["wind"] for r in rows if r["fails"]})
     total = time.perf_counter() - t0

@@ -19,7 +19,7 @@ air-relative velocity the ground velocity plus this vector), at any height; SIH 
 PX4 builds older than those parameters (the main of 2026-03-02 built here has none) fly calm air only:
 the windy cases are skipped, saying so.
 
-The grid is the CI grid's (``test_wind_grid.py``) and issue 29's two winds, 6 and 8 m/s from 100°.
+The grid is the CI grid's (``test_wind_grid.py``, issue 29's 6 and 8 m/s from 100° in it).
 A subset: ``pytest -s sitl_tests/test_ardupilot_wind.py -k '6mps_from100'``. ``SITL_SPEEDUP`` (default 4)
 and ``PX4_SPEEDUP`` (PX4_SIM_SPEED_FACTOR, default 1) set the simulators' speed; the companion keeps pace
 on ``--clock autopilot``. Figures: out/sitl/wind_grid_<autopilot>.json, and a table at the end.
@@ -54,7 +54,7 @@ SETTLE_S = 5.0  # simulated seconds of hover at the start before the companion s
 SIH_HOME = (47.397743, 8.545592, 488.0)  # SIH_LOC_LAT0, SIH_LOC_LON0, SIH_LOC_H0
 PX4_OFFBOARD = 6
 ROWS: dict[str, list[dict]] = {"arducopter": [], "px4": []}
-GRID = W.winds() + list(W.ISSUE_WINDS)  # the CI grid, and the winds of issue 29 (6 and 8 m/s from 100°)
+GRID = W.GRID  # the CI grid's (test_wind_grid.py), issue 29's winds in it
 IDS = [W.wind_id(*w) for w in GRID]
 
 

@@ -1,6 +1,7 @@
 """The wind grid (issue 29) in CI: the simulator's ArduCopter flies two city routes whose corners turn
-along building edges in wind from 8 directions at 4-10 m/s and in calm air, with gusts, in lock step
-over 127.0.0.1 UDP (``harness.fly``); one test per wind, both routes in it.
+along building edges in wind from 8 directions at 4-10 m/s (SIM_WIND_SPD, with SITL's height profile),
+in calm air and in issue 29's 6 and 8 m/s from 100°, with gusts, in lock step over 127.0.0.1 UDP
+(``harness.fly``); one test per wind, both routes in it.
 
 Judged by ``oracle.py`` (the zones read from the TOML with tomllib and shapely, positions with pymap3d;
 nothing of cpgplan's clearance or the companion): no sample of the truth track inside a building, and
@@ -34,8 +35,6 @@ from cpgplan.config import load_config  # noqa: E402
 from cpgplan.graph.build import build_graph  # noqa: E402
 from cpgplan.poses import Pose2D  # noqa: E402
 
-ROWS: list[dict] = []  # every flight's figures, printed as a table when the module ends
-
 
 @pytest.fixture(scope="module")
 def city(tmp_path_factory):
@@ -46,21 +45,24 @@ def city(tmp_path_factory):
     return path, cfg, graph, read_zones(path)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def grid_table():
-    yield
-    if ROWS:
-        print("\n\nwind grid (internal simulator, lock step):\n" + W.table(ROWS))
+@pytest.fixture(scope="module")
+def flown(city, request):
+    """The flights of every wind selected in this session, flown up front in two processes (the
+    machine's two cores; each flight is deterministic, whichever process flies it): {(speed, from): rows}.
+    The table of them all is printed when the module ends."""
+    path, _, graph, _ = city
+    grid = [w for w in W.GRID if any(getattr(item, "callspec", None) is not None and item.originalname == "test_wind_grid"
+                                     and (item.callspec.params["speed"], item.callspec.params["from_deg"]) == w
+                                     for item in request.session.items)]
+    out = W.fly_grid(path, graph, grid)
+    yield out
+    print("\n\nwind grid (internal simulator, lock step):\n" + W.table([r for w in grid for r in out[w]]))
 
 
-@pytest.mark.parametrize("speed, from_deg", W.winds(), ids=[W.wind_id(*w) for w in W.winds()])
-def test_wind_grid(city, speed, from_deg):
-    _, cfg, graph, zones = city
-    rows = []
-    for route in W.ROUTES:
-        f = W.fly_route(cfg, graph, route, speed, from_deg)
-        rows.append(W.figures(f, zones, route, speed, from_deg))
-    ROWS.extend(rows)
+@pytest.mark.parametrize("speed, from_deg", W.GRID, ids=[W.wind_id(*w) for w in W.GRID])
+def test_wind_grid(flown, city, speed, from_deg):
+    zones = city[3]
+    rows = flown[(speed, from_deg)]
     print("\n" + W.table(rows))
     bad = [f"{r['route']}: {why}" for r in rows for why in W.failures(r, zones.margin_m)]
     assert not bad, f"wind {W.wind_id(speed, from_deg)}: " + "; ".join(bad)
