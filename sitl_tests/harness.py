@@ -48,6 +48,8 @@ class Flight:
     track: np.ndarray  # (n, 3): sim time s, east m, north m (truth)
     sent: list = field(default_factory=list)  # messages the companion sent
     sent_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # when each was sent, sim time s
+    # per message in ``sent``: the last GLOBAL_POSITION_INT the companion had received before it (or None)
+    seen: list = field(default_factory=list)
 
     def setpoint_times(self) -> np.ndarray:
         """Sim times (s) of the position setpoints sent (SET_POSITION_TARGET_*, DO_REPOSITION)."""
@@ -64,18 +66,23 @@ def is_setpoint(msg) -> bool:
 
 
 class Capture:
-    """An observer keeping every message the companion sent (in ``sent``) and when (``t_ns``, sim ns)."""
+    """An observer keeping every message the companion sent (in ``sent``), when (``t_ns``, sim ns) and,
+    beside each, the last GLOBAL_POSITION_INT it had received from the autopilot (in ``seen``)."""
 
     def __init__(self, sent: list | None = None):
         self.sent = [] if sent is None else sent
         self.t_ns: list[int] = []
+        self.seen: list = []
+        self._position = None
 
     def on_received(self, env):
-        pass
+        if env.from_target and isinstance(env.msg, M.GlobalPositionInt):
+            self._position = env.msg
 
     def on_sent(self, msg, raw, t_ns):
         self.sent.append(msg)
         self.t_ns.append(t_ns)
+        self.seen.append(self._position)
 
     def on_event(self, ev):
         pass
@@ -113,7 +120,7 @@ def fly(cfg, graph, *, vehicle="copter", wind=WindConfig(), copter=CopterParams(
     finally:
         sim.close()
         link.close()
-    return Flight(comp, sim, np.array(track), cap.sent, np.array(cap.t_ns) * 1e-9)
+    return Flight(comp, sim, np.array(track), cap.sent, np.array(cap.t_ns) * 1e-9, cap.seen)
 
 
 def in_zone(config_path, pts: np.ndarray) -> int:

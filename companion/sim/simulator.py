@@ -28,7 +28,7 @@ from companion.link.commands import AutopilotState
 from companion.link.connection import MavlinkLink, open_link
 from companion.sim.face import MavlinkFace, _e7
 from companion.sim.missions import MissionStore
-from companion.sim.vehicles import CopterParams, PlaneParams, VehicleModels
+from companion.sim.vehicles import CopterParams, PlaneParams, VehicleModels, _inv_sqrt_controller
 from companion.sim.wind import WindConfig, _Gusts
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.poses import compass_deg_to_psi
@@ -127,9 +127,15 @@ class Simulator(MavlinkFace, VehicleModels):
         self.flown_m = 0.0
         self._wind_comp = [0.0, 0.0, 0.0]
         self._shaped = ([e, n], list(self.vel[:2]), [0.0, 0.0])  # the shaped target: pos, vel, acc (E, N)
+        # the copter's NE position controller (vehicles._copter_horizontal): the acceleration demand the
+        # lean limit cut (zero when none), the position and (filtered) velocity errors, the integrator
+        self._pc_limit, self._pc_pos_err, self._pc_vel_err = (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)
+        self._pc_vel_i = [0.0, 0.0]
+        c = config.copter
+        self._pc_error_max = _inv_sqrt_controller(c.max_speed_mps, c.pos_gain, c.max_accel_mps2)
         self._gusts = _Gusts(config.wind.gust_sigma_mps, config.wind.gust_seed,
                              sigma_up=config.wind.gust_up_sigma_mps)
-        self._pushes: list[tuple[int, float, float, float]] = []
+        self._pushes: list[tuple[int, float, float, float, bool]] = []
         self._pauses: list[tuple[int, int, bool]] = []
         self.target = self._hold_here()
         self.centre = (self.pos[0], self.pos[1])  # plane loiter centre / carrot
@@ -205,10 +211,16 @@ class Simulator(MavlinkFace, VehicleModels):
         self._snapshot = VehicleState(self.t_s, p[0], p[1], p[2], v[0], v[1], v[2], self.psi, self.bank,
                                       self.mode, self.armed, self.flown_m)
 
-    def push(self, east_m: float, north_m: float, at_s: float | None = None, up_m: float = 0.0) -> None:
-        """Displace the truth position by (east, north, up) m once, at sim time ``at_s`` (None = now)."""
+    def push(self, east_m: float, north_m: float, at_s: float | None = None, up_m: float = 0.0, *,
+             target_follows: bool = False) -> None:
+        """Displace the truth position by (east, north, up) m once, at sim time ``at_s`` (None = now).
+
+        A gust: the copter's position controller then pulls it back to its (shaped) target. With
+        ``target_follows`` the copter's shaped horizontal target moves by as much, keeping its error, as
+        ArduCopter's ``AC_PosControl::handle_ekf_NE_reset`` moves it after an EKF position reset: the
+        copter goes on from where it now is, where the setpoints it is sent take it."""
         at_us = self._t_us if at_s is None else int(round(at_s * 1e6))
-        self._pushes.append((at_us, float(east_m), float(north_m), float(up_m)))
+        self._pushes.append((at_us, float(east_m), float(north_m), float(up_m), bool(target_follows)))
         self._pushes.sort()
 
     def telemetry_pause(self, start_s: float, duration_s: float, *, heartbeat: bool = True) -> None:
@@ -267,9 +279,9 @@ class Simulator(MavlinkFace, VehicleModels):
 
     def _wind(self) -> tuple[float, float, float]:
         """Wind (east, north, up) m/s: the constant part and the gusts."""
-        w = self.cfg.wind
+        ce, cn = self.cfg.wind.constant_at(self.pos[2])
         ge, gn, gu = self._gusts.at(self.t_s)
-        return w.constant_enu_mps[0] + ge, w.constant_enu_mps[1] + gn, gu
+        return ce + ge, cn + gn, gu
 
     def _integrate(self, dt: float) -> None:
         on_ground = self.pos[2] <= 0.0 and not self.armed
@@ -300,10 +312,13 @@ class Simulator(MavlinkFace, VehicleModels):
 
     def _apply_pushes(self) -> None:
         while self._pushes and self._pushes[0][0] <= self._t_us:
-            _, de, dn, du = self._pushes.pop(0)
+            _, de, dn, du, follows = self._pushes.pop(0)
             self.pos[0] += de
             self.pos[1] += dn
             self.pos[2] = max(0.0, self.pos[2] + du)
+            if follows:
+                sp, sv, sa = self._shaped
+                self._shaped = ([sp[0] + de, sp[1] + dn], sv, sa)
 
 
 def _default_params(cfg: SimConfig) -> dict:
