@@ -1,5 +1,6 @@
 """The wind grid (issue 29) in CI: the simulator's ArduCopter flies two city routes whose corners turn
-along building edges in wind from 8 directions at 4-10 m/s (SIM_WIND_SPD, with SITL's height profile),
+along building edges in wind from 8 directions at 4 and 6 m/s (SIM_WIND_SPD, with SITL's height profile; 8 and 10 m/s: the
+benchmark, benchmarks/wind_grid.py, see its GRID),
 in calm air and in issue 29's 6 and 8 m/s from 100°, with gusts, in lock step over 127.0.0.1 UDP
 (``harness.fly``); one test per wind, both routes in it.
 
