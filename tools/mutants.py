@@ -313,7 +313,10 @@ MUTANTS = (
            ("tests/test_companion_3d.py::test_a_stale_hold_in_3d_is_where_the_stream_stopped_at_its_altitude",),
            rule="a 3-D stale hold is where the stream stopped, at its altitude"),
     Mutant("plane-hold-radius", "the loiter-radius term left out: the plane's hold circle crosses the margin",
-           (Edit("companion/core/holds.py", "clear += PLANE_HOLD_RADII * abs(", "clear += 0 * abs("),),
+           (Edit("companion/core/holds.py", "clear += PLANE_HOLD_RADII * abs(", "clear += 0 * abs("),
+            # and in the gate's replacement of a refused plane hold, which would otherwise restore it
+            Edit("companion/core/gate.py", "clear = self.s.escape_clearance_m + (PLANE_HOLD_RADII * keep_m if keep_m > 0 else 0.0)",
+                 "clear = self.s.escape_clearance_m")),
            ("tests/test_holds.py::test_a_plane_holds_its_loiter_circle_and_more_outside_every_margin",),
            rule="a plane's hold point is PLANE_HOLD_RADII loiter radii outside every margin"),
     Mutant("gate-way-unchecked", "the way from the vehicle (and from the last target) to a setpoint not checked",
