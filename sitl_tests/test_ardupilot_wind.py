@@ -254,7 +254,10 @@ def test_arducopter_follows_targets_in_wind_as_the_simulator_models(arducopter):
 
     from companion.sim.wind import WindConfig
 
-    link = arducopter[0]
+    from cpgplan.geodesy import GeoOrigin
+
+    link, zones = arducopter[0], arducopter[4]
+    origin = GeoOrigin(zones.lat0, zones.lon0, zones.alt0)  # SITL's home: its height sets the air's density
     link.interval("LOCAL_POSITION_NED", 20)
     rows = []
     for speed, frm in RESPONSE_WINDS:
@@ -267,15 +270,15 @@ def test_arducopter_follows_targets_in_wind_as_the_simulator_models(arducopter):
             np.savetxt(OUT / f"arducopter_response_{speed:g}mps_{m.name}.csv", samples, delimiter=",",
                        header="t_s,north_m,east_m", fmt="%.3f")
             sitl = R.figures(m, samples)
-            sim = R.figures(m, R.sim_samples(m, wind))
+            sim = R.figures(m, R.sim_samples(m, wind, origin=origin))
             rows.append({"SIM_WIND_SPD": speed, "SIM_WIND_DIR": frm, "at_30m_mps": round(at_30m, 2),
                          "manoeuvre": m.name, "sitl": sitl, "sim": sim})
             print(f"{speed:g} m/s from {frm:g}: {m.name} SITL {sitl} sim {sim}")
     (OUT / "arducopter_wind_response.json").write_text(json.dumps({"SIM_WIND_TURB": 1.0, "rows": rows}, indent=1))
     bad = []
     for r in rows:
-        for k, v in r["sitl"].items():
-            s = r["sim"][k]
+        for k in R.COMPARED[r["manoeuvre"].split("_")[0]]:
+            v, s = r["sitl"][k], r["sim"][k]
             if v is None or s is None:
                 if v != s:
                     bad.append(f"{r['SIM_WIND_SPD']:g} m/s {r['manoeuvre']} {k}: SITL {v}, sim {s}")

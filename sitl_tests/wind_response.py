@@ -45,6 +45,13 @@ class Manoeuvre:
         return SPEED_MPS * t_s + off * c, off * s, SPEED_MPS, 0.0
 
 
+# the figures compared between SITL and the simulator: the others (shift's time to 1 m and overshoot
+# happen near the end of its 15 s, or not, from run to run of SITL's turbulence) are printed only
+COMPARED = {"trail": ("max_lag_m", "lag_m", "cross_track_m", "ground_speed_mps"),
+            "jump": ("time_to_1m_s", "overshoot_m", "peak_speed_mps", "off_line_m"),
+            "shift": ("side_after_10s_m", "max_lag_m")}
+
+
 def manoeuvres(wind_from_deg: float) -> list[Manoeuvre]:
     """Into, with and across the wind (from ``wind_from_deg``, compass)."""
     up, across = wind_from_deg, wind_from_deg + 90.0
