@@ -54,7 +54,7 @@ SETTLE_S = 5.0  # simulated seconds of hover at the start before the companion s
 SIH_HOME = (47.397743, 8.545592, 488.0)  # SIH_LOC_LAT0, SIH_LOC_LON0, SIH_LOC_H0
 PX4_OFFBOARD = 6
 ROWS: dict[str, list[dict]] = {"arducopter": [], "px4": []}
-GRID = W.GRID  # the CI grid's (test_wind_grid.py), issue 29's winds in it
+GRID = W.GRID + list(W.KNOWN_FAILING)  # the CI grid (test_wind_grid.py) and issue 29's 6 m/s from 100° (passes in SITL)
 IDS = [W.wind_id(*w) for w in GRID]
 
 

@@ -261,8 +261,12 @@ def test_a_ways_clearance_is_a_certified_bound_and_not_a_timid_one(space, pts, f
     line = LineString(pts)
     if line.length < 1.0:
         return
-    k = int(np.ceil(line.length / 0.25)) + 1
-    samples = np.array([line.interpolate(d).coords[0] for d in np.linspace(0.0, line.length, k)])
+    # samples 0.25 m apart or less on every segment, its vertices among them (the way is the polyline
+    # through the samples, so it must pass through the line's corners to be the line)
+    pts_a = np.asarray(line.coords, float)
+    samples = np.vstack([np.linspace(a, b, int(np.ceil(np.hypot(*(b - a)) / 0.25)) + 1)[:-1]
+                         for a, b in zip(pts_a[:-1], pts_a[1:])] + [pts_a[-1:]])
+    k = len(samples)
     way = np.column_stack([samples, np.full(k, 30.0)])
     both = space.way_clearance(np.stack([way, way[::-1]]), floor, stride=stride)  # several ways in one call
     lb = both[0]
