@@ -52,6 +52,15 @@ WAY_BLOCKED_HOLD_S = 3.0  # refusals of the way for this long make the loop hold
 class Gate:
     """The airspace check of :class:`~companion.core.loop.Companion`'s output (a mixin)."""
 
+    def _vehicle_s(self) -> float:
+        """The vehicle's projection on the trajectory being flown (arc length, m), found once per position
+        and trajectory: the gate, the carrot and the tracking error all need it each tick."""
+        key = (id(self.streamer.traj), self.pose.t_ms, self.pose.east_m, self.pose.north_m)
+        if getattr(self, "_vehicle_s_key", None) != key:
+            self._vehicle_s_key = key
+            self._vehicle_s_m = self.streamer.nearest_s(np.array([self.pose.east_m, self.pose.north_m]))
+        return self._vehicle_s_m
+
     # -- ways ------------------------------------------------------------------------
     def _straight_ways(self, ends: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
         """Straight ways (m, k, 3) from ``start`` (3,) (default: the vehicle) to each of ``ends`` (m, 3),
@@ -109,7 +118,7 @@ class Gate:
         xyz = self._setpoint_xyz(sp)[None, :]
         s_v = None
         if not sp.hold and self.streamer.active:
-            s_v = self.streamer.nearest_s(self._vehicle_xyz()[:2])
+            s_v = self._vehicle_s()
             ways, paths = self._tracking_ways(s_v, [sp.s_m])
         else:
             ways = paths = self._straight_ways(xyz)

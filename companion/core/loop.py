@@ -285,7 +285,7 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, AutopilotDialogue, Ta
             p = self.pose
             sp = self.streamer.sample(t_ns, self._up(), np.array([p.east_m, p.north_m]),
                                       np.array([p.v_east_mps, p.v_north_mps]))
-            self._measure_tracking(t_ns, sp.s_m, self.streamer.nearest_s(np.array([p.east_m, p.north_m])))
+            self._measure_tracking(t_ns, sp.s_m, self._vehicle_s())
             if deferred:
                 self._pending_trigger = self._pending_trigger or "distance"
             out += self._emit(t_ns, sp)

@@ -94,7 +94,7 @@ class Output:
         carrot is the bearing point of :meth:`carrot_point`, else the path's point that far ahead. A
         way refused while a replan is asked for sends nothing (the last carrot, which passed, stands);
         else, and when the path ahead itself is in a margin, the plane's hold point is sent."""
-        s_v = self.streamer.nearest_s(np.array([self.pose.east_m, self.pose.north_m]))  # once per tick
+        s_v = self._vehicle_s()
         s_end = min(s_v + self.carrot_distance_m(), self.streamer.traj.length_m)
         ways, paths = self._tracking_ways(s_v, [s_end])
         up = self._carrot_up(None, s_v)
