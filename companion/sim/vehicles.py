@@ -254,7 +254,7 @@ class VehicleModels:
     def _copter(self, dt: float, wind: tuple[float, float, float]) -> list[float]:
         p = self.cfg.copter
         target, pos_loop, climb, acc_z = self._copter_command(dt)
-        vt = self._copter_horizontal(dt, target, pos_loop, wind)
+        self._copter_horizontal(dt, target, pos_loop, wind)
         climb = min(max(climb, -p.max_descent_mps), p.max_climb_mps)
         a_z = min(max((climb - self.vel[2]) / p.vel_time_const_s + acc_z, -p.max_accel_z_mps2), p.max_accel_z_mps2)
         self.vel[2] += a_z * dt
