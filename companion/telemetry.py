@@ -13,7 +13,11 @@ What is asked, per message the loop reads:
   (COMMAND_ACK other than ACCEPTED) or leaves it unanswered ``MAX_UNANSWERED``
   times, the pre-2017 REQUEST_DATA_STREAM for the message's stream group
   (POSITION, EXTRA1) instead;
-* once (GPS_GLOBAL_ORIGIN, HOME_POSITION): MAV_CMD_REQUEST_MESSAGE.
+* once (GPS_GLOBAL_ORIGIN, HOME_POSITION): MAV_CMD_REQUEST_MESSAGE;
+* the wind estimate, of the autopilot that has one (ArduPilot's WIND, PX4's WIND_COV, at
+  ``OPTIONAL_RATE_HZ``), once the position streams: SET_MESSAGE_INTERVAL only, given up after a
+  refusal or ``MAX_UNANSWERED`` unanswered requests, never announced as missing (the wind limit of
+  :mod:`companion.core.wind` says what it does without one).
 
 A request is repeated every ``RETRY_S`` while its message is missing (a
 streamed one when nothing came for ``stale_s``), so an autopilot that rebooted
@@ -50,8 +54,12 @@ WANTED = {
     "GPS_GLOBAL_ORIGIN": (False, None),
     "HOME_POSITION": (False, None),
 }
+# streamed if the autopilot has them: message name → the AutopilotState.autopilot that sends it
+OPTIONAL = {"WIND": "ardupilot", "WIND_COV": "px4"}
+OPTIONAL_RATE_HZ = 1.0
 _TYPE_NAMES = {M.GlobalPositionInt: "GLOBAL_POSITION_INT", M.Attitude: "ATTITUDE",
-               M.GpsGlobalOrigin: "GPS_GLOBAL_ORIGIN", M.HomePosition: "HOME_POSITION"}
+               M.GpsGlobalOrigin: "GPS_GLOBAL_ORIGIN", M.HomePosition: "HOME_POSITION",
+               M.Wind: "WIND", M.WindCov: "WIND_COV"}
 
 
 @dataclass(slots=True)
@@ -61,10 +69,13 @@ class _Want:
     stream_id: int | None
     last_rx_ns: int | None = None
     last_ask_ns: int | None = None
+    first_ask_ns: int | None = None
     asked: int = 0  # requests sent (either kind)
     unanswered: int = 0  # SET_MESSAGE_INTERVAL / REQUEST_MESSAGE requests with no ack yet
     answer: str = "no answer"  # the last COMMAND_ACK result, by name
     fallback: bool = False  # using REQUEST_DATA_STREAM
+    optional_for: str | None = None  # an OPTIONAL message: asked only of this autopilot
+    given_up: bool = False  # an OPTIONAL message refused or never answered: not asked again
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +97,7 @@ class TelemetryRequests:
         self.stale_ns = int(max(stale_s, 3.0 / rate_hz) * 1e9)
         self.timeout_ns = int(timeout_s * 1e9)
         self.wants = {name: _Want(name, streamed, sid) for name, (streamed, sid) in WANTED.items()}
+        self.wants.update({name: _Want(name, True, None, optional_for=ap) for name, ap in OPTIONAL.items()})
         self._pending: dict[int, collections.deque] = {M.MAV_CMD_SET_MESSAGE_INTERVAL: collections.deque(),
                                                        M.MAV_CMD_REQUEST_MESSAGE: collections.deque()}
         self._since_ns: int | None = None  # start of the current wait for GLOBAL_POSITION_INT
@@ -97,40 +109,52 @@ class TelemetryRequests:
         name = _TYPE_NAMES.get(type(msg))
         if name is not None:
             self.wants[name].last_rx_ns = env.t_ns
+            self.wants[name].given_up = False
         elif isinstance(msg, M.CommandAck) and msg.command in self._pending:
             queue = self._pending[msg.command]
             if queue:
                 w = self.wants[queue.popleft()]
                 w.unanswered = 0
                 w.answer = RESULT_NAMES.get(msg.result, f"result {msg.result}")
-                if msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL and msg.result != M.MAV_RESULT_ACCEPTED:
+                refused = msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL and msg.result != M.MAV_RESULT_ACCEPTED
+                if w.optional_for is not None:
+                    w.given_up = refused
+                elif refused:
                     w.fallback = True
 
     # -- the loop ----------------------------------------------------------------
     def tick(self, t_ns: int, ap: AutopilotState) -> tuple[list, list[Note]]:
         """Requests due at ``t_ns`` for autopilot ``ap``, and notes to announce."""
         out: list = []
+        position = self._present(self.wants["GLOBAL_POSITION_INT"], t_ns)
         for w in self.wants.values():
             if self._present(w, t_ns):
+                continue
+            if w.optional_for is not None and (w.given_up or not position or ap.autopilot != w.optional_for):
                 continue
             retry = RETRY_S if w.streamed else ONCE_RETRY_S
             if w.last_ask_ns is not None and t_ns - w.last_ask_ns < retry * 1e9:
                 continue
             out.append(self._request(w, ap))
             w.last_ask_ns = t_ns
+            w.first_ask_ns = t_ns if w.first_ask_ns is None else w.first_ask_ns
             w.asked += 1
         return out, self._notes(t_ns)
 
     def _present(self, w: _Want, t_ns: int) -> bool:
         if w.last_rx_ns is None:
             return False
-        return not w.streamed or t_ns - w.last_rx_ns <= self.stale_ns
+        stale_ns = self.stale_ns if w.optional_for is None else int(3e9 / OPTIONAL_RATE_HZ)
+        return not w.streamed or t_ns - w.last_rx_ns <= stale_ns
 
     def _request(self, w: _Want, ap: AutopilotState):
-        if w.streamed and (w.fallback or w.unanswered >= MAX_UNANSWERED):
+        if w.optional_for is not None:
+            w.given_up = w.unanswered >= MAX_UNANSWERED - 1  # the last try: no fallback for these
+            cmd = message_interval_command(ap, w.name, OPTIONAL_RATE_HZ)
+        elif w.streamed and (w.fallback or w.unanswered >= MAX_UNANSWERED):
             w.fallback = True
             return M.RequestDataStream(ap.system_id, ap.component_id, w.stream_id, int(round(self.rate_hz)), 1)
-        if w.streamed:
+        elif w.streamed:
             cmd = message_interval_command(ap, w.name, self.rate_hz)
         else:
             cmd = M.CommandLong(ap.system_id, ap.component_id, M.MAV_CMD_REQUEST_MESSAGE,
@@ -163,6 +187,8 @@ class TelemetryRequests:
         """What was asked for each message and what the autopilot answered."""
         parts = []
         for w in self.wants.values():
+            if w.optional_for is not None and w.asked == 0:
+                continue
             how = ("REQUEST_DATA_STREAM" if w.fallback else "SET_MESSAGE_INTERVAL") if w.streamed \
                 else "REQUEST_MESSAGE"
             got = "received" if w.last_rx_ns is not None else "never received"

@@ -54,7 +54,7 @@ def test_requests_repeat_while_missing_and_stop_once_the_messages_come():
     assert t.tick(int(0.5 * S), AP)[0] == []  # not yet: once a second
     assert len(t.tick(int(1.0 * S), AP)[0]) == 2  # the two streams again (the one-offs every 2 s)
     for msg in (M.GlobalPositionInt(0, 1, 1, 0, 0, 0, 0, 0, 0), M.Attitude(0, 0, 0, 0),
-                M.GpsGlobalOrigin(1, 1, 0), M.HomePosition(1, 1, 0)):
+                M.GpsGlobalOrigin(1, 1, 0), M.HomePosition(1, 1, 0), M.Wind(0.0, 1.0, 0.0)):
         t.observe(_env(msg, 1.5))
     assert t.tick(int(2.0 * S), AP)[0] == []
     # the streams stop (an autopilot reboot forgets intervals): asked again, the one-offs not
@@ -133,7 +133,7 @@ def test_a_companion_that_asks_gets_the_streams_and_flies(graph):
     assert comp.state is State.FLYING and comp.sent_setpoints > 30
     assert np.hypot(sim.state.east_m - 100.0, sim.state.north_m - 100.0) > 10.0  # it moved
     asked = [m for m in sent if isinstance(m, M.CommandLong) and m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL]
-    assert {int(m.param1) for m in asked} == {33, 30}
+    assert {int(m.param1) for m in asked} == {33, 30, 168}  # and ArduPilot's WIND (companion.core.wind)
     assert comp.ekf_origin is not None  # the boot GPS_GLOBAL_ORIGIN (or the REQUEST_MESSAGE answer)
 
 

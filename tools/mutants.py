@@ -366,6 +366,21 @@ MUTANTS = (
                  "return False"),),
            ("sitl_tests/test_closed_loop.py::test_a_pilot_taking_the_vehicle_out_of_guided_is_not_fought_and_the_flight_resumes",),
            rule="a vehicle taken out of GUIDED/OFFBOARD (pilot, failsafe) is not fought: the loop holds"),
+    Mutant("wind-limit-off", "a route is started whatever the wind (_wind_refusal never refuses)",
+           (Edit("companion/core/wind.py", "        limit = self.s.max_wind_mps\n        if limit <= 0:\n            return None\n"
+                 "        wind, source = self._wind(t_ns)\n        if wind is None:\n            if not self._wind_said:",
+                 "        limit = self.s.max_wind_mps\n        if True:\n            return None\n"
+                 "        wind, source = self._wind(t_ns)\n        if wind is None:\n            if not self._wind_said:"),),
+           ("tests/test_wind_limit.py::test_a_route_is_not_started_in_a_wind_above_the_limit_and_it_is_said_before",),
+           rule="a route is not started in a wind above max_wind_mps, said before the flight (issue 29)"),
+    Mutant("wind-limit-no-hysteresis", "a route refused for wind starts as soon as the wind is at the limit",
+           (Edit("companion/core/wind.py", "(WIND_HYSTERESIS_MPS if refused else 0.0)", "0.0"),),
+           ("tests/test_wind_limit.py::test_a_refused_route_starts_only_once_the_wind_is_half_a_metre_per_second_below_the_limit",),
+           rule="the wind refusal has hysteresis: no start-stop at the limit"),
+    Mutant("wind-zero-taken", "ArduPilot's WIND of exactly 0 m/s (no estimate) taken as calm",
+           (Edit("companion/core/wind.py", "if isinstance(msg, M.Wind) and msg.speed == 0.0:", "if False:"),),
+           ("tests/test_wind_limit.py::test_without_a_wind_estimate_the_limit_is_said_unchecked_and_a_declared_wind_is_judged",),
+           rule="a copter whose EKF estimates no wind is not taken to fly in calm air"),
 )
 
 

@@ -30,6 +30,7 @@ from companion.core.position import Position
 from companion.core.replanning import Replanning
 from companion.core.targets import Targets
 from companion.core.tracking import Tracking
+from companion.core.wind import WindLimit
 from companion.errors import FrameError
 from companion.link.commands import AutopilotState
 from companion.popups import POLL_S as POPUP_POLL_S
@@ -45,7 +46,7 @@ from cpgplan.query.results import QueryStatus
 log = logging.getLogger("companion")
 
 
-class Companion(Replanning, Holds, Output, Gate, Tracking, AutopilotDialogue, Targets, Position):
+class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotDialogue, Targets, Position):
     """One flight towards one target pose on one stored graph."""
 
     def __init__(self, planner, target: Pose2D | Pose3D, settings: CompanionSettings = CompanionSettings(),
@@ -97,6 +98,12 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, AutopilotDialogue, Ta
         self._last_target_xyz: np.ndarray | None = None  # the last copter position target sent (ENU m)
         self.tracking = None  # the last companion.core.tracking.TrackingError
         self.wind_enu: tuple[float, float] | None = None  # the autopilot's wind estimate (E, N) m/s, air motion
+        self._wind_t_ns: int | None = None  # when it came
+        self._wind_unestimated = False  # the autopilot says it has no estimate (companion.core.wind)
+        self._wind_said = False  # the wind at the route's start (or that it is unknown) was said
+        self._wind_over = False  # in flight, the wind is above the limit (said once per rise)
+        self._first_pose_ns: int | None = None  # the first position's receive time
+        self._route_started = False  # a trajectory of this flight has been flown (the wind limit is behind)
         self._tracking_logged_ns = 0
         self._hold_since_ns = 0  # when the present hold began (loop time)
         self._pending_trigger = ""  # a replan left for after_tick ('distance', 'waypoint'), '' none
@@ -167,7 +174,7 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, AutopilotDialogue, Ta
         elif isinstance(msg, M.Attitude):
             self._attitude = msg
         elif isinstance(msg, (M.Wind, M.WindCov)):
-            self._take_wind(msg)
+            self._take_wind(env)
         elif isinstance(msg, M.HomePosition):
             if -1000.0 <= msg.altitude * 1e-3 <= 10000.0:  # MSL m; a corrupt one is left out
                 self._home_alt_m = msg.altitude * 1e-3
@@ -192,6 +199,8 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, AutopilotDialogue, Ta
             self._last_xy = xy
             self.pose = pose
             self._t_pose_ns = env.t_ns
+            if self._first_pose_ns is None:
+                self._first_pose_ns = env.t_ns
             if self._up_m is None:
                 self._up_m = pose.up_m
             near = self._distance_to_target() <= self.s.target_tolerance_m
@@ -237,8 +246,17 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, AutopilotDialogue, Ta
         # While flying, this tick's setpoint goes out first and the replan runs after it,
         # so the setpoint stream keeps its period whatever the replan costs.
         deferred = need and self.state is State.FLYING
+        if need and not deferred and not self._route_started:
+            # before the route: the wind limit (companion.core.wind) first, the autopilot's wind awaited
+            if self._wind_pending(t_ns):
+                return out + (self._emit(t_ns, self._hold) if self.state is State.HOLD and self._hold else [])
+            refusal = self._wind_refusal(t_ns)
+            if refusal:
+                self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
+                return out + self._enter_hold(t_ns, refusal)
         if need and not deferred:
             out += self._replan(t_ns, trigger="start" if self.state is State.WAITING else "retry")
+            self._route_started = self._route_started or self.state is State.FLYING
         problem = self._altitude_problem()
         if problem and self.state is State.FLYING:
             self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
@@ -282,6 +300,7 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, AutopilotDialogue, Ta
                 # the setpoint is at the target: hold it there until the vehicle is within tolerance
                 tg = self.target
                 return out + self._emit(t_ns, hold_setpoint(t_ns, tg.east_m, tg.north_m, self._target_up(), tg.psi))
+            out += self._wind_in_flight(t_ns)
             p = self.pose
             sp = self.streamer.sample(t_ns, self._up(), np.array([p.east_m, p.north_m]),
                                       np.array([p.v_east_mps, p.v_north_mps]))

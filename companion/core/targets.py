@@ -111,6 +111,8 @@ class Targets:
                self._statustext(M.MAV_SEVERITY_INFO, "CPG: new target accepted")]
         if self.state is State.ARRIVED:
             self._set_state(t_ns, State.HOLD, "new target: replanning")
+        if self.state is State.HOLD and not self._route_started:
+            return out, True  # a route not started yet (the wind limit): the tick starts it when it may
         if self.state in (State.FLYING, State.HOLD):
             self._next_retry_ns = t_ns
             out += self._replan(t_ns, trigger="new target")

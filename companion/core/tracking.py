@@ -95,11 +95,6 @@ class Tracking:
         if self.tracking is not None:
             self.tracking = TrackingError(self.tracking.t_ns, 0.0, 0.0, 0.0, 0.0)
 
-    def _take_wind(self, msg) -> None:
-        w = wind_from_message(msg)
-        if w is not None:
-            self.wind_enu = w
-
     def _speed_share(self) -> float:
         """The share of the cruise speed flown along a margin (c = 0), from the peak tracking error."""
         allowed = self.s.tracking_error_share * self.space.margin_m

@@ -9,6 +9,10 @@ Streams (``SimConfig.streams``)
   the default) or REQUEST_DATA_STREAM (POSITION, EXTRA1, ALL; not acked).
   MAV_CMD_REQUEST_MESSAGE sends one message once. ``message_interval=False``
   refuses SET_MESSAGE_INTERVAL (UNSUPPORTED), as firmware before it did.
+* WIND, once asked for, as ArduPilot's EKF3 estimates it: a copter's EKF learns the wind only with
+  drag fusion (EK3_DRAG_BCOEF_X > 0 among ``SimConfig.params``) and otherwise reports exactly 0 m/s
+  (its wind states are inhibited); a plane's always. The estimate is the steady wind at the
+  vehicle's height (the gusts are beyond an EKF's bandwidth).
 * ``always``, as PX4's onboard link: everything streams unasked.
 * PARAM_REQUEST_READ by name is answered from ``SimConfig.params``.
 """
@@ -25,8 +29,8 @@ from companion.sim.vehicles import _Target
 
 # messages the simulator can stream or send on request, by MAVLink id
 _STREAMABLE = {message_id(n): n for n in ("HEARTBEAT", "GLOBAL_POSITION_INT", "ATTITUDE", "GPS_GLOBAL_ORIGIN",
-                                            "HOME_POSITION")}
-_SEND_ORDER = ["HEARTBEAT", "GPS_GLOBAL_ORIGIN", "HOME_POSITION", "GLOBAL_POSITION_INT", "ATTITUDE"]
+                                            "HOME_POSITION", "WIND")}
+_SEND_ORDER = ["HEARTBEAT", "GPS_GLOBAL_ORIGIN", "HOME_POSITION", "GLOBAL_POSITION_INT", "ATTITUDE", "WIND"]
 # REQUEST_DATA_STREAM groups (ArduPilot's GCS_MAVLINK stream tables, the messages we model)
 _DATA_STREAM_GROUPS = {M.MAV_DATA_STREAM_ALL: ("GLOBAL_POSITION_INT", "ATTITUDE"),
                        M.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT",),
@@ -342,6 +346,14 @@ class MavlinkFace:
         roll = self.bank if self.cfg.vehicle == "plane" else self._copter_roll()
         # MAVLink yaw: rad from north, clockwise; yawspeed clockwise-positive
         return M.Attitude(self.time_boot_ms, roll, pitch, _wrap_pi(math.pi / 2.0 - self.psi), 0.0, 0.0, -self.yaw_rate)
+
+    def _msg_wind(self):
+        if self.cfg.vehicle == "copter" and not self.params.get("EK3_DRAG_BCOEF_X", 0.0) > 0.0:
+            east, north = 0.0, 0.0  # no drag fusion: EKF3's wind states stay inhibited at zero
+        else:
+            east, north = self.cfg.wind.constant_at(self.pos[2])
+        # ArduPilot's GCS send_wind: direction = degrees(atan2(-y, -x)) of the NED wind, where it comes from
+        return M.Wind(math.degrees(math.atan2(-east, -north)), math.hypot(east, north), 0.0)
 
 
 def _e7(lat_deg: float, lon_deg: float) -> tuple[int, int]:
