@@ -1,5 +1,9 @@
 """Drive a :class:`~companion.core.Companion` from a link: live, or in lock step with the simulator.
 
+The planner's worker (:mod:`companion.core.worker`): :func:`run_live` gives the companion a
+threaded one (replans never delay a setpoint); :func:`run_lockstep` and the replay keep the
+inline one (deterministic: a result is taken at the next tick, or the recorded one).
+
 Clocks (``--clock``):
 
 * ``wall``: the monotonic clock, for a real autopilot flying in real time;
@@ -20,6 +24,7 @@ from typing import Callable, Protocol
 from companion import messages as M
 from companion.core.base import State
 from companion.core.loop import Companion
+from companion.core.worker import InlineWorker, ThreadedWorker
 
 
 class Observer(Protocol):
@@ -146,7 +151,20 @@ def loop_turn(companion: Companion, link, envs, t: int, observer, stats: RunStat
 def run_live(companion: Companion, link, *, clock: str = "wall", duration_s: float | None = None,
              stop: threading.Event | None = None, observer: Observer | None = None,
              until_arrived: bool = False) -> RunStats:
-    """Run the loop on ``link`` until ``duration_s`` (loop clock), ``stop``, or arrival."""
+    """Run the loop on ``link`` until ``duration_s`` (loop clock), ``stop``, or arrival; replans on a
+    :class:`~companion.core.worker.ThreadedWorker` (on return: stopped, and the inline one back, unless a
+    job is still running: then it stays for the next call)."""
+    if companion.worker.mode != "threaded" and companion.worker.in_flight is None:
+        companion.worker = ThreadedWorker()
+    try:
+        return _run_live(companion, link, clock, duration_s, stop, observer, until_arrived)
+    finally:
+        if companion.worker.in_flight is None:
+            companion.worker.close()
+            companion.worker = InlineWorker()
+
+
+def _run_live(companion: Companion, link, clock, duration_s, stop, observer, until_arrived) -> RunStats:
     stats = RunStats()
     ap_clock = AutopilotClock() if clock == "autopilot" else None
     now = ap_clock.now if ap_clock else time.monotonic_ns

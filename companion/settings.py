@@ -32,6 +32,13 @@ class CompanionSettings:
     replan_distance_m: float = 50.0  # the paper's feedback period (Sec. V.B)
     setpoint_rate_hz: float = 10.0
     planning_latency_s: float = 0.05  # the measured pose is predicted forward by this much
+    # the planner's worker (companion.core.worker): a replan asked for and not taken after this long is said,
+    # and a flying vehicle holds rather than fly on the older trajectory, s
+    planner_stall_s: float = 2.0
+    planner_max_age_s: float = 1.0  # a replan's result taken later than this after it was asked is dropped, s
+    # a result taken late is flown from the vehicle's projection on it (re-anchored) when the vehicle is
+    # within this of it, else dropped and asked again, m
+    planner_reanchor_m: float = 5.0
     stale_telemetry_s: float = 1.0
     request_telemetry: bool = True  # ask for GLOBAL_POSITION_INT, ATTITUDE, origin, home (companion.telemetry)
     telemetry_rate_hz: float = 20.0  # GLOBAL_POSITION_INT and ATTITUDE rate asked for (>= setpoint_rate_hz)

@@ -66,8 +66,9 @@ class Streamer:
         self.last: Setpoint | None = None
 
     def set_trajectory(self, traj, t_ns: int, vehicle_xy: np.ndarray | None = None,
-                       v_start: float | None = None, extra_cap=None) -> float:
-        """Take over ``traj`` (a 2-D or 3-D trajectory that starts at the vehicle) at loop time ``t_ns``.
+                       v_start: float | None = None, extra_cap=None, s_vehicle: float = 0.0) -> float:
+        """Take over ``traj`` (a 2-D or 3-D trajectory that starts at the vehicle, or that the vehicle
+        has flown ``s_vehicle`` m of: a replan taken late, re-anchored) at loop time ``t_ns``.
 
         No jump: the new setpoint keeps the along-track lead the last one had over
         the vehicle (at most ``MAX_LEAD_M``) and its speed; the cross-track error
@@ -76,11 +77,12 @@ class Streamer:
         """
         traj3 = traj if hasattr(traj, "horizontal") else None
         traj = getattr(traj, "horizontal", traj)
-        s0 = 0.0
+        s_vehicle = float(np.clip(s_vehicle, 0.0, traj.length_m))
+        s0 = s_vehicle
         if self.last is not None and not self.last.hold and self.traj is not None:
             if vehicle_xy is not None:
                 lead = self.last.s_m - self.nearest_s(np.asarray(vehicle_xy, float))
-                s0 = float(np.clip(lead, 0.0, min(MAX_LEAD_M, traj.length_m)))
+                s0 = float(np.clip(s_vehicle + lead, s_vehicle, min(s_vehicle + MAX_LEAD_M, traj.length_m)))
             v_start = self.last.speed_mps if v_start is None else v_start
         v_start = 0.0 if v_start is None else v_start
         self.traj, self.traj3 = traj, traj3

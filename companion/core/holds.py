@@ -49,6 +49,7 @@ class Holds:
         self.streamer.last = None
         out = []
         if first:
+            self._plan_epoch += 1  # a replan asked for before this hold is not flown (companion.core.replanning)
             self._set_state(t_ns, State.HOLD, why)
             out.append(self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: {why}"))
         return out + self._emit(t_ns, self._hold)

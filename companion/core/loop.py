@@ -31,6 +31,7 @@ from companion.core.replanning import Replanning
 from companion.core.targets import Targets
 from companion.core.tracking import Tracking
 from companion.core.wind import WindLimit
+from companion.core.worker import InlineWorker
 from companion.errors import FrameError
 from companion.link.commands import AutopilotState
 from companion.popups import POLL_S as POPUP_POLL_S
@@ -122,6 +123,12 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
         self._next_popup_poll_ns = 0
         self._popup_worker: threading.Thread | None = None
         self._popup_replan = False  # the replan of a pop-up zone's arrival is running
+        # the planner's worker (companion.core.worker): the runner makes it threaded for live runs
+        self.worker = InlineWorker()
+        self._plan_wanted: tuple | None = None  # (trigger, from_escape, epoch) of the replan to hand over next
+        self._plan_epoch = 0  # bumped when the loop's state changes: a replan asked for before is not flown
+        self._plan_asked_ns: int | None = None  # since when a replan is asked for and none taken (stall check)
+        self._stall_said = False
         for pose in reversed(self.legs):  # every leg end must be plannable; the first one is left the goal
             if planner.set_goal(pose) is not QueryStatus.OK:
                 raise ValueError(f"target {pose} cannot be planned to: {planner.goal_reason}")
@@ -227,6 +234,7 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
         if self.state is State.STOPPED:
             self._set_state(t_ns, State.HOLD, "telemetry is back: replanning")
             self._hold = None
+        out += self._take_plans(t_ns)  # the worker's finished replan, at the tick boundary
         if self._control_lost() and self.state is not State.ARRIVED:
             # a pilot, a failsafe (PX4's offboard loss) or a GCS took the vehicle out of GUIDED /
             # OFFBOARD: do not fight it; hold, and replan once the mode is back
@@ -241,10 +249,11 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
             else:
                 return out + self._arrive(t_ns)
         need = (self.state is State.WAITING and t_ns >= self._next_retry_ns) or (self.replanning and (
-            (self.state is State.HOLD and t_ns >= self._next_retry_ns and self._hold_may_end(t_ns))
+            (self.state is State.HOLD and t_ns >= self._next_retry_ns and self._hold_may_end(t_ns)
+             and not self._plan_busy())
             or (self.state is not State.HOLD and self._flown_since_replan >= self.s.replan_distance_m)))
-        # While flying, this tick's setpoint goes out first and the replan runs after it,
-        # so the setpoint stream keeps its period whatever the replan costs.
+        # While flying, this tick's setpoint goes out first and the replan is asked for after it
+        # (the worker makes it), so the setpoint stream keeps its period whatever the replan costs.
         deferred = need and self.state is State.FLYING
         if need and not deferred and not self._route_started:
             # before the route: the wind limit (companion.core.wind) first, the autopilot's wind awaited
@@ -326,32 +335,32 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
 
     def after_tick(self, t_ns: int) -> list:
         """The work :meth:`tick` leaves until its setpoint is out (call right after sending tick's
-        messages): a new target from the ground station, the goal search of a mission's next leg,
-        and the replan due; so the setpoint stream keeps its period whatever they cost."""
+        messages): pop-up zones and a new target from the ground station (both here, on the loop's
+        thread, and only while the planner's worker is idle: they change the planner), and the replan
+        due, with a mission's next goal, handed to the worker (:mod:`companion.core.worker`)."""
         out = []
-        if self.popups is not None and t_ns >= self._next_popup_poll_ns:
+        idle = self.worker.in_flight is None
+        if self.popups is not None and t_ns >= self._next_popup_poll_ns and idle:
             self._next_popup_poll_ns = t_ns + int(POPUP_POLL_S * 1e9)
             change = self.popups.poll()
             if change:
                 out += self.on_popups(t_ns, change)
-        if self._gcs_request is not None:
+        if self._gcs_request is not None and idle:
             msgs, accepted = self._gcs_target(t_ns)
             out += msgs
             if accepted:  # planned to the new target already: a leg switch or replan due is moot
                 self._goal_pending, self._pending_trigger = False, ""
         trigger, self._pending_trigger = self._pending_trigger, ""
-        if self._goal_pending:
-            self._goal_pending = False
-            self.planner.set_goal(self.target)  # checked plannable when the legs were given
         if trigger and self.state is State.FLYING:
-            out += self._replan(t_ns, trigger=trigger)
-        return out
+            self._want_plan(trigger)  # (with the next leg's goal while _goal_pending)
+        return out + self._submit_wanted(t_ns)
 
     def _statustext(self, severity: int, text: str) -> M.StatusText:
         return M.StatusText(severity, text[:50])
 
     def _set_state(self, t_ns: int, state: State, why: str) -> None:
         if state is not self.state:
+            self._plan_epoch += 1
             self._event(t_ns, "state", f"{self.state.value} -> {state.value}: {why}",
                         {"from": self.state.value, "to": state.value, "reason": why})
             self.state = state

@@ -32,7 +32,8 @@ class Targets:
         self.leg = n
         self.target = self.legs[n]
         self._near_target = 0
-        self._goal_pending, self._pending_trigger = True, "waypoint"  # in after_tick, off the setpoint path
+        self._plan_epoch += 1  # a replan in flight towards the reached waypoint is not flown
+        self._goal_pending, self._pending_trigger = True, "waypoint"  # by the worker, off the setpoint path
         return out
 
     def _addressed_to_me(self, msg) -> bool:
@@ -105,6 +106,7 @@ class Targets:
             self._event(t_ns, "status", f"new target {pose} denied: {why}")
             return self._deny(env, "CPG: target denied: in a zone or unreachable"), False
         self.legs, self.leg_seq, self.leg, self.target = [pose], [], 0, pose  # replaces the rest of a mission
+        self._plan_epoch += 1  # a replan wanted towards the old target is not flown
         self._near_target = 0
         self._event(t_ns, "status", f"new target from the ground station: {pose}")
         out = [M.CommandAck(cmd, M.MAV_RESULT_ACCEPTED, target_system=env.src_system, target_component=env.src_component),
@@ -115,7 +117,7 @@ class Targets:
             return out, True  # a route not started yet (the wind limit): the tick starts it when it may
         if self.state in (State.FLYING, State.HOLD):
             self._next_retry_ns = t_ns
-            out += self._replan(t_ns, trigger="new target")
+            out += self._replan(t_ns, trigger="new target", sync=True)
         return out, True
 
     def _deny(self, env: M.Envelope, text: str) -> list:

@@ -15,6 +15,7 @@ from companion.link.framing import decode_frames
 from companion import messages as M
 from companion import topics as T
 from companion.core.loop import Companion
+from companion.core.worker import InlineWorker
 from companion.errors import RecordingError
 from companion.runner import Observers
 from companion.settings import CompanionSettings
@@ -149,6 +150,23 @@ def _m(x) -> str:
     return f"{x:.1f} m" if x is not None else "-"
 
 
+def plan_schedule(rec: Recording) -> dict[int, tuple[int, int | None]]:
+    """plan_id -> (loop ns it was asked at, loop ns it was taken at, None if never) of each replan the
+    recorded flight handed to its worker (the ``plan_asked`` event, and the event that flew or dropped
+    it): the replay takes each at the same tick."""
+    out = {}
+    for _, d in rec.json.get(T.EVENT_T.name, []):
+        data = d.get("data") or {}
+        if data.get("plan_id") is None or data.get("asked_ns") is None:
+            continue
+        key = int(data["plan_id"])
+        if d.get("kind") == "plan_asked":
+            out.setdefault(key, (int(data["asked_ns"]), None))
+        else:
+            out[key] = (int(data["asked_ns"]), int(d["t_ns"]))
+    return out
+
+
 def replay(path, graph, *, target: Pose2D | None = None, settings: CompanionSettings | None = None,
            out=None, recording: Recording | None = None, observer=None) -> ReplayResult:
     """Feed the recorded telemetry of ``path`` to a fresh Companion on ``graph``.
@@ -179,6 +197,7 @@ def replay(path, graph, *, target: Pose2D | None = None, settings: CompanionSett
 
         observer = open_recorder(out, airspace=graph.airspace, target=target, settings=settings, source="replay")
     companion = Companion(planner_for(graph), target, settings)
+    companion.worker = InlineWorker(plan_schedule(rec))
     link = ReplayLink(envelopes, source_system=settings.system_id)
     t0 = time.perf_counter()
     stats = run_replay(companion, link, turns, Observers(observer, extra))  # extra: e.g. a live view
