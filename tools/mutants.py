@@ -19,7 +19,7 @@ Before the mutants, every named and ``also`` test runs on an unmutated copy (the
 A named test that fails, errors or is skipped there proves nothing: its mutants are
 reported as errors (with the test) and not run, and the exit status is 2.
 
-Usage (from the repository root; all 43: 15 minutes or more on 2 cores, not yet timed)::
+Usage (from the repository root; all 56: 15 minutes or more on 2 cores, not yet timed)::
 
     python tools/mutants.py               # all mutants: out/mutants.json, a table at the end
     python tools/mutants.py -k margin,A-  # the mutants whose name contains 'margin' or 'A-'
@@ -381,6 +381,15 @@ MUTANTS = (
            (Edit("companion/core/wind.py", "if isinstance(msg, M.Wind) and msg.speed == 0.0:", "if False:"),),
            ("tests/test_wind_limit.py::test_without_a_wind_estimate_the_limit_is_said_unchecked_and_a_declared_wind_is_judged",),
            rule="a copter whose EKF estimates no wind is not taken to fly in calm air"),
+    Mutant("worker-stale-check", "the worker's result flown without the stale check (not re-anchored, never dropped)",
+           (Edit("companion/core/replanning.py", "why, s_v = self._stale(t_ns, req, res)", 'why, s_v = "", 0.0'),),
+           ("tests/test_worker.py::test_a_result_taken_late_is_flown_from_where_the_vehicle_is_by_then",
+            "tests/test_worker.py::test_a_result_too_old_or_too_far_is_dropped_and_asked_again_and_a_worker_never_in_time_holds"),
+           rule="a replan taken late is flown from where the vehicle is by then, or dropped and asked again"),
+    Mutant("worker-stall-hold", "a stalled planner said but the vehicle flies on its older trajectory",
+           (Edit("companion/core/replanning.py", 'return self._enter_hold(t_ns, f"{text}: holding")', "return []"),),
+           ("tests/test_worker.py::test_a_stuck_planner_is_said_once_and_the_loop_holds_until_it_is_back",),
+           rule="a planner that does not answer within planner_stall_s makes the loop hold"),
 )
 
 
