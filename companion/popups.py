@@ -4,7 +4,9 @@ Every airspace file in the folder (GeoJSON, a QGroundControl .plan fence, … wh
 :func:`cpgplan.airspace.readers.read_zones` reads) is a set of active zones: a file that
 appears or changes activates its polygons and circles (as circumscribed polygons, the whole
 circle inside: :func:`cpgplan.airspace.circles.circumscribed_polygon`), one that is
-removed lifts them. Zones are named ``STEM`` or ``STEM#k``. Write a file whole and
+removed lifts them. Soft zones (GeoJSON features with ``cost_per_m``) are no pop-up zones: they
+are reported and left out (the graph's costs are fixed when it is built). Zones are named
+``STEM`` or ``STEM#k``. Write a file whole and
 atomically (to a name starting with a dot, then rename it): dot-files are not
 read. A file that cannot be read is reported once per version and ignored (never
 a crash); its zones come when a readable version replaces it.
@@ -66,6 +68,10 @@ class PopupFolder:
                 problems.append(f"pop-up zone file {p.name} ignored: {e}")
                 removed += old
                 continue
+            if zones.soft:
+                problems.append(f"pop-up zone file {p.name}: {len(zones.soft)} soft zone(s) (cost_per_m) left out: "
+                                "pop-up zones are no-fly zones; remove cost_per_m to close them, or put soft zones "
+                                "in the config's [cost] (or its --zones files) and rebuild the graph")
             polys = [z.polygon for z in zones.polygons] + [circumscribed_polygon(c.east_m, c.north_m, c.radius_m)
                                                            for c in zones.circles]
             names = tuple(p.stem if len(polys) == 1 else f"{p.stem}#{k}" for k in range(len(polys)))

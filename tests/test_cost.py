@@ -259,3 +259,100 @@ def test_a_preferred_altitude_band_keeps_a_3d_path_in_it(tmp_path):
 
     with pytest.raises(ConfigError, match="cost.preferred_band_m: missing"):
         load_config(write_config(tmp_path, "[cost]\noutside_band_per_m = 2.0"))
+
+
+def _lonlat(east_m: float, north_m: float) -> list:
+    """[lon, lat] deg of a local ENU point (m) about COST_CONFIG's origin."""
+    from cpgplan.geodesy import GeoOrigin
+
+    lat, lon, _ = GeoOrigin(47.3977, 8.5456, 0.0).to_geodetic(east_m, north_m, 0.0)
+    return [float(lon), float(lat)]
+
+
+def _square(e0, n0, e1, n1) -> dict:
+    return {"type": "Polygon", "coordinates": [[_lonlat(e0, n0), _lonlat(e1, n0), _lonlat(e1, n1), _lonlat(e0, n1),
+                                                _lonlat(e0, n0)]]}
+
+
+# issue 27: a no-fly square, the cheap crowd as a Point with radius_m and cost_per_m, a dear soft square
+MIXED_ZONES = {"type": "FeatureCollection", "features": [
+    feature({"name": "depot"}, _square(100.0, 100.0, 200.0, 200.0)),
+    feature({"cost_per_m": 0.05, "radius_m": CROWD[2], "name": "crowd"},
+            {"type": "Point", "coordinates": _lonlat(*CROWD[:2])}),
+    feature({"cost_per_m": 3.0, "name": "yard"}, _square(700.0, 300.0, 800.0, 400.0)),
+]}
+
+
+@pytest.mark.parametrize("how", ["--zones", "airspace.zones_files"])
+def test_a_zone_file_feature_with_cost_per_m_is_a_soft_zone_not_a_no_fly_zone(tmp_path, how):
+    """Issue 27: cost_per_m in a zones file (--zones or airspace.zones_files) made a hard no-fly zone;
+    it is a soft zone of that cost, added to [cost]'s own (here one config circle)."""
+    from cpgplan.config import load_config
+
+    (tmp_path / "mixed.geojson").write_text(json.dumps(MIXED_ZONES))
+    own = "[cost]\n[[cost.circle]]\nname = 'school'\ncenter = [300, 200]\nradius_m = 30\ncost_per_m = 2"
+    path = write_config(tmp_path, own)
+    if how == "--zones":
+        cfg = load_config(path, zones_files=[tmp_path / "mixed.geojson"])
+    else:
+        path.write_text(path.read_text().replace("margin_m = 10.0", "margin_m = 10.0\nzones_files = ['mixed.geojson']"))
+        cfg = load_config(path)
+    a = cfg.airspace
+    assert [z.name for z in a.polygons] == ["depot"] and a.circles == ()
+    assert a.is_free(np.array([CROWD[:2], [750.0, 350.0]])).all()  # no margin round the soft zones
+    soft = {z.name: z for z in cfg.cost.soft_zones}
+    assert sorted(soft) == ["crowd", "school", "yard"]
+    assert (soft["crowd"].cost_per_m, soft["yard"].cost_per_m, soft["school"].cost_per_m) == (0.05, 3.0, 2.0)
+    assert soft["crowd"].polygon.area == pytest.approx(np.pi * CROWD[2] ** 2, rel=1e-3)
+    assert soft["yard"].polygon.area == pytest.approx(100.0 * 100.0, rel=1e-3)
+
+
+def test_a_soft_zone_from_zones_is_crossed_at_its_cost_by_build_and_plan(tmp_path, capsys):
+    """`cpgplan build --zones` and `cpgplan plan --config --zones` with the cheap crowd in the file:
+    the path crosses it and pays for it; without the file the graph is refused."""
+    from cpgplan.cli import main
+
+    zones = tmp_path / "mixed.geojson"
+    zones.write_text(json.dumps(MIXED_ZONES))
+    cfg = write_config(tmp_path, "")
+    graph = tmp_path / "g.cpg.npz"
+    assert main(["build", str(cfg), "--zones", str(zones), "-o", str(graph), "--no-progress", "--workers", "1"]) == 0
+    assert "airspace: 1 zones, 2 soft zones (cost_per_m)" in capsys.readouterr().out
+    assert main(["plan", str(graph), "--config", str(cfg), "--zones", str(zones), "--from", "50,750,90",
+                 "--to", "950,750,90", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    inside = shapely.intersection(shapely.LineString(out["path"]), Point(CROWD[:2]).buffer(CROWD[2], 256)).length
+    assert inside > 50.0
+    assert out["cost"] == pytest.approx(out["length_m"] + 0.05 * inside, abs=0.05)
+    assert main(["plan", str(graph), "--config", str(cfg), "--from", "50,750,90", "--to", "950,750,90"]) == 2
+    assert "rebuild it" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("props, field, problem", [
+    ({"cost_per_m": -1.0}, "features[0].properties.cost_per_m", "must be a number >= 0"),
+    ({"cost_per_m": "high"}, "features[0].properties.cost_per_m", "must be a number"),
+    ({"cost_per_m": 1.0, "role": "zone"}, "features[0].properties.role", "remove role, or remove cost_per_m"),
+    ({"cost_per_m": 1.0, "role": "domain"}, "features[0].properties.role", "a soft zone"),
+    ({"cost_per_m": 1.0, "floor_m": 20.0}, "features[0].properties.floor_m", "no altitude band"),
+])
+def test_a_bad_soft_zone_in_a_zones_file_is_one_clear_error(tmp_path, props, field, problem):
+    from cpgplan.config import load_config
+
+    (tmp_path / "z.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": [feature(props)]}))
+    with pytest.raises(ConfigError) as e:
+        load_config(write_config(tmp_path, ""), zones_files=[tmp_path / "z.geojson"])
+    assert field in str(e.value) and problem in str(e.value) and len(str(e.value).splitlines()) == 1
+
+
+def test_a_soft_zone_in_a_pop_up_file_is_reported_and_left_out(tmp_path):
+    """Pop-up zones close arcs; a cost_per_m feature cannot reweigh a built graph, so it is named as
+    left out, and the file's no-fly zone still pops up."""
+    from companion.popups import PopupFolder
+    from cpgplan.geodesy import GeoOrigin
+
+    (tmp_path / "tfr.geojson").write_text(json.dumps(MIXED_ZONES))
+    change = PopupFolder(tmp_path, GeoOrigin(47.3977, 8.5456, 0.0)).poll()
+    assert list(change.added) == ["tfr"]
+    assert change.added["tfr"].area == pytest.approx(100.0 * 100.0, rel=1e-3)
+    (problem,) = change.problems
+    assert "2 soft zone(s) (cost_per_m) left out" in problem and "remove cost_per_m" in problem

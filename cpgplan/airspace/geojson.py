@@ -22,7 +22,10 @@ Convention for features:
   (:mod:`cpgplan.airspace.volumes`), 2-D graphs ignore them. Without them, OpenStreetMap's
   ``height`` / ``min_height`` (m above the ground; numbers or strings like ``"12 m"``) give
   the band [min_height or 0, height], read as metres above the origin's altitude, which
-  assumes flat ground at the origin. Other properties are ignored.
+  assumes flat ground at the origin. Other properties are ignored;
+* a feature with a numeric ``cost_per_m`` >= 0 (cost units per metre flown inside) is a *soft*
+  zone, flown through at that cost (:mod:`cpgplan.graph.cost`), not a no-fly zone: it goes to
+  :attr:`GeoZones.soft` and may have no ``role`` nor ``floor_m`` / ``ceiling_m``.
 
 Any other geometry, or a malformed file, raises :class:`ConfigError` naming the
 file and the JSON path of the fault, e.g. ``features[3].geometry.coordinates[0]``.
@@ -43,7 +46,7 @@ from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
 from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.airspace.shapecheck import polygon_problem, ring_problem
-from cpgplan.airspace.zonefile import AltitudeBand, GeoZones, _join, _json_type, _show, load_json
+from cpgplan.airspace.zonefile import AltitudeBand, GeoZones, SoftArea, _join, _json_type, _show, load_json
 
 #: Vertices farther than this (3-D, m) from the origin are refused: the local
 #: tangent plane folds the far side of the Earth onto the near side, and a
@@ -81,6 +84,7 @@ class _Reader:
         self.circles: list[CircleZone] = []
         self.polygon_bands: list[AltitudeBand | None] = []
         self.circle_bands: list[AltitudeBand | None] = []
+        self.soft: list[SoftArea] = []
 
     def fail(self, field: str, problem: str) -> NoReturn:
         raise ConfigError(self.source, field or "(root)", problem)
@@ -109,7 +113,7 @@ class _Reader:
         else:
             self.fail("type", f"unknown GeoJSON type {_show(t)}; expected FeatureCollection, Feature or a geometry")
         return GeoZones(self.domain, tuple(self.polygons), tuple(self.circles),
-                        tuple(self.polygon_bands), tuple(self.circle_bands))
+                        tuple(self.polygon_bands), tuple(self.circle_bands), soft=tuple(self.soft))
 
     def feature(self, f, at: str) -> None:
         if not isinstance(f, dict) or f.get("type") != "Feature":
@@ -132,6 +136,7 @@ class _Reader:
             self.fail(gat or "(root)", f"must be a GeoJSON geometry object, got {_show(g)}")
         t = g.get("type")
         name = self.name(props, pat)
+        cost = self.soft_cost(props, pat)
         role = self.role(props, pat)
         band = self.band(props, pat)
         cat = _join(gat, "coordinates")
@@ -143,12 +148,15 @@ class _Reader:
                 self.fail(cat, f"must be a non-empty array of polygons, got {_show(coords)}")
             polys = [self.polygon(c, f"{cat}[{k}]") for k, c in enumerate(coords)]
         elif t == "Point":
-            self.point(coords, cat, props, pat, gat, name, role, band)
+            self.point(coords, cat, props, pat, gat, name, role, band, cost)
             return
         elif t in _OTHER_GEOMETRIES:
             self.fail(gat or "type", f"{t} is not supported; {SUPPORTED}")
         else:
             self.fail(_join(gat, "type"), f"unknown geometry type {_show(t)}; {SUPPORTED}")
+        if cost is not None:
+            self.soft += [SoftArea(PolygonZone(p, name), cost) for p in polys]
+            return
         if role == "domain":
             if len(polys) != 1:
                 self.fail(gat or "type", f"the domain must be a single polygon, got a MultiPolygon of {len(polys)} parts")
@@ -161,7 +169,7 @@ class _Reader:
             self.polygons.append(PolygonZone(p, name))
             self.polygon_bands.append(band)
 
-    def point(self, coords, cat, props, pat, gat, name, role, band) -> None:
+    def point(self, coords, cat, props, pat, gat, name, role, band, cost=None) -> None:
         if role == "domain":
             self.fail(_join(pat, "role"), "the domain must be a Polygon, not a Point")
         if props.get("radius_m") is None:
@@ -171,7 +179,11 @@ class _Reader:
             self.fail(_join(pat, "radius_m"), f"must be a number > 0 (metres), got {_show(props['radius_m'])}")
         lon, lat = self.position(coords, cat)
         xy = self.to_local([lon], [lat], [cat])
-        self.circles.append(CircleZone(float(xy[0, 0]), float(xy[0, 1]), r, name))
+        circle = CircleZone(float(xy[0, 0]), float(xy[0, 1]), r, name)
+        if cost is not None:
+            self.soft.append(SoftArea(circle, cost))
+            return
+        self.circles.append(circle)
         self.circle_bands.append(band)
 
     # -- geometry ----------------------------------------------------------------
@@ -241,6 +253,26 @@ class _Reader:
         if not isinstance(v, str):
             self.fail(_join(pat, "name"), f"must be a string, got {_show(v)}")
         return v
+
+    def soft_cost(self, props: dict, pat: str) -> float | None:
+        """``cost_per_m`` (cost units per metre, >= 0) of a soft zone; None: a no-fly zone or the domain."""
+        v = props.get("cost_per_m")
+        if v is None:
+            return None
+        at = _join(pat, "cost_per_m")
+        cost = self.number(v, at)
+        if cost < 0:
+            self.fail(at, f"must be a number >= 0 (cost per metre flown inside this soft zone), got {_show(v)}")
+        if props.get("role") is not None:
+            self.fail(_join(pat, "role"), "a feature with cost_per_m is a soft zone (flown through at that cost), "
+                                          "which has no role: remove role, or remove cost_per_m to make it a "
+                                          "no-fly zone or the domain")
+        for k in ("floor_m", "ceiling_m"):
+            if props.get(k) is not None:
+                self.fail(_join(pat, k), "a soft zone (cost_per_m) has no altitude band: it costs the horizontal "
+                                         f"path at every altitude; remove {k}, or remove cost_per_m to make it a "
+                                         "no-fly zone with that band")
+        return cost
 
     def role(self, props: dict, pat: str) -> str:
         v = props.get("role", "zone")

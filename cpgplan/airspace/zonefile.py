@@ -30,13 +30,23 @@ class AltitudeBand:
 
 
 @dataclass(frozen=True, slots=True)
+class SoftArea:
+    """A soft zone read from a file: ``zone`` (ENU m) may be flown through at ``cost_per_m`` (cost units
+    per metre inside, :mod:`cpgplan.graph.cost`); it forbids nothing."""
+
+    zone: PolygonZone | CircleZone
+    cost_per_m: float
+
+
+@dataclass(frozen=True, slots=True)
 class GeoZones:
     """Zones (and optionally the domain) read from one file, in local ENU metres.
 
     ``polygon_bands[i]`` belongs to ``polygons[i]`` and ``circle_bands[j]`` to
     ``circles[j]`` (None when the file gave no altitude band). ``fence`` is
     set when the file was a geofence (:mod:`cpgplan.airspace.fences`): its format,
-    return point, rally points; the domain is then its inclusion zone(s).
+    return point, rally points; the domain is then its inclusion zone(s). ``soft``: the
+    file's soft zones (GeoJSON features with ``cost_per_m``), which are not no-fly zones.
     """
 
     domain: Polygon | None = None
@@ -45,6 +55,7 @@ class GeoZones:
     polygon_bands: tuple[AltitudeBand | None, ...] = ()
     circle_bands: tuple[AltitudeBand | None, ...] = ()
     fence: FenceInfo | None = None
+    soft: tuple[SoftArea, ...] = ()
 
     @property
     def bands(self) -> tuple[AltitudeBand | None, ...]:
@@ -53,6 +64,7 @@ class GeoZones:
 
     @property
     def n_zones(self) -> int:
+        """No-fly zones (the soft ones not counted)."""
         return len(self.polygons) + len(self.circles)
 
 

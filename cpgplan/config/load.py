@@ -20,6 +20,7 @@ compass degrees (from north, clockwise), converted by
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
@@ -113,15 +114,20 @@ def load_config(path, zones_files=()) -> PlannerConfig:
     ``polygon`` and ``airspace.zones_files``) with those of the given files,
     and its domain too when one of them has one (a ``role = "domain"``
     feature, or a geofence's inclusion zones): then the configuration needs no
-    ``[airspace]`` domain, nor any ``[airspace]`` table.
+    ``[airspace]`` domain, nor any ``[airspace]`` table. Features with a ``cost_per_m`` property in
+    any zone file (these or ``airspace.zones_files``) are soft zones: they join the ``[cost]``
+    table's soft zones instead of becoming no-fly zones.
     """
     path = Path(path)
     ctx = _Ctx(str(path))
     d = SCHEMA.check(read_toml(path), "", ctx)
     origin = GeoOrigin(d["origin"]["lat_deg"], d["origin"]["lon_deg"], d["origin"]["alt_m"])
     a = d["airspace"] if d["airspace"] is not None else SECTIONS["airspace"].spec.check({}, "airspace", ctx)
-    airspace, bands = _airspace(a, origin, path, tuple(zones_files), ctx)
+    airspace, bands, file_soft = _airspace(a, origin, path, tuple(zones_files), ctx)
     vertical = _vertical(d["vertical"], ctx) if d["vertical"] is not None else None
+    cost = _cost(d["cost"], origin, path, ctx) if d["cost"] is not None else CostSettings()
+    if file_soft:  # features with cost_per_m in the zone files: soft zones beside [cost]'s own
+        cost = dataclasses.replace(cost, soft_zones=cost.soft_zones + file_soft)
     a3 = None
     if vertical is not None:
         try:
@@ -138,7 +144,7 @@ def load_config(path, zones_files=()) -> PlannerConfig:
         companion=d["companion"],
         vertical=vertical,
         bands=bands,
-        cost=_cost(d["cost"], origin, path, ctx) if d["cost"] is not None else CostSettings(),
+        cost=cost,
     )
 
 

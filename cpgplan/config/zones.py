@@ -1,5 +1,5 @@
-"""The configuration's airspace: domain, zones (inline and from zone files), altitude bands, and the
-named queries checked against it (:class:`NamedQuery`).
+"""The configuration's airspace: domain, zones (inline and from zone files), altitude bands, the soft
+zones of those files, and the named queries checked against it (:class:`NamedQuery`).
 
 Geometry is checked before the :class:`~cpgplan.airspace.planar.Airspace` is built, so that an
 error names the field rather than the zone's rank.
@@ -19,7 +19,8 @@ from cpgplan.airspace.volumes import Airspace3D
 from cpgplan.errors import ConfigError, CpgError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.airspace.readers import read_zones
-from cpgplan.airspace.zonefile import GeoZones
+from cpgplan.airspace.zonefile import GeoZones, SoftArea
+from cpgplan.graph.cost import SoftZone, circle_zone
 from cpgplan.poses import Pose2D, Pose3D
 from cpgplan.airspace.shapecheck import polygon_problem
 from cpgplan.config.spec import _Ctx, _show
@@ -74,7 +75,16 @@ def _domain_source(gz: GeoZones) -> str:
     return "an inclusion fence (a domain)" if gz.fence is not None else "a role=domain feature"
 
 
-def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _Ctx) -> Airspace:
+def _soft_zone(s: SoftArea) -> SoftZone:
+    """A zone file's soft zone as a [cost] soft zone (a circle as circle_zone's 256-gon)."""
+    z = s.zone
+    if isinstance(z, CircleZone):
+        return circle_zone(z.east_m, z.north_m, z.radius_m, s.cost_per_m, z.name)
+    return SoftZone(z.polygon, s.cost_per_m, z.name)
+
+
+def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _Ctx):
+    """(Airspace, bands aligned with polygons + circles, the zone files' soft zones as SoftZone s)."""
     base = cfg.parent
     dkey = _file_key(a, "domain_file", "domain_geojson", ctx)
     zkey = _file_key(a, "zones_files", "zones_geojson", ctx)
@@ -90,6 +100,7 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
     circles: list[CircleZone] = []
     pbands: list = []
     cbands: list = []
+    soft: list[SoftArea] = []  # features with cost_per_m: soft zones, for [cost]
     domain: Polygon | None = None
     if zones_files:
         # --zones replaces every zone of the configuration, and its domain if a file has one.
@@ -104,6 +115,7 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
                 domain, domain_from = gz.domain, zf
             polygons += gz.polygons
             circles += gz.circles
+            soft += gz.soft
             pbands += [_geo_band(b) for b in gz.polygon_bands]
             cbands += [_geo_band(b) for b in gz.circle_bands]
     else:
@@ -125,6 +137,7 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
                              f"to use it as the domain ({zkey} only adds zones)")
             polygons += gz.polygons
             circles += gz.circles
+            soft += gz.soft
             pbands += [_geo_band(b) for b in gz.polygon_bands]
             cbands += [_geo_band(b) for b in gz.circle_bands]
 
@@ -137,8 +150,11 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
             if gz.domain is None:
                 ctx.fail(at, f"{domain_name} has no inclusion fence (polygon or circle) to be the domain"
                          if gz.fence is not None else f'{domain_name} has no feature with properties.role = "domain"')
-            if gz.n_zones and not zones_files and (base / domain_name).resolve() not in zone_paths:
-                ctx.fail(at, f"{domain_name} also holds {gz.n_zones} no-fly zone(s), which {dkey} "
+            n_other = gz.n_zones + len(gz.soft)
+            if n_other and not zones_files and (base / domain_name).resolve() not in zone_paths:
+                what = f"{gz.n_zones} no-fly zone(s)" if not gz.soft else \
+                    f"{gz.n_zones} no-fly zone(s) and {len(gz.soft)} soft zone(s)"
+                ctx.fail(at, f"{domain_name} also holds {what}, which {dkey} "
                              f"does not read; list the file in airspace.{zname} too so that they are used")
             domain = gz.domain
         else:
@@ -147,7 +163,7 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
                                         "file with an inclusion fence), or a --zones file with a domain")
     try:
         return (Airspace(origin=origin, domain=domain, polygons=tuple(polygons), circles=tuple(circles),
-                         margin_m=a["margin_m"]), tuple(pbands + cbands))
+                         margin_m=a["margin_m"]), tuple(pbands + cbands), tuple(_soft_zone(z) for z in soft))
     except CpgError as e:  # the checks above should have caught it; still name the section
         ctx.fail("airspace", str(e))
 
