@@ -25,7 +25,7 @@ from cpgplan.errors import CpgError
 
 log = logging.getLogger("companion")
 LIVE_HELP = ("serve the flight live to Foxglove (WebSocket, ws://HOST:PORT; default 127.0.0.1:8765, loopback "
-             "only); needs foxglove-sdk: pip install -e '.[live]'")
+             "only); needs the [live] extra (foxglove-sdk): pip install 'cpg-companion[live]'")
 POSE_FLAGS = ("--target", "--target-geo")  # values may start with '-' (west, south)
 POPUP_HELP = ("watch this folder for pop-up no-fly zones: each airspace file (GeoJSON, .plan fence, ...) "
               "written into it (atomically: write a dot-file, then rename it) closes the graph's arcs its zones "

@@ -40,7 +40,9 @@ def cmd_demo(args) -> int:
     from companion.sim.vehicles import CopterParams
     from companion.sim.wind import WindConfig
     from cpgplan.query.planner3d import planner_for
+    from companion.live import check_live
 
+    check_live(args.live)  # before the graph is built: a missing [live] extra fails at once
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     config = _demo_config(args)

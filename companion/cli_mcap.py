@@ -98,7 +98,7 @@ def build_replay_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON instead of text")
     p.add_argument("--live", nargs="?", const="", default=None, metavar="[HOST:]PORT",
                    help="play the recording into a Foxglove live view (default 127.0.0.1:8765) at --speed instead "
-                        "of replanning it; needs foxglove-sdk: pip install -e '.[live]'")
+                        "of replanning it; needs the [live] extra (foxglove-sdk): pip install 'cpg-companion[live]'")
     p.add_argument("--speed", type=float, default=1.0, help="with --live: times the recorded pace (default 1)")
     return p
 

@@ -101,7 +101,9 @@ def cmd_run(args) -> int:
     from companion.link.connection import open_link
     from companion.runner import Observers, run_live
     from cpgplan.query.planner3d import planner_for
+    from companion.live import check_live
 
+    check_live(args.live)  # before the graph is loaded or built and the link opened
     if args.fence_from_autopilot and args.zones:
         raise CompanionError("give the zones either with --zones FILE or with --fence-from-autopilot, not both")
     if not args.graph and not (args.fence_from_autopilot and args.build_if_needed):

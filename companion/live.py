@@ -4,7 +4,7 @@
 that writes the MCAP file, so the live channels are the file's (topics and
 schemas of :mod:`companion.topics`; the raw MAVLink channels are left out: a
 viewer cannot decode them). It serves them with the ``foxglove-sdk`` package
-(``pip install -e '.[live]'``): open Foxglove, *Open connection*,
+(``pip install 'cpg-companion[live]'``): open Foxglove, *Open connection*,
 ``ws://127.0.0.1:8765``.
 
 It never disturbs the loop: messages are encoded in the loop (as for the file)
@@ -47,13 +47,26 @@ def parse_address(text: str | None) -> tuple[str, int]:
     return (host or DEFAULT_HOST) if sep else DEFAULT_HOST, p
 
 
+INSTALL = ("the live view (--live) needs the [live] extra (foxglove-sdk), which is not installed: "
+           "pip install 'cpg-companion[live]' (in a checkout: pip install -e '.[live]'), or run without --live")
+
+
 def _sdk():
+    """The foxglove module; CompanionError saying how to install it when it cannot be imported."""
     try:
         import foxglove
     except ImportError:
-        raise CompanionError("the live view needs the foxglove-sdk package: pip install -e '.[live]' "
-                             "(or pip install foxglove-sdk)") from None
+        raise CompanionError(INSTALL) from None
     return foxglove
+
+
+def check_live(address: str | None) -> None:
+    """Fail at once when ``--live [[HOST:]PORT]`` (None: not asked) cannot be served: a bad address,
+    or no foxglove-sdk. Commands call it before they build a graph or open a link."""
+    if address is None:
+        return
+    parse_address(address)
+    _sdk()
 
 
 class LiveView(TopicPublisher):

@@ -59,3 +59,24 @@ def test_bad_set_is_one_line_and_exit_2(southern, capsys, item, message):
     assert _run(cfg, graph, "--target", "-2000,-1500,270", "--set", item) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("companion: error:") and message in err and "\n" not in err
+
+
+@pytest.mark.parametrize("command", ["demo", "run"])
+def test_live_without_the_live_extra_fails_at_once_saying_how_to_install_it(southern, tmp_path, monkeypatch, capsys,
+                                                                             command):
+    """Issue 27: without foxglove-sdk, `--live` failed only after the graph was built (and the link
+    opened). Now it fails first: the demo builds no graph, and run's missing graph is not reached."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "foxglove", None)  # `import foxglove` raises ImportError, as when not installed
+    cfg, _ = southern
+    out = tmp_path / "out"
+    if command == "demo":
+        argv = ["demo", "--config", str(cfg), "--out", str(out), "--no-record", "--live"]
+    else:
+        argv = ["run", "--config", str(cfg), "--graph", str(tmp_path / "missing.npz"), "--connect", "udpin:127.0.0.1:0",
+                "--target", "0,2000,90", "--no-record", "--live", "8765"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "pip install 'cpg-companion[live]'" in err and len(err.splitlines()) == 1, err
+    assert not list(tmp_path.rglob("*.npz"))  # no graph was built
