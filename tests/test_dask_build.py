@@ -61,13 +61,14 @@ class Bar:
     """Records what the build's progress bar is told."""
 
     def __init__(self):
-        self.updates, self.closed, self.total = [], False, 0
+        self.updates, self.closed, self.total = [], False, None
+
+    def __call__(self, total, enabled):  # stands in for cpgplan.graph.build._progress: the total is fixed at start
+        self.total = total
+        return self if enabled else None
 
     def update(self, n):
         self.updates.append(n)
-
-    def refresh(self):  # the total grows block by block
-        pass
 
     def close(self):
         self.closed = True
@@ -82,7 +83,7 @@ def test_dask_build_is_the_local_build_bit_for_bit(cluster, local_build, monkeyp
     import cpgplan.graph.build
 
     bar = Bar()
-    monkeypatch.setattr(cpgplan.graph.build, "_progress", lambda total, enabled: bar if enabled else None)
+    monkeypatch.setattr(cpgplan.graph.build, "_progress", bar)
     g1, r1 = local_build
     g2, r2 = build_graph(small_airspace(), SMALL_RULES, SMALL_SIGMA, chunk_arcs=CHUNK, cost=COST, progress=True,
                          dask=cluster.scheduler_address)

@@ -205,3 +205,46 @@ def test_a_build_made_in_blocks_of_sources_is_the_one_block_build(airspace, grap
     assert rep.n_candidates > 60_000  # so ≥ 3 blocks
     for name in ("src", "dst", "theta", "chord", "length", "coef"):
         assert np.array_equal(getattr(blocks, name), getattr(graph, name)), name
+
+
+def test_the_build_progress_bar_has_its_total_from_the_start_and_ends_on_it(airspace, monkeypatch):
+    """Issue 27: the bar's total grew block by block (3.75 M, then 5.34 M: the bar went back). The bar
+    seen here, tqdm's own with its totals recorded, has the build's candidate count from its first
+    draw to its last, and counts up to exactly that, across several blocks."""
+    import tqdm
+
+    from cpgplan.graph.build import build_graph, candidate_arcs, count_candidates
+    from scenarios import SMALL_RULES, SMALL_SIGMA
+
+    bars = []
+
+    class Recorded(tqdm.tqdm):
+        def __init__(self, *a, **kw):
+            self.totals = []
+            super().__init__(*a, **kw)
+            self.totals.append(self.total)
+            bars.append(self)
+
+        def update(self, n=1):
+            self.totals.append(self.total)
+            return super().update(n)
+
+        def refresh(self, *a, **kw):
+            self.totals.append(self.total)
+            return super().refresh(*a, **kw)
+
+    monkeypatch.setattr(tqdm, "tqdm", Recorded)
+    g, rep = build_graph(airspace, SMALL_RULES, SMALL_SIGMA, workers=1, progress=True, block_candidates=20_000,
+                         chunk_arcs=3_000)
+    assert rep.n_candidates > 60_000  # so ≥ 3 blocks
+    (bar,) = bars
+    assert set(bar.totals) == {rep.n_candidates} and len(bar.totals) > 20
+    assert bar.n == rep.n_candidates
+    # the count agrees with the candidates themselves on any pairs, here every other one of the graph's
+    from cpgplan.graph.nodes import make_nodes
+    from cpgplan.graph.sigma import position_pairs
+
+    nodes = make_nodes(airspace, SMALL_RULES)
+    pairs = position_pairs(nodes.positions, SMALL_SIGMA.max_chord_m)[::2]
+    made = candidate_arcs(nodes, SMALL_SIGMA, SMALL_RULES.directions, pairs)[0]
+    assert count_candidates(nodes, SMALL_SIGMA, SMALL_RULES.directions, pairs) == len(made) > 10_000

@@ -96,17 +96,8 @@ def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int, pairs: np.ndarra
     ``pairs``: the ordered position pairs (m, 2) to take (default: all within Σ's longest chord).
     """
     K = directions
-    dirs = direction_set(K)
-    table = np.full((len(nodes.positions), K), -1, np.int64)
-    k_of = np.rint(np.mod(nodes.psi, 2 * np.pi) / (2 * np.pi / K)).astype(np.int64) % K
-    table[nodes.pos, k_of] = np.arange(len(nodes))
-    turn = np.abs(wrap_angle(dirs[:, None] - dirs[None, :])) <= np.radians(sigma.max_turn_deg) + 1e-12
-    lim = np.radians(90.0 - sigma.tangent_margin_deg)
-    pp = position_pairs(nodes.positions, sigma.max_chord_m) if pairs is None else pairs
-    d = nodes.positions[pp[:, 1]] - nodes.positions[pp[:, 0]]
-    chord_p = np.hypot(d[:, 0], d[:, 1])
-    pp, d, chord_p = pp[chord_p > sigma.min_chord_m], d[chord_p > sigma.min_chord_m], chord_p[chord_p > sigma.min_chord_m]
-    theta_p = np.arctan2(d[:, 1], d[:, 0])
+    dirs, table, turn, lim = _sigma_tables(nodes, sigma, K)
+    pp, chord_p, theta_p = _pair_chords(nodes, sigma, pairs)
     out = []
     chunk = max(1, 4_000_000 // (K * K))
     for c in range(0, len(pp), chunk):
@@ -123,6 +114,45 @@ def candidate_arcs(nodes: Nodes, sigma: Sigma, directions: int, pairs: np.ndarra
         z = np.zeros(0)
         return z.astype(np.int64), z.astype(np.int64), z, z, z, z
     return tuple(np.concatenate(col) for col in zip(*out))
+
+
+def count_candidates(nodes: Nodes, sigma: Sigma, directions: int, pairs: np.ndarray | None = None) -> int:
+    """How many candidates :func:`candidate_arcs` makes from these position pairs, without making
+    them (the build's progress total): per pair, ok_srcᵀ · turn · ok_dst over the K directions."""
+    K = directions
+    dirs, table, turn, lim = _sigma_tables(nodes, sigma, K)
+    pp, _, theta_p = _pair_chords(nodes, sigma, pairs)
+    turn = turn.astype(np.float64)  # 0/1 products summed in float64: exact below 2**53
+    n, chunk = 0, max(1, 4_000_000 // K)
+    for c in range(0, len(pp), chunk):
+        sl = slice(c, c + chunk)
+        ok_end = np.abs(wrap_angle(dirs[None, :] - theta_p[sl, None])) < lim  # as in candidate_arcs
+        ok_a = ok_end & (table[pp[sl, 0]] >= 0)
+        ok_b = ok_end & (table[pp[sl, 1]] >= 0)
+        n += int(round(float(((ok_a @ turn) * ok_b).sum())))
+    return n
+
+
+def _sigma_tables(nodes: Nodes, sigma: Sigma, K: int):
+    """(the K directions (K,) rad, node id per (position, direction) (n_positions, K) or -1, the Σ3
+    table (K, K) bool, the tangent limit rad) shared by :func:`candidate_arcs` and :func:`count_candidates`."""
+    dirs = direction_set(K)
+    table = np.full((len(nodes.positions), K), -1, np.int64)
+    k_of = np.rint(np.mod(nodes.psi, 2 * np.pi) / (2 * np.pi / K)).astype(np.int64) % K
+    table[nodes.pos, k_of] = np.arange(len(nodes))
+    turn = np.abs(wrap_angle(dirs[:, None] - dirs[None, :])) <= np.radians(sigma.max_turn_deg) + 1e-12
+    return dirs, table, turn, np.radians(90.0 - sigma.tangent_margin_deg)
+
+
+def _pair_chords(nodes: Nodes, sigma: Sigma, pairs: np.ndarray | None):
+    """The position pairs (m, 2) longer than Σ's shortest chord, their chord lengths (m,) m and
+    directions (m,) rad from east (``pairs`` None: all within Σ's longest chord)."""
+    pp = position_pairs(nodes.positions, sigma.max_chord_m) if pairs is None else pairs
+    d = nodes.positions[pp[:, 1]] - nodes.positions[pp[:, 0]]
+    chord_p = np.hypot(d[:, 0], d[:, 1])
+    keep = chord_p > sigma.min_chord_m
+    d = d[keep]
+    return pp[keep], chord_p[keep], np.arctan2(d[:, 1], d[:, 0])
 
 
 def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings: ArcSettings = ArcSettings(),
@@ -169,7 +199,9 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
             cost.as_dict() if costing else None))
     xy = nodes.xy
     kept: list = []  # per block: (src, dst, theta, chord, coef, length, weights) of the admissible arcs
-    bar = _progress(0, progress)
+    # the bar's total is every block's candidates, counted before the first block is made: it never changes
+    bar = _progress(count_candidates(nodes, sigma, rules.directions, pairs), progress) if progress else None
+    lap("pairs")
     try:
         with JobRunner(workers, dask) as runner:
             for a, b in pair_blocks(pairs[:, 0], rules.directions, block_candidates):
@@ -180,9 +212,6 @@ def build_graph(airspace: Airspace, rules: NodeRules, sigma: Sigma, arc_settings
                 lap("pairs")
                 jobs = [(xy[src[c:d], 0], xy[src[c:d], 1], theta[c:d], chord[c:d], m0[c:d], m1[c:d])
                         for c, d in source_chunks(src, chunk_arcs)]
-                if bar is not None:
-                    bar.total += len(src)
-                    bar.refresh()
                 results = runner.run(ctx, jobs, bar)
                 del jobs, m0, m1
                 for r in results:
@@ -243,6 +272,7 @@ def pair_blocks(sources: np.ndarray, directions: int, target: int) -> list[tuple
 
 
 def _progress(total: int, enabled: bool):
+    """A tqdm bar over ``total`` candidate arcs (fixed: known before the arcs are made), or None."""
     if not enabled:
         return None
     from tqdm import tqdm
