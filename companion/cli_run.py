@@ -33,6 +33,8 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
     from cpgplan.graph.storage3d import load_graph
 
     cfg = load_config(config, zones_files=zones)
+    if cfg.far_zones_note:
+        print(cfg.far_zones_note)
     table = dict(cfg.companion)
     for item in overrides:
         key, value = _parse_set(item)

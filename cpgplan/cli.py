@@ -32,6 +32,8 @@ def cmd_build(args) -> int:
     cfg = load_config(args.config, zones_files=args.zones)
     cfg = _apply_overrides(cfg, args)
     soft = f", {len(cfg.cost.soft_zones)} soft zones (cost_per_m)" if cfg.cost.soft_zones else ""
+    if cfg.far_zones_note:
+        print(cfg.far_zones_note)
     print(f"airspace: {cfg.airspace.n_zones} zones{soft}, margin {cfg.airspace.margin_m:g} m, "
           f"hash {cfg.airspace.fingerprint()[:12]}")
     if cfg.dims == 3:

@@ -24,8 +24,22 @@ def _plt():
     return plt
 
 
+FRAME_PAD = 0.03  # plan views show the domain's bounds and this share of its larger side around them
+
+
+def frame_domain(ax, airspace: Airspace, km: bool = False) -> None:
+    """The axes' limits: the domain's bounds (m or km) padded by FRAME_PAD of its larger side, so that
+    zones far outside it (a national file's) do not shrink it to a speck."""
+    s = 1e-3 if km else 1.0
+    xmin, ymin, xmax, ymax = airspace.bounds
+    pad = FRAME_PAD * max(xmax - xmin, ymax - ymin)
+    ax.set_xlim((xmin - pad) * s, (xmax + pad) * s)
+    ax.set_ylim((ymin - pad) * s, (ymax + pad) * s)
+
+
 def draw_airspace(ax, airspace: Airspace, km: bool = False) -> None:
-    """Domain outline, zones (filled) and the margins (dashed: around zones and inside the domain's edge), in m or km."""
+    """Domain outline, zones (filled) and the margins (dashed: around zones and inside the domain's edge), in m or km;
+    the axes framed on the domain (:func:`frame_domain`)."""
     s = 1e-3 if km else 1.0
 
     def ring(r, **kw):
@@ -52,6 +66,7 @@ def draw_airspace(ax, airspace: Airspace, km: bool = False) -> None:
                 for r in [poly.exterior, *poly.interiors]:
                     ring(r, color="0.35", lw=0.6, ls="--")
     ax.set_aspect("equal")
+    frame_domain(ax, airspace, km)
     unit = "km" if km else "m"
     ax.set_xlabel(f"east [{unit}]")
     ax.set_ylabel(f"north [{unit}]")

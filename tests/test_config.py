@@ -354,3 +354,168 @@ def test_ed269_file_as_zones_file(tmp_path):
     a = load_config(write(tmp_path, text), zones_files=[path]).airspace
     assert [p.name for p in a.polygons] == ["LSXX City Sample"] and a.circles == ()
     assert Polygon(a.polygons[0].polygon.exterior).contains(Polygon([(0, 0), (1, 0), (0, 1)]))
+
+
+# -- issue 27: zones far outside the domain (a national file about a small site) ---------------------------------
+from scenarios import SMALL_RULES_TOML  # noqa: E402
+
+FAR_ORIGIN = (47.3977, 8.5456, 408.0)
+FAR_CONFIG = f"""
+[origin]
+lat_deg = {FAR_ORIGIN[0]}
+lon_deg = {FAR_ORIGIN[1]}
+alt_m = {FAR_ORIGIN[2]}
+
+[airspace]
+margin_m = 50.0
+domain = [[0, 0], [1000, 0], [1000, 800], [0, 800]]
+""" + SMALL_RULES_TOML
+FAR_DOMAIN = Polygon([(0, 0), (1000, 0), (1000, 800), (0, 800)])
+# name → (ENU m box (e0, n0, e1, n1) or circle (e, n, radius)): inside, across the east edge, 30 m and
+# 80 m outside it (the margin is 50 m), 500 km east, a circle across the west edge and one 300 km north
+FAR_ZONES = {"inside": (400, 300, 500, 400), "edge": (950, 350, 1100, 450), "near": (1030, 100, 1200, 200),
+             "beyond": (1080, 600, 1200, 700), "far": (500_000, 0, 500_500, 500), "edge circle": (-50, 400, 100),
+             "far circle": (0, 300_000, 2000)}
+
+
+def _lonlat_of(e, n) -> list:
+    """[lon, lat] deg of the local ENU point (e, n) m on the origin's tangent plane (pymap3d)."""
+    import pymap3d
+
+    lat, lon, _ = pymap3d.enu2geodetic(e, n, 0.0, *FAR_ORIGIN)
+    return [float(lon), float(lat)]
+
+
+def far_zones_file(path: Path) -> Path:
+    feats = []
+    for name, z in FAR_ZONES.items():
+        if len(z) == 4:
+            e0, n0, e1, n1 = z
+            ring = [_lonlat_of(e, n) for e, n in [(e0, n0), (e1, n0), (e1, n1), (e0, n1), (e0, n0)]]
+            feats.append({"type": "Feature", "properties": {"name": name},
+                          "geometry": {"type": "Polygon", "coordinates": [ring]}})
+        else:
+            feats.append({"type": "Feature", "properties": {"name": name, "radius_m": z[2]},
+                          "geometry": {"type": "Point", "coordinates": _lonlat_of(z[0], z[1])}})
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    return path
+
+
+def shapes_in_file(path: Path) -> dict:
+    """name → the zone as a shapely shape in local ENU m, parsed here (shapely.geometry.shape, pymap3d),
+    not by cpgplan: circles as 1024-gons."""
+    import pymap3d
+    import shapely
+    from shapely.geometry import shape
+
+    def to_enu(lonlat):  # (k, 2) [lon, lat] deg → (k, 2) ENU m at the origin's altitude
+        e, n, _u = pymap3d.geodetic2enu(lonlat[:, 1], lonlat[:, 0], FAR_ORIGIN[2], *FAR_ORIGIN)
+        return np.column_stack([e, n])
+
+    out = {}
+    for f in json.loads(path.read_text())["features"]:
+        g = shapely.transform(shape(f["geometry"]), to_enu)
+        out[f["properties"]["name"]] = g.buffer(f["properties"]["radius_m"], 256) if "radius_m" in f["properties"] else g
+    return out
+
+
+def test_zones_wholly_outside_the_domain_with_their_margin_are_dropped_and_counted(tmp_path):
+    zones = far_zones_file(tmp_path / "national.geojson")
+    cfg = load_config(write(tmp_path, FAR_CONFIG), zones_files=[zones])
+    shapes = shapes_in_file(zones)
+    want = {name for name, s in shapes.items() if FAR_DOMAIN.distance(s) <= 50.0}
+    assert want == {"inside", "edge", "near", "edge circle"}  # the file is what this test means it to be
+    a = cfg.airspace
+    assert {z.name for z in a.polygons} | {c.name for c in a.circles} == want
+    assert cfg.far_zones == 3
+    assert cfg.far_zones_note == ("dropped 3 of 7 zones: wholly outside the domain (farther than margin_m = 50 m "
+                                  "from it), they cannot touch a path")
+    # and nothing changes inside the domain: its clearance is the one to every zone of the file, computed
+    # here with shapely (clipped at -margin: inside a zone, cpgplan gives circles their depth, polygons 0)
+    import shapely
+
+    g = np.stack(np.meshgrid(np.linspace(5, 995, 100), np.linspace(5, 795, 80)), -1).reshape(-1, 2)
+    pts = shapely.points(g)
+    ref = np.minimum(shapely.distance(FAR_DOMAIN.boundary, pts), shapely.distance(shapely.union_all(list(shapes.values())),
+                                                                                    pts)) - 50.0
+    np.testing.assert_allclose(np.maximum(a.clearance(g), -50.0), ref, atol=1e-3)  # 1024-gon circles here
+
+
+def test_a_graph_built_with_the_far_zones_still_loads_and_is_refused_with_the_rebuild_message(tmp_path, capsys):
+    """A graph built before zones were dropped (its airspace holds the far ones) opens as before;
+    `cpgplan plan --config` and `companion run` refuse it with the message that says to rebuild, and
+    accept the graph built now, whose zones they check against the same config."""
+    from companion.cli import main as companion_main
+    from cpgplan.airspace.planar import Airspace
+    from cpgplan.cli import main
+    from cpgplan.graph.build import build_graph
+    from cpgplan.graph.storage import CoreGraph
+    from scenarios import SMALL_RULES, SMALL_SIGMA
+
+    zones = far_zones_file(tmp_path / "national.geojson")
+    cfg_path = write(tmp_path, FAR_CONFIG)
+    cfg = load_config(cfg_path, zones_files=[zones])
+    a = cfg.airspace
+    with_far = Airspace(origin=a.origin, domain=a.domain, margin_m=a.margin_m,
+                        polygons=a.polygons + tuple(z for z in _all_zones(cfg_path, zones).polygons
+                                                    if z.name in ("beyond", "far")),
+                        circles=a.circles + tuple(c for c in _all_zones(cfg_path, zones).circles if c.name == "far circle"))
+    old, _ = build_graph(with_far, SMALL_RULES, SMALL_SIGMA, workers=1)
+    old_path = old.save(tmp_path / "old.npz")
+    back = CoreGraph.load(old_path)
+    back.verify()
+    assert back.airspace.n_zones == 7
+    new_path = tmp_path / "new.npz"
+    assert main(["build", str(cfg_path), "--zones", str(zones), "-o", str(new_path), "--no-progress",
+                 "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "dropped 3 of 7 zones: wholly outside the domain" in out and "airspace: 4 zones" in out
+    pose = ["--from", "100,700,90", "--to", "900,700,90"]
+    assert main(["plan", str(old_path), "--config", str(cfg_path), "--zones", str(zones), *pose]) == 2
+    assert "rebuild it with `cpgplan build CONFIG -o GRAPH`" in capsys.readouterr().err
+    assert main(["plan", str(new_path), "--config", str(cfg_path), "--zones", str(zones), *pose]) == 0
+    run = ["run", "--config", str(cfg_path), "--zones", str(zones), "--connect", "udpin:127.0.0.1:0",
+           "--duration", "0.2", "--no-record", "--target", "900,700,90"]
+    assert companion_main([*run, "--graph", str(old_path)]) == 2
+    err = capsys.readouterr().err
+    assert "refusing to fly" in err and "rebuild it" in err
+    assert companion_main([*run, "--graph", str(new_path)]) == 0
+    assert "dropped 3 of 7 zones" in capsys.readouterr().out
+
+
+def _all_zones(cfg_path, zones):
+    from cpgplan.airspace.readers import read_zones
+
+    return read_zones(zones, load_config(cfg_path).origin)
+
+
+def test_the_plan_view_frames_the_domain_not_the_far_zones(tmp_path, monkeypatch):
+    """`cpgplan plot` of a graph whose airspace still holds a zone 500 km away: the axes are the
+    domain's bounds and a 3 % pad, read from the figure as it is saved."""
+    import matplotlib.figure
+
+    from cpgplan.airspace.planar import Airspace
+    from cpgplan.cli import main
+    from cpgplan.graph.build import build_graph
+    from scenarios import SMALL_RULES, SMALL_SIGMA
+
+    zones = far_zones_file(tmp_path / "national.geojson")
+    cfg_path = write(tmp_path, FAR_CONFIG)
+    every = _all_zones(cfg_path, zones)
+    a = load_config(cfg_path).airspace
+    g, _ = build_graph(Airspace(origin=a.origin, domain=a.domain, margin_m=a.margin_m, polygons=every.polygons,
+                                circles=every.circles), SMALL_RULES, SMALL_SIGMA, workers=1)
+    path = g.save(tmp_path / "g.npz")
+    seen = []
+    save = matplotlib.figure.Figure.savefig
+
+    def record(fig, *args, **kw):
+        seen.append([(ax.get_xlim(), ax.get_ylim()) for ax in fig.axes])
+        return save(fig, *args, **kw)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", record)
+    assert main(["plot", str(path), "--from", "100,700,90", "--to", "900,700,90", "-o", str(tmp_path / "p.png")]) == 0
+    ((xlim, ylim),) = seen[0]
+    pad = 0.03 * 1000.0
+    assert xlim == pytest.approx((-pad, 1000.0 + pad)) and ylim == pytest.approx((-pad, 800.0 + pad))
+    assert (tmp_path / "p.png").stat().st_size > 10_000

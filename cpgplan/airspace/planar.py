@@ -70,6 +70,21 @@ def _check_polygon(poly, what: str) -> Polygon:
     return poly
 
 
+def zones_near_domain(domain: Polygon, polygons, circles, margin_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which zones reach within ``margin_m`` (m) of ``domain``: (n_polygons,) and (n_circles,) bool.
+
+    A zone farther away (a national file's zones hundreds of km off) changes no clearance in Δ: a
+    point inside the domain is nearer its boundary than any point outside it. ``polygons``:
+    :class:`PolygonZone` s, ``circles``: :class:`CircleZone` s, in the domain's ENU metres.
+    """
+    polys = np.array([z.polygon for z in polygons], dtype=object)
+    centres = shapely.points(np.array([[c.east_m, c.north_m] for c in circles], float).reshape(-1, 2))
+    radii = np.array([c.radius_m for c in circles], float)
+    near_p = shapely.distance(domain, polys) <= margin_m if len(polys) else np.zeros(0, bool)
+    near_c = shapely.distance(domain, centres) - radii <= margin_m if len(radii) else np.zeros(0, bool)
+    return np.asarray(near_p, bool), np.asarray(near_c, bool)
+
+
 @dataclass(frozen=True)
 class Airspace:
     """Δ: domain, no-fly zones and safety margin, with its geodetic origin."""

@@ -66,6 +66,15 @@ class PlannerConfig:
     vertical: VerticalSettings | None = None  # [vertical]: a 3-D graph
     bands: tuple = ()  # (floor_m, ceiling_m) or None per zone, aligned with polygons + circles
     cost: CostSettings = field(default_factory=CostSettings)  # [cost]: the weights besides length
+    far_zones: int = 0  # zones dropped: farther than margin_m from the domain (they cannot touch Δ)
+
+    @property
+    def far_zones_note(self) -> str:
+        """One line saying how many zones were dropped and why ("" when none were)."""
+        if not self.far_zones:
+            return ""
+        return (f"dropped {self.far_zones} of {self.far_zones + self.airspace.n_zones} zones: wholly outside the "
+                f"domain (farther than margin_m = {self.airspace.margin_m:g} m from it), they cannot touch a path")
 
     @property
     def origin(self) -> GeoOrigin:
@@ -116,14 +125,15 @@ def load_config(path, zones_files=()) -> PlannerConfig:
     feature, or a geofence's inclusion zones): then the configuration needs no
     ``[airspace]`` domain, nor any ``[airspace]`` table. Features with a ``cost_per_m`` property in
     any zone file (these or ``airspace.zones_files``) are soft zones: they join the ``[cost]``
-    table's soft zones instead of becoming no-fly zones.
+    table's soft zones instead of becoming no-fly zones. Zones farther than the margin from the domain
+    are dropped (counted in ``far_zones``; :attr:`PlannerConfig.far_zones_note` says so).
     """
     path = Path(path)
     ctx = _Ctx(str(path))
     d = SCHEMA.check(read_toml(path), "", ctx)
     origin = GeoOrigin(d["origin"]["lat_deg"], d["origin"]["lon_deg"], d["origin"]["alt_m"])
     a = d["airspace"] if d["airspace"] is not None else SECTIONS["airspace"].spec.check({}, "airspace", ctx)
-    airspace, bands, file_soft = _airspace(a, origin, path, tuple(zones_files), ctx)
+    airspace, bands, file_soft, far = _airspace(a, origin, path, tuple(zones_files), ctx)
     vertical = _vertical(d["vertical"], ctx) if d["vertical"] is not None else None
     cost = _cost(d["cost"], origin, path, ctx) if d["cost"] is not None else CostSettings()
     if file_soft:  # features with cost_per_m in the zone files: soft zones beside [cost]'s own
@@ -145,6 +155,7 @@ def load_config(path, zones_files=()) -> PlannerConfig:
         vertical=vertical,
         bands=bands,
         cost=cost,
+        far_zones=far,
     )
 
 

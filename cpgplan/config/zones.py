@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from shapely.geometry import Point, Polygon
 
-from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
+from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone, zones_near_domain
 from cpgplan.airspace.volumes import Airspace3D
 from cpgplan.errors import ConfigError, CpgError
 from cpgplan.geodesy import GeoOrigin
@@ -84,7 +84,8 @@ def _soft_zone(s: SoftArea) -> SoftZone:
 
 
 def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _Ctx):
-    """(Airspace, bands aligned with polygons + circles, the zone files' soft zones as SoftZone s)."""
+    """(Airspace, bands aligned with polygons + circles, the zone files' soft zones as SoftZone s,
+    how many zones were dropped as farther than the margin from the domain)."""
     base = cfg.parent
     dkey = _file_key(a, "domain_file", "domain_geojson", ctx)
     zkey = _file_key(a, "zones_files", "zones_geojson", ctx)
@@ -161,9 +162,15 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
             ctx.fail("airspace.domain", "missing; give airspace.domain = [[east_m, north_m], ...] "
                                         f"or airspace.{dname} = FILE (a GeoJSON role=domain feature, or a fence "
                                         "file with an inclusion fence), or a --zones file with a domain")
+    # zones wholly outside the domain with their margin (a national file about a small site) change
+    # nothing in it; kept, they would slow every clearance and frame the plots
+    near_p, near_c = zones_near_domain(domain, polygons, circles, a["margin_m"])
+    dropped = int((~near_p).sum() + (~near_c).sum())
+    polygons, pbands = [z for z, k in zip(polygons, near_p) if k], [b for b, k in zip(pbands, near_p) if k]
+    circles, cbands = [c for c, k in zip(circles, near_c) if k], [b for b, k in zip(cbands, near_c) if k]
     try:
         return (Airspace(origin=origin, domain=domain, polygons=tuple(polygons), circles=tuple(circles),
-                         margin_m=a["margin_m"]), tuple(pbands + cbands), tuple(_soft_zone(z) for z in soft))
+                         margin_m=a["margin_m"]), tuple(pbands + cbands), tuple(_soft_zone(z) for z in soft), dropped)
     except CpgError as e:  # the checks above should have caught it; still name the section
         ctx.fail("airspace", str(e))
 
