@@ -174,3 +174,20 @@ def test_grid_bounds_on_nodes_and_off_grid(cell):
     c = air.clearance(far)
     assert (lo <= c).all() and (c <= hi).all()
     assert grid._surely_blocked(far[:, 0], far[:, 1]).all()
+
+
+@pytest.mark.parametrize("width", [100.0, 200.0, 300.0])
+def test_a_zone_500_km_away_does_not_open_the_zones_inside_the_domain(width):
+    """Zones 500 km apart made the containment cells wider than the kernel's reach, and a cell whose
+    centre missed a small zone was taken as wholly outside it: points inside a 200 m no-fly zone had
+    a clearance of +88 m. The kernel now equals the reference there (issue 27, found with item 7.4)."""
+    far = box(500_000.0, 300_000.0, 500_500.0, 300_500.0)
+    domain = ([(0, 0), (1000, 0), (1000, 800), (0, 800)], [])
+    for x0 in np.arange(100.0, 700.0, 75.0):
+        zone = box(x0, 200.0, x0 + width, 200.0 + width)
+        air = Airspace(O, Polygon(*domain), (PolygonZone(zone, "in"), PolygonZone(far, "far")), (), 10.0)
+        g = np.stack(np.meshgrid(np.linspace(5, 995, 60), np.linspace(5, 795, 50)), -1).reshape(-1, 2)
+        ref = reference_clearance(g, domain, [(list(zone.exterior.coords), []), (list(far.exterior.coords), [])], [],
+                                  10.0)
+        np.testing.assert_allclose(air.clearance(g), ref, atol=1e-6)
+        assert not (air.is_free(g) & shapely.contains_xy(zone, g[:, 0], g[:, 1])).any()

@@ -104,13 +104,14 @@ class SegmentBuckets:
         self._width = np.minimum(K, 1 << np.ceil(np.log2(np.maximum(np.append(per, 0), 1))).astype(np.int64))
         # Containment status cells over the same extent: -1 crossed by the boundary,
         # 0 outside, 1 inside, 2 not yet known; a last cell stands for "off the extent".
-        sm = min(float(status_m or bucket_m), self.reach_m)  # a cell's half diagonal <= reach
-        sm = max(sm, float(np.sqrt(span[0] * span[1] / MAX_BUCKETS)))
+        sm = min(float(status_m or bucket_m), self.reach_m)  # a cell's half diagonal <= reach ...
+        sm = max(sm, float(np.sqrt(span[0] * span[1] / MAX_BUCKETS)))  # ... unless the extent is vast (_learn)
         self.status_m = sm
         self.nsx = int(np.ceil(span[0] / sm)) + 1
         self.nsy = int(np.ceil(span[1] / sm)) + 1
         self._status = np.full(self.nsx * self.nsy + 1, 2, np.int8)
         self._status[-1] = 0  # off the extent, i.e. off the bounding box of a bounded area: outside
+        self._boundary = None  # the area's boundary, for cells wider than the reach (_learn)
 
     def contains(self, area, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """``shapely.contains_xy(area, x, y)`` for points (n,), from cached cell status where possible.
@@ -140,8 +141,19 @@ class SegmentBuckets:
         cy = self.oy + (cells // self.nsx + 0.5) * self.status_m
         d, known, unindexed = self.distance(cx, cy)
         # Not crossed: no boundary point within the half diagonal of the centre (an
-        # unknown distance is > reach >= half diagonal); a tiny guard for rounding.
+        # unknown distance is > reach, which is >= the half diagonal unless the cells had to be
+        # made wider over a vast extent, e.g. zones 500 km apart: then it is measured); a tiny
+        # guard for rounding.
         half = self.status_m * (0.5 * np.sqrt(2.0)) * (1 + 1e-9) + 1e-9 * self.status_m
+        if half > self.reach_m:
+            far = np.flatnonzero(~unindexed & ~known)
+            if len(far):
+                if self._boundary is None:
+                    self._boundary = shapely.boundary(area)
+                    shapely.prepare(self._boundary)
+                d, known = d.copy(), known.copy()
+                d[far] = shapely.distance(self._boundary, shapely.points(cx[far], cy[far]))
+                known[far] = True
         clear = ~unindexed & (~known | (d > half))
         st = np.full(len(cells), -1, np.int8)
         st[clear] = shapely.contains_xy(area, cx[clear], cy[clear]).astype(np.int8)
