@@ -33,6 +33,8 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
     from cpgplan.graph.storage3d import load_graph
 
     cfg = load_config(config, zones_files=zones)
+    if cfg.far_zones_note:
+        print(cfg.far_zones_note)
     table = dict(cfg.companion)
     for item in overrides:
         key, value = _parse_set(item)
@@ -101,7 +103,9 @@ def cmd_run(args) -> int:
     from companion.link.connection import open_link
     from companion.runner import Observers, run_live
     from cpgplan.query.planner3d import planner_for
+    from companion.live import check_live
 
+    check_live(args.live)  # before the graph is loaded or built and the link opened
     if args.fence_from_autopilot and args.zones:
         raise CompanionError("give the zones either with --zones FILE or with --fence-from-autopilot, not both")
     if not args.graph and not (args.fence_from_autopilot and args.build_if_needed):
