@@ -144,6 +144,34 @@ def test_a_setpoint_whose_straight_way_crosses_a_zone_is_refused_and_a_reachable
     assert sum(e.kind == "way_blocked" for e in comp.events) == 1
 
 
+def test_a_copter_blown_deep_into_a_margin_beside_a_corner_is_sent_the_least_deep_way_out(graph):
+    """ArduCopter SITL, 6 m/s from 135°: blown 4.5 m into a building's margin, its last target round the
+    building's corner, the copter had no replacement whose every way was clear; nothing was sent for
+    2.7 s, it flew on towards the last target and went 7.2 m in. Now it is sent the escape point whose
+    straight way from it goes least deep, when that is less deep than its way to the last target."""
+    comp, ap = start(graph, replanning=False, east=100.0, north=450.0)
+    ap.e, ap.n = 480.0, 135.0  # a street south of the L-shaped building (its south wall y = 150): 15 m off
+    comp.streamer.set_trajectory(straight(480.0, 135.0, 0.0, 400.0), ap.t_ms * 1_000_000, np.array([ap.e, ap.n]),
+                                 v_start=10.0)
+    while ap.e < 600.0:  # fly along it past the building's south-west corner (550, 150)
+        ap.step()
+    last = (ap.e, ap.n)
+    ap.e, ap.n, ap.v = 545.0, 165.0, (0.0, 0.0)  # blown round the corner: 5 m from the west wall, 5 m into the margin
+    vehicle = Point(ap.e, ap.n)
+    depth = MARGIN - shapely.distance(ZONES, vehicle)
+    assert depth == 5.0
+    # the way to the last target cuts the corner, through the building itself
+    assert shapely.intersects(ZONES, LineString([(ap.e, ap.n), last]))
+    sent = []
+    for _ in range(10):
+        sent += [m for m in ap.step(follow=False) if isinstance(m, M.SetPositionTargetGlobalInt)]
+    assert sent, "nothing sent: the copter flies on to its last target, through the corner"
+    ends = setpoints(sent)
+    assert not not_free(ends).any()
+    for e, n in ends:  # each straight way from the copter goes no deeper into the margin than it is
+        assert MARGIN - shapely.distance(ZONES, LineString([(ap.e, ap.n), (e, n)])) <= depth + 0.2
+
+
 def test_on_its_path_the_copter_gets_the_trajectorys_setpoints_unchanged(graph):
     """The gate refuses nothing to a vehicle that tracks an admissible trajectory (no false alarms)."""
     comp, ap = start(graph, replanning=True)

@@ -366,6 +366,11 @@ MUTANTS = (
                  "return False"),),
            ("sitl_tests/test_closed_loop.py::test_a_pilot_taking_the_vehicle_out_of_guided_is_not_fought_and_the_flight_resumes",),
            rule="a vehicle taken out of GUIDED/OFFBOARD (pilot, failsafe) is not fought: the loop holds"),
+    Mutant("gate-nothing-when-blocked", "no clear way out of a margin: nothing sent (the vehicle flies on to its last target)",
+           (Edit("companion/core/gate.py", "            return self._least_deep(t_ns, sp, np.array(cands[-3:-1]), keep_m)",
+                 "            return None"),),
+           ("tests/test_gate.py::test_a_copter_blown_deep_into_a_margin_beside_a_corner_is_sent_the_least_deep_way_out",),
+           rule="blown deep into a margin, the vehicle is sent the least deep way out, not left to its last target"),
     Mutant("wind-limit-off", "a route is started whatever the wind (_wind_refusal never refuses)",
            (Edit("companion/core/wind.py", "        limit = self.s.max_wind_mps\n        if limit <= 0:\n            return None\n"
                  "        wind, source = self._wind(t_ns)\n        if wind is None:\n            if not self._wind_said:",

@@ -29,6 +29,9 @@ Modules
 * :mod:`~companion.core.loop`: :class:`Companion`: its inputs, the tick (steps 1-4) and the work after it;
 * :mod:`~companion.core.replanning`: replans (step 2), failed replans, pop-up zones;
 * :mod:`~companion.core.holds`: holds and recovery (stale telemetry, margins, arrival);
+* :mod:`~companion.core.gate`: the one check of every point sent and of the way the vehicle flies to it;
+* :mod:`~companion.core.tracking`: the measured tracking error and the near-margin speed cap;
+* :mod:`~companion.core.wind`: the wind limit: a route is not started in a wind above ``max_wind_mps``;
 * :mod:`~companion.core.output`: the setpoint check and the copter / plane output profiles (step 3);
 * :mod:`~companion.core.autopilot`: parameters, speed limits, telemetry and mode requests;
 * :mod:`~companion.core.targets`: mission legs, targets from the ground station;

@@ -23,14 +23,16 @@ straight at a setpoint across a building's corner):
   it (AC_PosControl's kinematic shaping), and the vehicle follows that shaped target, so a replan that
   moves the target across a building's corner would lead the vehicle across it.
 
-A refused point is replaced by the first of these that passes, or by nothing (the autopilot keeps the
-last point, which passed): the farthest of a few points of the path between the vehicle and the refused
-setpoint, the nearest free point to the refused one, the vehicle's escape point (outside every margin,
-a plane's whole loiter circle too), the vehicle's own position (which needs no way from the last target: see ``_replacement``). The
-replacement is a hold (zero velocity). When the trajectory itself leads into a
-margin the loop holds (a fault upstream, see ``_trajectory_blocked``); when only the way is refused (the
-vehicle is off its path) a replan from where it is is asked for, and after ``WAY_BLOCKED_HOLD_S`` of refusals
-the loop holds. Each episode is announced once (log and STATUSTEXT), not every tick.
+A refused point is replaced by the first of these that passes: the farthest of a few points of the path
+between the vehicle and the refused setpoint, the nearest free point to the refused one, the vehicle's
+escape point (outside every margin, a plane's whole loiter circle too), the vehicle's own position
+(which needs no way from the last target: see ``_replacement``). When none passes (a vehicle blown deep
+into a margin), the escape point whose straight way from the vehicle goes least deep, if less deep than
+its way to the last target sent; else nothing (the autopilot keeps the last point). The replacement is a
+hold (zero velocity). When the trajectory itself leads into a margin the loop holds (a fault upstream,
+see ``_trajectory_blocked``); when only the way is refused (the vehicle is off its path) a replan from
+where it is is asked for, and after ``WAY_BLOCKED_HOLD_S`` of refusals the loop holds. Each episode is
+announced once (log and STATUSTEXT), not every tick.
 """
 
 from __future__ import annotations
@@ -158,9 +160,27 @@ class Gate:
         # between that target and the vehicle, comes back towards the vehicle along the way it came
         ok[-1] = self._points_pass(np.array(cands[-1:]), keep_m)[0]
         if not ok.any():
+            return self._least_deep(t_ns, sp, np.array(cands[-3:-1]), keep_m)
+        e, n, u = (float(v) for v in cands[int(np.argmax(ok))])
+        return hold_setpoint(t_ns, e, n, u if self.space.dims == 3 else sp.up_m, sp.psi)
+
+    def _least_deep(self, t_ns: int, sp: Setpoint, escapes: np.ndarray, keep_m: float) -> Setpoint | None:
+        """No replacement passes (a vehicle blown deep into a margin, its last target round a corner): of
+        the escape points ``escapes`` (m, 3), which are clear, the one whose straight way from the vehicle
+        goes least deep into a margin, if less deep than its way to the last target sent, which it flies
+        when nothing is sent (ArduCopter SITL, 6 m/s wind: 2.7 s of nothing sent took the copter from 4.5
+        to 7.2 m into a building's margin); else None."""
+        score = np.where(self._points_pass(escapes, keep_m), self.space.way_clearance(self._straight_ways(escapes), np.inf),
+                         -np.inf)
+        last = self._last_target_xyz
+        keep = -np.inf if last is None else float(self.space.way_clearance(self._straight_ways(last[None]), np.inf)[0])
+        i = int(np.argmax(score))
+        if not score[i] > keep:
             self._event(t_ns, "setpoint_blocked", "no reachable point outside the margins: nothing sent")
             return None
-        e, n, u = (float(v) for v in cands[int(np.argmax(ok))])
+        self._event(t_ns, "setpoint_blocked", f"no way out of the margins is clear: the least deep one "
+                    f"({max(-score[i], 0.0):.1f} m into a margin; {max(-keep, 0.0):.1f} m on the way to the last target)")
+        e, n, u = (float(v) for v in escapes[i])
         return hold_setpoint(t_ns, e, n, u if self.space.dims == 3 else sp.up_m, sp.psi)
 
     def _way_refused(self, t_ns: int, why: str) -> None:
