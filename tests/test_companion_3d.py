@@ -550,14 +550,13 @@ def test_a_missions_altitudes_become_3d_legs(paper3d, shared_data):
     assert [type(p).__name__ for p in legs] == ["Pose3D", "Pose3D"] and legs[1].up_m == 150.0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 29, open: with the simulator's copter now flying ArduCopter's position "
-                   "controller (SITL's lag), the flight to the ground station's target ends short of it again and "
-                   "again ('end of trajectory short of the target: replanning' every ~50 s) and does not arrive in "
-                   "150 s; it passed on the old kinematic copter")
 def test_a_ground_station_target_keeps_its_altitude_above_home(block):
     """DO_REPOSITION (COMMAND_INT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, z = 40 m above home) on the block's
     3-D graph: accepted, and flown to at 40 m (home is the start, at the origin's altitude); one with
-    a terrain frame is denied with the reason."""
+    a terrain frame is denied with the reason. The simulator's copter lags its setpoints as ArduCopter
+    does: when the setpoint reaches the end of the trajectory the copter is still metres behind, which
+    is no trajectory ending short of the target (the loop took it for one, held and replanned every
+    ~50 s, and never arrived)."""
     from pymavlink import mavutil
 
     path, cfg, graph = block

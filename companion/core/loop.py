@@ -295,9 +295,10 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
         if self.state is State.FLYING:
             # (a mission's next leg is planned in after_tick: until then the last leg's end is the setpoint)
             if self.streamer.remaining_m() <= 0.5 and self.streamer.last is not None and not self._goal_pending:
-                if self._distance_to_target() > 3 * self.s.target_tolerance_m:
+                if self._trajectory_end_off_target() > 3 * self.s.target_tolerance_m:
                     return out + self._enter_hold(t_ns, "end of trajectory short of the target: replanning")
-                # the setpoint is at the target: hold it there until the vehicle is within tolerance
+                # the setpoint is at the target: hold it there until the vehicle, which may lag its
+                # setpoints by tens of metres (ArduCopter in wind), is within tolerance
                 tg = self.target
                 return out + self._emit(t_ns, hold_setpoint(t_ns, tg.east_m, tg.north_m, self._target_up(), tg.psi))
             out += self._wind_in_flight(t_ns)

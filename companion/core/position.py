@@ -84,3 +84,14 @@ class Position:
         if self.space.dims == 3:
             d = math.hypot(d, self.pose.up_m - self.target.up_m)
         return float(d)
+
+    def _trajectory_end_off_target(self) -> float:
+        """Distance (m) from the end of the trajectory being flown to the target (3-D on a 3-D graph):
+        a trajectory that ends short of the target, whatever the lag of the vehicle behind its setpoint."""
+        traj = self.streamer.traj
+        end = self._path_xyz(np.array([traj.length_m]))[0]
+        d = math.hypot(end[0] - self.target.east_m, end[1] - self.target.north_m)
+        if self.space.dims == 3:
+            d = math.hypot(d, end[2] - self.target.up_m)
+        return float(d)
+
