@@ -138,15 +138,16 @@ def winds(speeds=SPEEDS_MPS, directions=DIRECTIONS_DEG) -> list[tuple[float, flo
     return [(0.0, 0.0)] * (0.0 in speeds) + [(float(s), float(d)) for s in speeds if s > 0 for d in directions]
 
 
-# the tests' grid (CI and SITL): calm air, 8 directions x 4 and 6 m/s, issue 29's winds. At 8 and 10 m/s
-# (5.7 and 7.1 m/s at the 30 m flown) this session's companion still enters margins more than half deep
-# on the north route from 0-135° and the south route from 90-180° and 315°, and at 10 m/s from 135° a
-# building (the full grid: python -m benchmarks.wind_grid); those winds wait for a wind limit that
-# refuses a route before take-off (issue 29, left open).
-# Issue 29's 6 m/s from 100° also still fails in the simulator (north route 7.7 m into the margin; in
-# ArduCopter SITL the same wind went 0.03 and 2.07 m deep): flown by the benchmark, not asserted.
+# the tests' grid (CI and SITL): calm air, 8 directions x 4 and 6 m/s, issue 29's winds (6 and 8 m/s from
+# 100°), flown without a wind estimate (the simulator's ArduCopter, as SITL's, reports none without EKF3 drag
+# fusion): the companion flies them. At 8 and 10 m/s (5.7 and 7.1 m/s at the 30 m flown), flown so, 11 of
+# 32 flights go more than half a margin deep and at 10 m/s two enter a building (python -m
+# benchmarks.wind_grid --speeds 8,10); with the autopilot's wind estimate the companion's wind limit
+# (max_wind_mps, 5 m/s) refuses those routes before take-off (test_wind_grid.py, test_ardupilot_wind.py).
+# Issue 29's 6 m/s from 100° failed in the simulator until the gate sent a vehicle blown deep into a margin
+# the least deep way out instead of nothing (north route 7.7 m into the margin, now 2.5 m).
 TESTED_SPEEDS_MPS = (0.0, 4.0, 6.0)
-KNOWN_FAILING = ((6.0, 100.0),)
+KNOWN_FAILING: tuple[tuple[float, float], ...] = ()
 GRID = winds(TESTED_SPEEDS_MPS) + [w for w in ISSUE_WINDS if w not in KNOWN_FAILING]
 
 

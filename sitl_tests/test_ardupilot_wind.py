@@ -45,6 +45,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import wind_grid as W  # noqa: E402
+from companion.settings import CompanionSettings  # noqa: E402
 
 MAV = A.MAV
 SPEEDUP = float(os.environ.get("SITL_SPEEDUP", "4"))
@@ -54,8 +55,18 @@ SETTLE_S = 5.0  # simulated seconds of hover at the start before the companion s
 SIH_HOME = (47.397743, 8.545592, 488.0)  # SIH_LOC_LAT0, SIH_LOC_LON0, SIH_LOC_H0
 PX4_OFFBOARD = 6
 ROWS: dict[str, list[dict]] = {"arducopter": [], "px4": []}
-GRID = W.GRID + list(W.KNOWN_FAILING)  # the CI grid (test_wind_grid.py) and issue 29's 6 m/s from 100° (passes in SITL)
+GRID = W.GRID + list(W.KNOWN_FAILING)  # the CI grid (test_wind_grid.py), and any wind it leaves out as failing
 IDS = [W.wind_id(*w) for w in GRID]
+# ArduCopter only: the stronger winds of the grid from every direction, which the wind limit must refuse
+STRONG = [(v, d) for v in (8.0, 10.0) for d in W.DIRECTIONS_DEG if (v, d) not in GRID]
+# EKF3 drag fusion, so that ArduCopter estimates the wind (WIND) and the companion's limit judges it:
+# the values of ArduPilot's own autotest for its SITL quad (arducopter.py, DeadReckoningInWind). Measured
+# here at 30 m in SIM_WIND_SPD 8 from 100° (5.66 m/s at that height): WIND 5.8-6.0 m/s from 107°
+DRAG_FUSION = (("EK3_DRAG_BCOEF_X", 9.5), ("EK3_DRAG_BCOEF_Y", 9.5), ("EK3_DRAG_MCOEF", 0.082))
+LIMIT_MPS = CompanionSettings().max_wind_mps
+UNSURE_MPS = 0.5  # a wind this near the limit (at the flight height) may go either way: the EKF's estimate
+REFUSAL_S = 30.0  # simulated seconds the companion runs in a wind it must refuse
+REFUSED: list[dict] = []
 
 
 def _city(name: str, origin=None):
@@ -97,6 +108,40 @@ def _flight(link, zones, config, graph, route: str, speed: float, from_deg: floa
     return row
 
 
+def _at_height(speed: float, from_deg: float) -> float:
+    """SITL's wind speed (m/s) at ALT_M for SIM_WIND_SPD ``speed`` (its square-root height profile)."""
+    return math.hypot(*W.wind_config(speed, from_deg).constant_at(ALT_M))
+
+
+def _refusal(link, zones, config, graph, route: str, speed: float, from_deg: float, workdir, extra: list[str],
+             speedup: float) -> dict:
+    """Run ``companion run`` for REFUSAL_S in a wind above the limit: it must say so before flying and
+    not fly: the autopilot's own track stays where the copter hovered."""
+    start, goal = W.ROUTES[route]
+    n0, t0 = len(link.rec.track), time.monotonic()
+    comp = run_companion(["--config", str(config), "--graph", str(graph), "--target", ",".join(map(str, goal)),
+                          "--clock", "autopilot", "--duration", f"{REFUSAL_S:g}", "--no-record", *extra], workdir,
+                         f"companion_refusal_{W.wind_id(speed, from_deg)}.log")
+    try:
+        wait_exit(comp, REFUSAL_S / speedup + 60)
+    finally:
+        comp.stop()
+    track = link.rec.track[n0:]
+    xy = zones.enu([s.lat_deg for s in track], [s.lon_deg for s in track])
+    texts = [t for tm, t in link.rec.statustexts if tm >= t0 and t.startswith("CPG")]
+    log = comp.output()
+    said = re.search(r"wind ([\d.]+) m/s from (\d+)° \(autopilot\) above the", log)
+    row = {"wind": W.wind_id(speed, from_deg), "at_30m_mps": round(_at_height(speed, from_deg), 2),
+           "estimate_mps": float(said.group(1)) if said else None, "estimate_from_deg": int(said.group(2)) if said else None,
+           "refused": any(t.startswith("CPG: wind") and t.endswith("not flying") for t in texts),
+           "flew": "state waiting -> flying" in log or "hold -> flying" in log,
+           "moved_m": round(float(np.max(np.hypot(*(xy - np.array(start[:2])).T))), 2) if len(xy) else None}
+    REFUSED.append(row)
+    (OUT / "wind_refusals_arducopter.json").write_text(json.dumps(REFUSED, indent=1))
+    print(f"\nrefusal: {row}")
+    return row
+
+
 def _check(rows: list[dict], margin_m: float, label: str) -> None:
     bad = [f"{r['route']}: {why}" for r in rows for why in W.failures(r, margin_m)]
     assert not bad, f"{label}: " + "; ".join(bad)
@@ -108,6 +153,11 @@ def grid_tables():
     for name, rows in ROWS.items():
         if rows:
             print(f"\n\nwind grid, {name}:\n" + W.table(rows))
+    if REFUSED:
+        print("\n\nwinds refused (ArduCopter SITL):\n| wind | at 30 m | WIND estimate | said before | flew | moved |\n"
+              "|---|---|---|---|---|---|\n" + "\n".join(
+                  f"| {r['wind']} | {r['at_30m_mps']} m/s | {r['estimate_mps']} m/s from {r['estimate_from_deg']}° | "
+                  f"{r['refused']} | {r['flew']} | {r['moved_m']} m |" for r in REFUSED))
 
 
 # -- ArduCopter SITL -------------------------------------------------------------------------------
@@ -127,6 +177,8 @@ def arducopter(tmp_path_factory):
         link.arm()
         assert link.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, ALT_M) == MAV.MAV_RESULT_ACCEPTED
         link.wait("GLOBAL_POSITION_INT", 120, lambda m: m.relative_alt > (ALT_M - 2.0) * 1000)
+        for name, value in DRAG_FUSION:
+            link.set_param(name, value)
         yield link, port, config, graph, zones, workdir
 
 
@@ -148,11 +200,25 @@ def _arducopter_to(link, zones, pose, timeout_s: float) -> None:
         time.sleep(1.0 / SPEEDUP)
 
 
-@pytest.mark.parametrize("speed, from_deg", GRID, ids=IDS)
+@pytest.mark.parametrize("speed, from_deg", GRID + STRONG, ids=IDS + [W.wind_id(*w) for w in STRONG])
 def test_arducopter_wind_grid(arducopter, speed, from_deg):
+    """Winds within the companion's limit (at the flight height) are flown and judged; winds above it
+    must be refused before the flight, said over STATUSTEXT, the copter left where it hovers."""
     link, port, config, graph, zones, workdir = arducopter
     for name, value in (("SIM_WIND_SPD", speed), ("SIM_WIND_DIR", from_deg), ("SIM_WIND_TURB", 1.0)):
         link.set_param(name, value)
+    wind = _at_height(speed, from_deg)
+    if abs(wind - LIMIT_MPS) < UNSURE_MPS:
+        pytest.skip(f"{wind:.2f} m/s at {ALT_M:g} m is too near the {LIMIT_MPS:g} m/s limit to say which it must do")
+    if wind > LIMIT_MPS:
+        start = W.ROUTES["north"][0]
+        _arducopter_to(link, zones, start, 600.0 / SPEEDUP + 120)
+        A.sleep_sim(link, SETTLE_S + 10.0)  # (the EKF learns the new wind)
+        row = _refusal(link, zones, config, graph, "north", speed, from_deg, workdir,
+                       ["--connect", f"udpin:127.0.0.1:{port}"], SPEEDUP)
+        assert row["refused"] and not row["flew"], f"wind {W.wind_id(speed, from_deg)}: not refused before the flight: {row}"
+        assert row["moved_m"] is not None and row["moved_m"] < 5.0, f"the copter was sent away: {row}"
+        return
     rows = []
     for route, (start, _) in W.ROUTES.items():
         _arducopter_to(link, zones, start, 600.0 / SPEEDUP + 120)

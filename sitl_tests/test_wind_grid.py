@@ -31,6 +31,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import wind_grid as W  # noqa: E402
+from companion import messages as M  # noqa: E402
 from companion.core.base import State  # noqa: E402
 from cpgplan.config import load_config  # noqa: E402
 from cpgplan.graph.build import build_graph  # noqa: E402
@@ -67,6 +68,28 @@ def test_wind_grid(flown, city, speed, from_deg):
     print("\n" + W.table(rows))
     bad = [f"{r['route']}: {why}" for r in rows for why in W.failures(r, zones.margin_m)]
     assert not bad, f"wind {W.wind_id(speed, from_deg)}: " + "; ".join(bad)
+
+
+# the winds the companion's limit (max_wind_mps) must refuse: SIM_WIND_SPD 8 and 10 m/s are 5.7 and 7.1 m/s
+# at the 30 m the copter flies (SITL's height profile). With EKF3 drag fusion the simulator's ArduCopter
+# reports that wind in WIND, as SITL's did (8 m/s from 100°: 5.8-6.0 m/s from 107°)
+STRONG = [(v, d) for v in (8.0, 10.0) for d in W.DIRECTIONS_DEG]
+DRAG_FUSION = {"EK3_DRAG_BCOEF_X": 9.5, "EK3_DRAG_BCOEF_Y": 9.5, "EK3_DRAG_MCOEF": 0.082}  # ArduPilot's autotest values
+
+
+@pytest.mark.parametrize("speed, from_deg", STRONG, ids=[W.wind_id(*w) for w in STRONG])
+def test_a_wind_above_the_limit_is_refused_before_the_flight(city, speed, from_deg):
+    """Without a wind estimate these winds are flown (the benchmark: at 10 m/s two flights of 16 enter a
+    building); with one, the route is not started: said over STATUSTEXT, the copter left where it hovers."""
+    path, cfg, graph, _ = city
+    start = W.ROUTES["north"][0]
+    f = W.fly_route(cfg, graph, "north", speed, from_deg, setup=lambda sim: sim.params.update(DRAG_FUSION),
+                    duration_s=10.0)
+    texts = [m.text for m in f.sent if isinstance(m, M.StatusText)]
+    wind = f"{speed * np.sqrt(0.5):.1f} m/s"  # the wind at 30 m, where SITL's blows sqrt(30 / 60) of it
+    assert f"CPG: wind {wind} > {f.companion.s.max_wind_mps:.1f} m/s limit: not flying" in texts
+    moved = np.hypot(f.track[:, 1] - start[0], f.track[:, 2] - start[1])  # (the gust at t = 0 moves it 3 m)
+    assert moved.max() < 5.0 and f.companion.replans == 0
 
 
 # the jump: route 'north' flies north on x ~ 150 beside building b10's west wall, turns east round its
