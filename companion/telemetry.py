@@ -56,7 +56,7 @@ WANTED = {
 }
 # streamed if the autopilot has them: message name → the AutopilotState.autopilot that sends it
 OPTIONAL = {"WIND": "ardupilot", "WIND_COV": "px4"}
-OPTIONAL_RATE_HZ = 1.0
+OPTIONAL_RATE_HZ = 2.0
 _TYPE_NAMES = {M.GlobalPositionInt: "GLOBAL_POSITION_INT", M.Attitude: "ATTITUDE",
                M.GpsGlobalOrigin: "GPS_GLOBAL_ORIGIN", M.HomePosition: "HOME_POSITION",
                M.Wind: "WIND", M.WindCov: "WIND_COV"}

@@ -11,6 +11,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
+
 from companion import messages as M
 from companion.link.commands import AutopilotState
 from companion.settings import CompanionSettings
@@ -69,20 +71,24 @@ def test_a_route_is_not_started_in_a_wind_above_the_limit_and_it_is_said_before(
 
 
 def test_a_refused_route_starts_only_once_the_wind_is_half_a_metre_per_second_below_the_limit(graph, airspace):
-    # 8 m/s, then 4.8 m/s (below the limit, within its hysteresis) from 5 s, then 4.2 m/s from 10 s
-    comp, wire, far = _fly(graph, airspace, wind=_wind(8.0), seconds=16.0, winds=((5.0, _wind(4.8)), (10.0, _wind(4.2))))
-    assert max(d for t, d in far if t < 10.0) < 5.0, "started in the hysteresis band"
+    # 8 m/s, then 4.8 m/s (below the limit, within its hysteresis) from 3 s, then 4.2 m/s from 14 s
+    comp, wire, far = _fly(graph, airspace, wind=_wind(8.0), seconds=28.0, winds=((3.0, _wind(4.8)), (14.0, _wind(4.2))))
+    assert max(d for t, d in far if t < 14.0) < 5.0, "started in the hysteresis band"
     left = next((t for t, d in far if d > 5.0), None)
-    # WIND comes at 1 Hz and the hold ends after its dwell and retry: the start within 3.5 s of the drop
-    assert left is not None and 10.0 < left < 13.5, f"left the start at {left} s"
+    # WIND comes at 2 Hz, the strongest of 5 s judged, the hold ends after its dwell and retry, the
+    # copter speeds up from a hover: 5 m from the start within 11 s of the drop
+    assert left is not None and 14.0 < left < 25.0, f"left the start at {left} s"
     assert comp.state.name == "FLYING"
     assert sum(t.startswith("CPG: wind") for t in wire.texts) == 1
 
 
-def test_a_route_in_a_wind_within_the_limit_starts_at_once(graph, airspace):
-    comp, wire, far = _fly(graph, airspace, wind=_wind(4.0), seconds=6.0)
+def test_a_route_in_a_wind_within_the_limit_starts_after_two_seconds_of_the_autopilots_estimates(graph, airspace):
+    comp, wire, far = _fly(graph, airspace, wind=_wind(4.0), seconds=8.0)
     assert comp.state.name == "FLYING" and comp.replans >= 1
-    assert max(d for _, d in far) > 10.0
+    first = comp.events.index(next(e for e in comp.events if e.kind == "replan"))
+    t_first = comp.events[first].t_ns * 1e-9
+    assert 2.0 <= t_first < 3.0, f"first plan at {t_first:.2f} s"  # WIND_WINDOW_S of estimates at 2 Hz
+    assert max(d for _, d in far) > 5.0
     assert not [t for t in wire.texts if t.startswith("CPG: wind")]
     ev = [e for e in comp.events if e.kind == "wind"]
     assert len(ev) == 1 and "4.0 m/s from 250° (autopilot) within the 5.0 m/s limit" in ev[0].text
@@ -102,10 +108,15 @@ def test_without_a_wind_estimate_the_limit_is_said_unchecked_and_a_declared_wind
     assert "7.0 m/s from 270° (declared)" in next(e.text for e in comp.events if e.kind == "wind")
 
 
-def test_a_wind_that_rises_above_the_limit_in_flight_is_said_once_and_the_flight_goes_on(graph, airspace):
-    comp, wire, far = _fly(graph, airspace, wind=_wind(2.0), seconds=14.0, winds=((4.0, _wind(7.0)),))
-    assert comp.state.name == "FLYING"
-    assert [t for t in wire.texts if t.startswith("CPG: wind")] == ["CPG: wind 7.0 m/s above 5.0 limit"]
+def test_a_wind_that_rises_above_the_limit_in_flight_holds_the_copter_until_it_drops(graph, airspace):
+    # 2 m/s, 7 m/s from 5 s, 3 m/s from 11 s
+    comp, wire, far = _fly(graph, airspace, wind=_wind(2.0), seconds=20.0, winds=((5.0, _wind(7.0)), (11.0, _wind(3.0))))
+    said = [t for t in wire.texts if t.startswith("CPG: wind")]
+    assert said == ["CPG: wind 7.0 m/s > 5.0 m/s limit: holding"]  # once, with the test's own speed
+    held = [(t, sp) for t, sp in zip(np.array(wire.times) * 1e-9, wire.setpoints) if 6.5 <= t < 11.0]
+    assert held and np.ptp([sp[0] for _, sp in held]) < 1.0 and np.ptp([sp[1] for _, sp in held]) < 1.0
+    assert comp.state.name == "FLYING"  # and flying again once the wind dropped
+    assert [e for e in comp.events if e.kind == "wind" and "rose above" in e.text]
 
 
 def test_no_limit_no_wait(graph, airspace):
@@ -129,7 +140,7 @@ def _position(t: TelemetryRequests, t_s: float) -> None:
     t.observe(M.Envelope(M.GlobalPositionInt(0, 1, 1, 0, 0, 0, 0, 0, 0), 1, 1, int(t_s * S)))
 
 
-def test_the_wind_is_asked_of_the_autopilot_that_has_it_once_the_position_streams_at_1_hz():
+def test_the_wind_is_asked_of_the_autopilot_that_has_it_once_the_position_streams_at_2_hz():
     for ap, want, other in ((ARDUPILOT, WIND_ID, WIND_COV_ID), (PX4, WIND_COV_ID, WIND_ID)):
         t = TelemetryRequests(rate_hz=20.0)
         assert want not in _asked(t.tick(0, ap)[0])  # not before the position
@@ -137,7 +148,7 @@ def test_the_wind_is_asked_of_the_autopilot_that_has_it_once_the_position_stream
         msgs = t.tick(int(0.6 * S), ap)[0]
         assert want in _asked(msgs) and other not in _asked(msgs)
         req = next(m for m in msgs if int(m.param1) == want)
-        assert req.param2 == 1_000_000.0  # µs: 1 Hz
+        assert req.param2 == 500_000.0  # µs: 2 Hz
 
 
 def test_a_refused_wind_request_is_given_up_and_never_announced():
@@ -161,7 +172,7 @@ def test_a_refused_wind_request_is_given_up_and_never_announced():
 def test_an_unanswered_wind_request_is_tried_three_times():
     t = TelemetryRequests(rate_hz=20.0)
     asked = []
-    for k in range(12):
+    for k in range(24):
         _position(t, k * 0.5)
         asked += _asked(t.tick(int(k * 0.5 * S), ARDUPILOT)[0])
     assert asked.count(WIND_ID) == 3

@@ -53,6 +53,15 @@ class Holds:
             out.append(self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: {why}"))
         return out + self._emit(t_ns, self._hold)
 
+    def _keep_holding(self, t_ns: int, why: str) -> list:
+        """Hold for ``why``: at the present hold point if the loop already holds for the same kind of
+        reason (a retry that finds the same cause: the point does not follow a drifting vehicle), else
+        as :meth:`_enter_hold`."""
+        if self.state is State.HOLD and self._hold is not None and _kind(self._hold_reason) == _kind(why):
+            self._hold_reason = why
+            return self._emit(t_ns, self._hold)
+        return self._enter_hold(t_ns, why)
+
     def _hold_may_end(self, t_ns: int) -> bool:
         """The hysteresis of hold -> fly: the hold has lasted ``HOLD_MIN_DWELL_S``, and one entered in a
         margin (``MARGIN_HOLD_REASONS``) also waits until the vehicle is out of every margin."""

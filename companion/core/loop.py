@@ -30,7 +30,7 @@ from companion.core.position import Position
 from companion.core.replanning import Replanning
 from companion.core.targets import Targets
 from companion.core.tracking import Tracking
-from companion.core.wind import WindLimit
+from companion.core.wind import WIND_REFUSED, WindLimit
 from companion.errors import FrameError
 from companion.link.commands import AutopilotState
 from companion.popups import POLL_S as POPUP_POLL_S
@@ -99,6 +99,7 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
         self.tracking = None  # the last companion.core.tracking.TrackingError
         self.wind_enu: tuple[float, float] | None = None  # the autopilot's wind estimate (E, N) m/s, air motion
         self._wind_t_ns: int | None = None  # when it came
+        self._wind_samples = None  # (t_ns, (E, N)) of the last WIND_FRESH_S (companion.core.wind)
         self._wind_unestimated = False  # the autopilot says it has no estimate (companion.core.wind)
         self._wind_said = False  # the wind at the route's start (or that it is unknown) was said
         self._wind_over = False  # in flight, the wind is above the limit (said once per rise)
@@ -246,14 +247,14 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
         # While flying, this tick's setpoint goes out first and the replan runs after it,
         # so the setpoint stream keeps its period whatever the replan costs.
         deferred = need and self.state is State.FLYING
-        if need and not deferred and not self._route_started:
+        if need and not deferred and (not self._route_started or self._hold_reason.startswith(WIND_REFUSED)):
             # before the route: the wind limit (companion.core.wind) first, the autopilot's wind awaited
             if self._wind_pending(t_ns):
                 return out + (self._emit(t_ns, self._hold) if self.state is State.HOLD and self._hold else [])
             refusal = self._wind_refusal(t_ns)
             if refusal:
                 self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
-                return out + self._enter_hold(t_ns, refusal)
+                return out + self._keep_holding(t_ns, refusal)
         if need and not deferred:
             out += self._replan(t_ns, trigger="start" if self.state is State.WAITING else "retry")
             self._route_started = self._route_started or self.state is State.FLYING
@@ -301,7 +302,10 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
                 # setpoints by tens of metres (ArduCopter in wind), is within tolerance
                 tg = self.target
                 return out + self._emit(t_ns, hold_setpoint(t_ns, tg.east_m, tg.north_m, self._target_up(), tg.psi))
-            out += self._wind_in_flight(t_ns)
+            windy = self._wind_in_flight(t_ns)
+            if windy:
+                self._next_retry_ns = t_ns + int(self.s.retry_s * 1e9)
+                return out + self._enter_hold(t_ns, windy)
             p = self.pose
             sp = self.streamer.sample(t_ns, self._up(), np.array([p.east_m, p.north_m]),
                                       np.array([p.v_east_mps, p.v_north_mps]))

@@ -7,33 +7,38 @@ kept every flight within half the margin, 6 m/s took two of 24 flights 4.2 and 4
 
 * **The wind** (east, north) m/s, the way the air moves, is the larger of
   - the autopilot's estimate (ArduPilot's WIND, PX4's WIND_COV; :mod:`companion.telemetry` asks for
-    it), while it is fresher than ``WIND_FRESH_S``; an ArduPilot WIND of exactly 0 m/s is *no* estimate
-    (a copter's EKF3 without drag fusion, EK3_DRAG_BCOEF_X = 0, keeps its wind states at zero);
+    it at 2 Hz): the strongest of the estimates of the last ``WIND_FRESH_S`` (an EKF's estimate wanders:
+    ArduCopter SITL once said 1.3 m/s in 5.7 m/s of wind, and 5.0 m/s a few seconds later); an
+    ArduPilot WIND of exactly 0 m/s is *no* estimate (a copter's EKF3 without drag fusion,
+    EK3_DRAG_BCOEF_X = 0, keeps its wind states at zero);
   - the wind the operator declared (``wind_mps`` from ``wind_from_deg``, compass, where it comes
     from), when set.
-* **Before a route starts** (the first plan of a flight) the loop waits for the autopilot's wind: up to
-  ``WIND_WAIT_S`` after the first position once the autopilot has accepted the request, up to
-  ``WIND_ACK_WAIT_S`` after asking while it has not answered. With a wind above ``max_wind_mps`` it
-  does not start: it holds where the vehicle is, says why (STATUSTEXT and a ``wind`` event), and
-  starts once the wind has been at most
-  ``max_wind_mps`` − ``WIND_HYSTERESIS_MPS`` for the hold's dwell. With no wind known it starts and
-  says once that the limit is not checked, and how to make it so.
-* **In flight** a wind that rises above the limit is said once (per rise); the flight goes on, slowed
-  near margins by the tracking-error speed cap (:mod:`companion.core.tracking`): stopping between
-  buildings in a strong wind is not safer than flying on slowly.
+* **Before a route starts** (the first plan of a flight) the loop waits for the autopilot's wind: until
+  its estimates span ``WIND_WINDOW_S``, for at most ``WIND_WAIT_S`` after the first position once the
+  autopilot has accepted the request, ``WIND_ACK_WAIT_S`` after asking while it has not answered. With a
+  wind above ``max_wind_mps`` it does not start: it holds where the vehicle is, says why (STATUSTEXT and
+  a ``wind`` event), and starts once the wind has been at most ``max_wind_mps`` − ``WIND_HYSTERESIS_MPS``
+  for the hold's dwell. With no wind known it starts and says once that the limit is not checked, and
+  how to make it so.
+* **In flight** a wind that rises above the limit makes a copter hold where it is (a hovering copter
+  holds its point in a wind it could not track a path in) until it is below the limit less the
+  hysteresis; a plane, which cannot stop, flies on, slowed near margins by the tracking-error speed cap
+  (:mod:`companion.core.tracking`). Either is said once per rise.
 
 ``max_wind_mps`` = 0 turns the limit off.
 """
 
 from __future__ import annotations
 
+import collections
 import math
 
 from companion import messages as M
 from companion.core.tracking import wind_from_message
 
 WIND_FRESH_S = 5.0  # the autopilot's estimate is used this long after it came, s
-WIND_WAIT_S = 2.0  # before a route: wait this long after the first position for the autopilot's wind, s
+WIND_WAIT_S = 4.0  # before a route: wait at most this long after the first position for the autopilot's wind, s
+WIND_WINDOW_S = 2.0  # ... until its estimates span this long, s
 WIND_ACK_WAIT_S = 0.3  # ... but only this long after asking when the autopilot has not acknowledged the request, s
 WIND_HYSTERESIS_MPS = 0.5  # a route refused for wind starts once the wind is this far below the limit, m/s
 WIND_REFUSED = "wind"  # the start of every reason for a wind hold
@@ -56,12 +61,17 @@ class WindLimit:
         w = wind_from_message(msg)
         if w is not None:
             self.wind_enu, self._wind_t_ns, self._wind_unestimated = w, env.t_ns, False
+            if self._wind_samples is None:
+                self._wind_samples = collections.deque()
+            self._wind_samples.append((env.t_ns, w))
+            while env.t_ns - self._wind_samples[0][0] > WIND_FRESH_S * 1e9:
+                self._wind_samples.popleft()
 
     def _wind(self, t_ns: int) -> tuple[tuple[float, float] | None, str]:
         """The wind (east, north) m/s the limit judges, and where it comes from ('autopilot',
         'declared'), or (None, why there is none)."""
-        measured = self.wind_enu if self._wind_t_ns is not None and t_ns - self._wind_t_ns <= WIND_FRESH_S * 1e9 \
-            else None
+        fresh = [w for t, w in (self._wind_samples or ()) if t_ns - t <= WIND_FRESH_S * 1e9]
+        measured = max(fresh, key=lambda w: math.hypot(*w)) if fresh else None
         declared = None
         if self.s.wind_mps is not None:
             w = math.radians(self.s.wind_from_deg)
@@ -77,15 +87,16 @@ class WindLimit:
 
     def _wind_pending(self, t_ns: int) -> bool:
         """Before a route: the autopilot was asked for its wind and may still answer."""
-        if not self.s.request_telemetry or self.s.max_wind_mps <= 0 or self._wind_t_ns is not None \
-                or self._wind_unestimated or self._first_pose_ns is None:
+        if not self.s.request_telemetry or self.s.max_wind_mps <= 0 or self._wind_unestimated \
+                or self._first_pose_ns is None:
             return False
         want = next((w for w in self.telemetry.wants.values() if w.optional_for == self.autopilot.autopilot
                      and w.name in ("WIND", "WIND_COV")), None)
         if want is None or want.given_up or want.first_ask_ns is None:
             return False
-        if want.answer == "ACCEPTED":  # it will come: at 1 Hz
-            return t_ns - self._first_pose_ns < WIND_WAIT_S * 1e9
+        if want.answer == "ACCEPTED":  # it comes at 2 Hz: a window of it
+            span = self._wind_t_ns - self._wind_samples[0][0] if self._wind_samples else -1
+            return span < WIND_WINDOW_S * 1e9 and t_ns - self._first_pose_ns < WIND_WAIT_S * 1e9
         return want.answer == "no answer" and t_ns - want.first_ask_ns < WIND_ACK_WAIT_S * 1e9
 
     def _wind_refusal(self, t_ns: int) -> str | None:
@@ -112,23 +123,29 @@ class WindLimit:
             self._event(t_ns, "wind", f"wind {wind_text(wind)} ({source}) above the {limit:.1f} m/s limit: the route "
                         f"is not started (it starts below {limit - WIND_HYSTERESIS_MPS:.1f} m/s)",
                         {"wind_enu_mps": list(wind), "source": source, "limit_mps": limit, "refused": True})
-        return f"{WIND_REFUSED} {speed:.1f} m/s > {limit:.1f} m/s limit: not flying"
+        return f"{WIND_REFUSED} {speed:.1f} m/s > {limit:.1f} m/s limit: " + ("holding" if self._route_started else "not flying")
 
-    def _wind_in_flight(self, t_ns: int) -> list:
-        """In flight: a wind above the limit is said once per rise (see the module)."""
+    def _wind_in_flight(self, t_ns: int) -> str | None:
+        """In flight: the reason for a copter to hold (the wind rose above the limit), or None; a rise
+        is said once (see the module)."""
         limit = self.s.max_wind_mps
         if limit <= 0:
-            return []
+            return None
         wind, source = self._wind(t_ns)
         if wind is None:
-            return []
+            return None
         speed = math.hypot(*wind)
-        if not self._wind_over and speed > limit:
-            self._wind_over = True
-            self._event(t_ns, "wind", f"wind {wind_text(wind)} ({source}) rose above the {limit:.1f} m/s limit in "
-                        "flight: flying on, slower near margins", {"wind_enu_mps": list(wind), "source": source,
-                                                                   "limit_mps": limit})
-            return [self._statustext(M.MAV_SEVERITY_WARNING, f"CPG: wind {speed:.1f} m/s above {limit:.1f} limit")]
         if self._wind_over and speed <= limit - WIND_HYSTERESIS_MPS:
             self._wind_over = False
-        return []
+        if speed <= limit:
+            return None
+        copter = self._profile() == "copter"
+        if not self._wind_over:
+            self._wind_over = True
+            self._event(t_ns, "wind", f"wind {wind_text(wind)} ({source}) rose above the {limit:.1f} m/s limit in "
+                        "flight: " + ("holding" if copter else "flying on, slower near margins"),
+                        {"wind_enu_mps": list(wind), "source": source, "limit_mps": limit})
+            if not copter:
+                self._pending_out.append(self._statustext(M.MAV_SEVERITY_WARNING,
+                                                          f"CPG: wind {speed:.1f} m/s above {limit:.1f} limit"))
+        return f"{WIND_REFUSED} {speed:.1f} m/s > {limit:.1f} m/s limit: holding" if copter else None
