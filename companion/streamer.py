@@ -72,8 +72,13 @@ class Streamer:
 
         No jump: the new setpoint keeps the along-track lead the last one had over
         the vehicle (at most ``MAX_LEAD_M``) and its speed; the cross-track error
-        is what the replan removes. ``extra_cap``: a further speed cap v(s) for the profile
-        (:func:`companion.profile.speed_profile`). Returns the arc length where streaming starts (m).
+        is what the replan removes. Taken over after the last setpoint (a replan's result taken at
+        a later tick than the setpoint before it), that lead is the one the last setpoint would have
+        now, advanced on its profile to ``t_ns``: the vehicle moved on meanwhile, and measuring it
+        against the last setpoint where it was would take that tick's advance off the lead at every
+        replan (the setpoint would fall back onto the vehicle). ``extra_cap``: a further speed cap
+        v(s) for the profile (:func:`companion.profile.speed_profile`). Returns the arc length where
+        streaming starts (m).
         """
         traj3 = traj if hasattr(traj, "horizontal") else None
         traj = getattr(traj, "horizontal", traj)
@@ -81,7 +86,7 @@ class Streamer:
         s0 = s_vehicle
         if self.last is not None and not self.last.hold and self.traj is not None:
             if vehicle_xy is not None:
-                lead = self.last.s_m - self.nearest_s(np.asarray(vehicle_xy, float))
+                lead = self._s_advanced(t_ns) - self.nearest_s(np.asarray(vehicle_xy, float))
                 s0 = float(np.clip(s_vehicle + lead, s_vehicle, min(s_vehicle + MAX_LEAD_M, traj.length_m)))
             v_start = self.last.speed_mps if v_start is None else v_start
         v_start = 0.0 if v_start is None else v_start
@@ -91,6 +96,15 @@ class Streamer:
         self._t_ns = t_ns
         self._s = s0
         return s0
+
+    def _s_advanced(self, t_ns: int) -> float:
+        """Arc length (m) the last setpoint would reach at ``t_ns`` on the current profile (its own
+        before or at its time)."""
+        dt = (t_ns - self.last.t_ns) * 1e-9
+        if dt <= 0.0 or self.profile is None:
+            return self.last.s_m
+        pr = self.profile
+        return float(pr.s_at(np.interp(self.last.s_m, pr.s, pr.t) + dt))
 
     def clear(self) -> None:
         self.traj = self.traj3 = self.profile = None

@@ -147,3 +147,28 @@ def test_a_new_trajectory_is_taken_over_without_a_jump():
     jump = np.hypot(nxt.east_m - last.east_m, nxt.north_m - last.north_m)
     assert jump <= 1.0 + 4.0 * np.radians(10) + last.speed_mps * 0.1 + 0.2  # offset + turn + one step
     assert nxt.speed_mps == pytest.approx(last.speed_mps, abs=LIMITS.accel_max_mps2 * 0.1 + 0.2)
+
+
+def test_a_trajectory_taken_over_a_tick_late_keeps_the_lead_the_setpoint_would_have_now():
+    """A replan's result taken at the tick after it was asked (the planner's worker): the vehicle flew on
+    meanwhile and the last setpoint is one tick old. The new setpoint keeps the lead that setpoint would
+    have now (advanced on its profile), not the one it had over where the vehicle is now (one tick's
+    advance less: at every replan, the setpoint fell back onto the vehicle)."""
+    traj = s_curve(400.0, 0.2)
+    st_ = Streamer(LIMITS)
+    st_.set_trajectory(traj, 0, v_start=10.0)
+    last = follow(st_, 0, 5.0, lag_m=4.0)[-1]  # (at 5.0 s: 4 m ahead of the vehicle)
+    assert last.speed_mps > 8.0
+    t_take = last.t_ns + int(0.1e9)
+    s_vehicle = last.s_m - 4.0 + last.speed_mps * 0.1  # the vehicle, 0.1 s on
+    vehicle = traj.position([s_vehicle])[0]
+    # the replan started 0.5 m behind where the vehicle is when it is taken (re-anchored there), on the old path
+    s_start = s_vehicle - 0.5
+    p, tan, _ = traj.evaluate([s_start])
+    psi = float(np.arctan2(tan[0][1], tan[0][0]))
+    new = Trajectory(np.array([p[0][0]]), np.array([p[0][1]]), np.array([psi]), np.array([150.0]), np.zeros((1, 4)))
+    s0 = st_.set_trajectory(new, t_take, vehicle, s_vehicle=0.5)
+    assert s0 - 0.5 == pytest.approx(4.0, abs=0.1)  # the lead kept (2.8 m: one tick's advance lost)
+    nxt = st_.sample(t_take, 30.0, vehicle)
+    assert nxt.s_m == pytest.approx(s0, abs=1e-9)
+    assert np.hypot(nxt.east_m - last.east_m, nxt.north_m - last.north_m) == pytest.approx(last.speed_mps * 0.1, abs=0.1)
