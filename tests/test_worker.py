@@ -16,6 +16,7 @@ from companion.core.loop import Companion
 from companion.core.worker import InlineWorker
 from companion.runner import run_live
 from companion.settings import CompanionSettings
+from companion.sim import WindConfig
 from companion.sim.simulator import SimConfig, Simulator, SimThread
 from cpgplan.poses import Pose2D
 from cpgplan.query.planner import Planner
@@ -204,3 +205,37 @@ def test_a_result_too_old_or_too_far_is_dropped_and_asked_again_and_a_worker_nev
     assert dropped and "off it" in dropped[0]["dropped"]
     again = [e for e in comp.events if "asked again" in e.text]
     assert len(again) == len([d for d in dropped if "state changed" not in d["dropped"]])
+
+
+def test_the_setpoint_keeps_its_lead_over_the_vehicle_across_the_workers_replans_and_a_leg_switch(graph, airspace):
+    """A two-waypoint mission in lock step in the paper's drift (the vehicle lags its setpoints), a replan
+    every 15 m, each taken at the tick after it was asked (re-anchored): at every tick that takes one, the
+    setpoint keeps the lead over the vehicle it had at the tick before, give or take what the vehicle
+    gains in a tick. (It lost a tick's advance, ~0.8 m, at each: the setpoint fell back onto the vehicle,
+    which in the paper's drift went off its course; the Fig. 10 mission took 2309 s instead of 1743 s.)
+    The waypoint's leg is taken over like any replan, and the flight arrives."""
+    ticks = []
+
+    def setup(comp):
+        tick = comp.tick
+
+        def recorded(t_ns):
+            out = tick(t_ns)
+            st = comp.streamer
+            if comp.state is State.FLYING and st.traj is not None and st.last is not None and not st.last.hold:
+                lead = st.last.s_m - st.nearest_s(np.array([comp.pose.east_m, comp.pose.north_m]))
+                ticks.append((comp.replans, lead, comp.leg))
+            return out
+
+        comp.tick = recorded
+
+    settings = CompanionSettings(cruise_speed_mps=15.0, replan_distance_m=15.0)
+    comp, _ = fly_lockstep(graph, airspace, duration_s=200.0, settings=settings, setup=setup,
+                           companion_kw=dict(waypoints=(Pose2D.from_compass(450.0, 150.0, 90.0),)),
+                           sim_kw=dict(wind=WindConfig.paper()))
+    assert comp.state is State.ARRIVED and comp.leg == 1
+    taken = [(a, b) for a, b in zip(ticks, ticks[1:]) if b[0] == a[0] + 1]
+    assert len(taken) > 30 and any(b[2] == 1 and a[2] == 0 for a, b in zip(ticks, ticks[1:]))
+    assert not [e for e in comp.events if e.data.get("dropped")]
+    losses = [a[1] - b[1] for a, b in taken]
+    assert max(losses) < 0.4 and np.median(losses) < 0.1, (max(losses), np.median(losses))  # (0.8, 0.7 lost)
