@@ -395,6 +395,12 @@ MUTANTS = (
            (Edit("companion/core/replanning.py", 'return self._enter_hold(t_ns, f"{text}: holding")', "return []"),),
            ("tests/test_worker.py::test_a_stuck_planner_is_said_once_and_the_loop_holds_until_it_is_back",),
            rule="a planner that does not answer within planner_stall_s makes the loop hold"),
+    Mutant("worker-lead-lost", "a replan taken a tick late measures the lead from the last setpoint, not advanced to now",
+           (Edit("companion/streamer.py", "lead = self._s_advanced(t_ns) - self.nearest_s(",
+                 "lead = self.last.s_m - self.nearest_s("),),
+           ("tests/test_streamer.py::test_a_trajectory_taken_over_a_tick_late_keeps_the_lead_the_setpoint_would_have_now",
+            "tests/test_worker.py::test_the_setpoint_keeps_its_lead_over_the_vehicle_across_the_workers_replans_and_a_leg_switch"),
+           rule="a replan taken at a later tick keeps the setpoint's lead over the vehicle"),
 )
 
 
