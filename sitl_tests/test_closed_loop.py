@@ -44,10 +44,12 @@ def test_without_replanning_the_disturbance_drives_the_vehicle_off(urban):
     assert f.companion.state is State.HOLD and miss > 50.0
     # the gate sees the drift first (the way to the setpoint crosses the margin: a reachable point is
     # sent), then the hold; each said once per episode, nothing else said
+    # (the first: the simulator's ArduCopter has no drag fusion, its EKF estimates no wind)
     texts = statustexts(f)
-    assert texts[0] == "CPG: way blocked, flying a safe point"
+    assert texts[:2] == ["CPG: wind unknown, limit not checked", "CPG: way blocked, flying a safe point"]
     assert texts.count("CPG: in a zone margin, replanning off: holding out") == 1  # (50 characters)
-    assert set(texts) == {"CPG: way blocked, flying a safe point", "CPG: in a zone margin, replanning off: holding out"}
+    assert set(texts) == {"CPG: wind unknown, limit not checked", "CPG: way blocked, flying a safe point",
+                          "CPG: in a zone margin, replanning off: holding out"}
 
 
 def test_stale_telemetry_leads_to_a_hold_then_the_flight_resumes(urban):
@@ -107,7 +109,7 @@ def test_a_gust_into_a_margin_leads_to_a_rejoin_and_recovery(urban):
     texts = [e.text for e in f.companion.events]
     assert "inside a zone margin: replanning from the nearest free point" in texts
     assert not any(e.data.get("to") == "hold" for e in f.events("state"))
-    assert statustexts(f) == ["CPG: target reached, holding"]
+    assert statustexts(f) == ["CPG: wind unknown, limit not checked", "CPG: target reached, holding"]  # (no wind estimate: said once)
     assert in_zone(cfg.path, f.track[:, 1:]) == 0
     assert f.companion.state is State.ARRIVED
 

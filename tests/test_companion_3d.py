@@ -174,7 +174,8 @@ def test_a_trajectory_through_a_band_never_reaches_the_vehicle(paper3d):
     comp, track, wire = fly(graph, goal, (cfg.origin.lat_deg, cfg.origin.lon_deg, cfg.origin.alt_m),
                             start=(-3500.0, 4000.0, 60.0, 90.0), duration_s=120.0, setup=inject, replanning=False)
     assert comp.state is State.HOLD
-    assert wire.texts == ["CPG: in a zone margin, replanning off: holding out"]  # (50 characters)
+    # (the simulator's ArduCopter has no drag fusion: its EKF estimates no wind, which is said first)
+    assert wire.texts == ["CPG: wind unknown, limit not checked", "CPG: in a zone margin, replanning off: holding out"]  # (50 characters)
     assert not any(e.kind == "setpoint_blocked" for e in comp.events)
     assert not zones.in_margin(np.array(wire.setpoints), tol=0.01).any()
     assert not zones.inside(track[:, 1:4]).any()
@@ -250,7 +251,7 @@ def test_blown_up_into_the_ceilings_margin_it_rejoins_below(block):
     assert len(rejoins) == 1 and rejoins[0].t_ns * 1e-9 >= pushed["t"]
     assert rejoins[0].data["start_up_m"] <= CEILING_FLOOR_M - zones.margin  # from below the margin
     assert not any(e.kind == "state" and e.data.get("to") == "hold" for e in comp.events)
-    assert wire.texts == ["CPG: target reached, holding"]
+    assert wire.texts == ["CPG: wind unknown, limit not checked", "CPG: target reached, holding"]
 
 
 @pytest.mark.parametrize("action", ["hold", "stop"])
