@@ -146,6 +146,10 @@ def winds(speeds=SPEEDS_MPS, directions=DIRECTIONS_DEG) -> list[tuple[float, flo
 # (max_wind_mps, 5 m/s) refuses those routes before take-off (test_wind_grid.py, test_ardupilot_wind.py).
 # Issue 29's 6 m/s from 100° failed in the simulator until the gate sent a vehicle blown deep into a margin
 # the least deep way out instead of nothing (north route 7.7 m into the margin, now 2.5 m).
+# EKF3 drag fusion, with which ArduCopter estimates the wind (WIND) and the companion's wind limit can judge
+# it: the values of ArduPilot's own autotest for its SITL quad (arducopter.py, DeadReckoningInWind). In
+# SITL at 30 m in SIM_WIND_SPD 8 from 100° (5.66 m/s at that height) WIND said 5.8-6.0 m/s from 107°
+DRAG_FUSION = {"EK3_DRAG_BCOEF_X": 9.5, "EK3_DRAG_BCOEF_Y": 9.5, "EK3_DRAG_MCOEF": 0.082}
 TESTED_SPEEDS_MPS = (0.0, 4.0, 6.0)
 KNOWN_FAILING: tuple[tuple[float, float], ...] = ()
 GRID = winds(TESTED_SPEEDS_MPS) + [w for w in ISSUE_WINDS if w not in KNOWN_FAILING]

@@ -59,10 +59,6 @@ GRID = W.GRID + list(W.KNOWN_FAILING)  # the CI grid (test_wind_grid.py), and an
 IDS = [W.wind_id(*w) for w in GRID]
 # ArduCopter only: the stronger winds of the grid from every direction, which the wind limit must refuse
 STRONG = [(v, d) for v in (8.0, 10.0) for d in W.DIRECTIONS_DEG if (v, d) not in GRID]
-# EKF3 drag fusion, so that ArduCopter estimates the wind (WIND) and the companion's limit judges it:
-# the values of ArduPilot's own autotest for its SITL quad (arducopter.py, DeadReckoningInWind). Measured
-# here at 30 m in SIM_WIND_SPD 8 from 100° (5.66 m/s at that height): WIND 5.8-6.0 m/s from 107°
-DRAG_FUSION = (("EK3_DRAG_BCOEF_X", 9.5), ("EK3_DRAG_BCOEF_Y", 9.5), ("EK3_DRAG_MCOEF", 0.082))
 LIMIT_MPS = CompanionSettings().max_wind_mps
 UNSURE_MPS = 0.5  # a wind this near the limit (at the flight height) may go either way: the EKF's estimate
 REFUSAL_S = 30.0  # simulated seconds the companion runs in a wind it must refuse
@@ -177,7 +173,7 @@ def arducopter(tmp_path_factory):
         link.arm()
         assert link.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, ALT_M) == MAV.MAV_RESULT_ACCEPTED
         link.wait("GLOBAL_POSITION_INT", 120, lambda m: m.relative_alt > (ALT_M - 2.0) * 1000)
-        for name, value in DRAG_FUSION:
+        for name, value in W.DRAG_FUSION.items():  # so that WIND carries the wind the limit judges
             link.set_param(name, value)
         yield link, port, config, graph, zones, workdir
 

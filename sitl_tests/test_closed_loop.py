@@ -109,7 +109,7 @@ def test_a_gust_into_a_margin_leads_to_a_rejoin_and_recovery(urban):
     texts = [e.text for e in f.companion.events]
     assert "inside a zone margin: replanning from the nearest free point" in texts
     assert not any(e.data.get("to") == "hold" for e in f.events("state"))
-    assert statustexts(f) == ["CPG: wind unknown, limit not checked", "CPG: target reached, holding"]  # (no wind estimate: said once)
+    assert statustexts(f) == ["CPG: wind unknown, limit not checked", "CPG: target reached, holding"]  # (no wind estimate)
     assert in_zone(cfg.path, f.track[:, 1:]) == 0
     assert f.companion.state is State.ARRIVED
 

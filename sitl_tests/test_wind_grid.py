@@ -74,7 +74,6 @@ def test_wind_grid(flown, city, speed, from_deg):
 # at the 30 m the copter flies (SITL's height profile). With EKF3 drag fusion the simulator's ArduCopter
 # reports that wind in WIND, as SITL's did (8 m/s from 100°: 5.8-6.0 m/s from 107°)
 STRONG = [(v, d) for v in (8.0, 10.0) for d in W.DIRECTIONS_DEG]
-DRAG_FUSION = {"EK3_DRAG_BCOEF_X": 9.5, "EK3_DRAG_BCOEF_Y": 9.5, "EK3_DRAG_MCOEF": 0.082}  # ArduPilot's autotest values
 
 
 @pytest.mark.parametrize("speed, from_deg", STRONG, ids=[W.wind_id(*w) for w in STRONG])
@@ -83,7 +82,7 @@ def test_a_wind_above_the_limit_is_refused_before_the_flight(city, speed, from_d
     building); with one, the route is not started: said over STATUSTEXT, the copter left where it hovers."""
     path, cfg, graph, _ = city
     start = W.ROUTES["north"][0]
-    f = W.fly_route(cfg, graph, "north", speed, from_deg, setup=lambda sim: sim.params.update(DRAG_FUSION),
+    f = W.fly_route(cfg, graph, "north", speed, from_deg, setup=lambda sim: sim.params.update(W.DRAG_FUSION),
                     duration_s=10.0)
     texts = [m.text for m in f.sent if isinstance(m, M.StatusText)]
     wind = f"{speed * np.sqrt(0.5):.1f} m/s"  # the wind at 30 m, where SITL's blows sqrt(30 / 60) of it

@@ -175,7 +175,8 @@ def test_a_trajectory_through_a_band_never_reaches_the_vehicle(paper3d):
                             start=(-3500.0, 4000.0, 60.0, 90.0), duration_s=120.0, setup=inject, replanning=False)
     assert comp.state is State.HOLD
     # (the simulator's ArduCopter has no drag fusion: its EKF estimates no wind, which is said first)
-    assert wire.texts == ["CPG: wind unknown, limit not checked", "CPG: in a zone margin, replanning off: holding out"]  # (50 characters)
+    assert wire.texts == ["CPG: wind unknown, limit not checked",
+                          "CPG: in a zone margin, replanning off: holding out"]  # (50 characters)
     assert not any(e.kind == "setpoint_blocked" for e in comp.events)
     assert not zones.in_margin(np.array(wire.setpoints), tol=0.01).any()
     assert not zones.inside(track[:, 1:4]).any()
