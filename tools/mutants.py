@@ -19,7 +19,7 @@ Before the mutants, every named and ``also`` test runs on an unmutated copy (the
 A named test that fails, errors or is skipped there proves nothing: its mutants are
 reported as errors (with the test) and not run, and the exit status is 2.
 
-Usage (from the repository root; all 56: 15 minutes or more on 2 cores, not yet timed)::
+Usage (from the repository root; all 58: 15 minutes or more on 2 cores, not yet timed)::
 
     python tools/mutants.py               # all mutants: out/mutants.json, a table at the end
     python tools/mutants.py -k margin,A-  # the mutants whose name contains 'margin' or 'A-'
