@@ -243,7 +243,8 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
                 return out + self._arrive(t_ns)
         need = (self.state is State.WAITING and t_ns >= self._next_retry_ns) or (self.replanning and (
             (self.state is State.HOLD and t_ns >= self._next_retry_ns and self._hold_may_end(t_ns))
-            or (self.state is not State.HOLD and self._flown_since_replan >= self.s.replan_distance_m)))
+            or (self.state is not State.HOLD and self._flown_since_replan >= self.s.replan_distance_m
+                and not self._on_final_leg())))
         # While flying, this tick's setpoint goes out first and the replan runs after it,
         # so the setpoint stream keeps its period whatever the replan costs.
         deferred = need and self.state is State.FLYING

@@ -95,3 +95,12 @@ class Position:
             d = math.hypot(d, end[2] - self.target.up_m)
         return float(d)
 
+    def _on_final_leg(self) -> bool:
+        """Less than a replan distance of the trajectory left, and it ends at the target: no distance
+        replan then. One made a few metres before arrival starts from a pose whose heading is a little
+        off the target's and can only join it by a loop (the small scenario: 666 m, flown for minutes
+        instead of the last 10 m); the margin checks still replan when the vehicle drifts."""
+        st = self.streamer
+        return bool(st.active and st.remaining_m() < self.s.replan_distance_m
+                    and self._trajectory_end_off_target() <= self.s.target_tolerance_m)
+
