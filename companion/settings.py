@@ -57,8 +57,8 @@ class CompanionSettings:
     escape_clearance_m: float = 2.0  # hold point when blown into a margin: this far outside it
     tracking_error_share: float = 0.5  # the predicted tracking error may use this share of the margin (0: off)
     # a route is not started in a wind above this, m/s (the autopilot's estimate or wind_mps, the larger;
-    # companion.core.wind); 0: no limit. 5 m/s: measured with 8 m margins on ArduCopter SITL (docs/sitl.md)
-    max_wind_mps: float = 5.0
+    # companion.core.wind); 0: no limit. 4 m/s: measured with 8 m margins on ArduCopter SITL (docs/sitl.md)
+    max_wind_mps: float = 4.0
     wind_mps: float | None = None  # the wind the operator measured or forecast, m/s; None: the autopilot's only
     wind_from_deg: float = 0.0  # where wind_mps comes from, compass degrees (from north, clockwise)
     retry_s: float = 0.5  # retry period of a failed replan while holding

@@ -119,6 +119,14 @@ def test_a_wind_that_rises_above_the_limit_in_flight_holds_the_copter_until_it_d
     assert [e for e in comp.events if e.kind == "wind" and "rose above" in e.text]
 
 
+def test_an_estimate_just_over_the_limit_in_flight_does_not_stop_the_copter(graph, airspace):
+    """The route was accepted: in flight the copter holds only 0.5 m/s above the limit (ArduCopter SITL's
+    estimate of 4.2 m/s wandered up to 5.0 m/s in turbulence and held a copter for the rest of its flight)."""
+    comp, wire, far = _fly(graph, airspace, wind=_wind(2.0), seconds=12.0, winds=((5.0, _wind(5.3)),))
+    assert comp.state.name == "FLYING"
+    assert not [t for t in wire.texts if t.startswith("CPG: wind")]
+
+
 def test_no_limit_no_wait(graph, airspace):
     """max_wind_mps = 0 turns the limit off: 8 m/s is flown, nothing said."""
     comp, wire, far = _fly(graph, airspace, wind=_wind(8.0), seconds=4.0, max_wind_mps=0.0)

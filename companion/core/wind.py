@@ -3,7 +3,8 @@ before, not after.
 
 In wind a position controller trails its setpoints and is blown across the path; above some wind the
 error outgrows the margin whatever the speed profile does (ArduCopter SITL with 8 m margins: 4 m/s
-kept every flight within half the margin, 6 m/s took two of 24 flights 4.2 and 4.8 m into it). So:
+kept every flight within half the margin; 6 m/s, 4.2 m/s at the 30 m flown, took flights 4.8 m into
+it and once into a building's corner). So:
 
 * **The wind** (east, north) m/s, the way the air moves, is the larger of
   - the autopilot's estimate (ArduPilot's WIND, PX4's WIND_COV; :mod:`companion.telemetry` asks for
@@ -20,7 +21,8 @@ kept every flight within half the margin, 6 m/s took two of 24 flights 4.2 and 4
   a ``wind`` event), and starts once the wind has been at most ``max_wind_mps`` − ``WIND_HYSTERESIS_MPS``
   for the hold's dwell. With no wind known it starts and says once that the limit is not checked, and
   how to make it so.
-* **In flight** a wind that rises above the limit makes a copter hold where it is (a hovering copter
+* **In flight** a wind that rises ``WIND_HYSTERESIS_MPS`` above the limit (the route was accepted: an
+  estimate that wanders just over it is no reason to stop) makes a copter hold where it is (a hovering copter
   holds its point in a wind it could not track a path in) until it is below the limit less the
   hysteresis; a plane, which cannot stop, flies on, slowed near margins by the tracking-error speed cap
   (:mod:`companion.core.tracking`). Either is said once per rise.
@@ -137,7 +139,7 @@ class WindLimit:
         speed = math.hypot(*wind)
         if self._wind_over and speed <= limit - WIND_HYSTERESIS_MPS:
             self._wind_over = False
-        if speed <= limit:
+        if speed <= limit + (0.0 if self._wind_over else WIND_HYSTERESIS_MPS):
             return None
         copter = self._profile() == "copter"
         if not self._wind_over:
