@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from companion import messages as M
-from companion.core.tracking import TRACKING_MIN_SPEED_SHARE, wind_from_message
+from companion.core.tracking import TRACKING_MIN_SPEED_SHARE
+from companion.core.wind import wind_from_message
 from companion.profile import SpeedLimits, speed_profile
 from cpgplan.query.trajectory import Trajectory
 

@@ -4,6 +4,7 @@ The steps it takes are mixed in from the modules beside this one (see :mod:`comp
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 
@@ -98,9 +99,8 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
         self._next_way_replan_ns = 0
         self._last_target_xyz: np.ndarray | None = None  # the last copter position target sent (ENU m)
         self.tracking = None  # the last companion.core.tracking.TrackingError
-        self.wind_enu: tuple[float, float] | None = None  # the autopilot's wind estimate (E, N) m/s, air motion
-        self._wind_t_ns: int | None = None  # when it came
-        self._wind_samples = None  # (t_ns, (E, N)) of the last WIND_FRESH_S (companion.core.wind)
+        # the autopilot's wind estimates (t_ns, (E, N) m/s, air motion) of the last WIND_FRESH_S (companion.core.wind)
+        self._wind_samples: collections.deque = collections.deque()
         self._wind_unestimated = False  # the autopilot says it has no estimate (companion.core.wind)
         self._wind_said = False  # the wind at the route's start (or that it is unknown) was said
         self._wind_over = False  # in flight, the wind is above the limit (said once per rise)

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion import messages as M
 
 TRACKING_MEMORY_S = 20.0  # the peak cross-track error decays with this time constant, s
 TRACKING_MIN_SPEED_SHARE = 0.3  # the adapted cruise speed is never below this share of the set one
@@ -46,18 +45,6 @@ class TrackingError:
     along_m: float
     cross_rate_mps: float
     peak_m: float
-
-
-def wind_from_message(msg) -> tuple[float, float] | None:
-    """The wind velocity (east, north) m/s (the way the air moves) of a WIND or WIND_COV message, or
-    None if it is not finite. WIND: ``direction`` deg is where it comes from (compass); WIND_COV:
-    ``wind_x``/``wind_y`` are north/east velocity (NED)."""
-    if isinstance(msg, M.Wind):
-        to = math.radians(msg.direction) + math.pi
-        e, n = msg.speed * math.sin(to), msg.speed * math.cos(to)
-    else:
-        e, n = msg.wind_y, msg.wind_x
-    return (float(e), float(n)) if math.isfinite(e) and math.isfinite(n) and math.hypot(e, n) < 100.0 else None
 
 
 class Tracking:

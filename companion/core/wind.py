@@ -32,11 +32,9 @@ it and once into a building's corner). So:
 
 from __future__ import annotations
 
-import collections
 import math
 
 from companion import messages as M
-from companion.core.tracking import wind_from_message
 
 WIND_FRESH_S = 5.0  # the autopilot's estimate is used this long after it came, s
 WIND_WAIT_S = 4.0  # before a route: wait at most this long after the first position for the autopilot's wind, s
@@ -44,6 +42,18 @@ WIND_WINDOW_S = 2.0  # ... until its estimates span this long, s
 WIND_ACK_WAIT_S = 0.3  # ... but only this long after asking when the autopilot has not acknowledged the request, s
 WIND_HYSTERESIS_MPS = 0.5  # a route refused for wind starts once the wind is this far below the limit, m/s
 WIND_REFUSED = "wind"  # the start of every reason for a wind hold
+
+
+def wind_from_message(msg) -> tuple[float, float] | None:
+    """The wind velocity (east, north) m/s (the way the air moves) of a WIND or WIND_COV message, or
+    None if it is not finite. WIND: ``direction`` deg is where it comes from (compass); WIND_COV:
+    ``wind_x``/``wind_y`` are north/east velocity (NED)."""
+    if isinstance(msg, M.Wind):
+        to = math.radians(msg.direction) + math.pi
+        e, n = msg.speed * math.sin(to), msg.speed * math.cos(to)
+    else:
+        e, n = msg.wind_y, msg.wind_x
+    return (float(e), float(n)) if math.isfinite(e) and math.isfinite(n) and math.hypot(e, n) < 100.0 else None
 
 
 def wind_text(enu: tuple[float, float]) -> str:
@@ -55,6 +65,11 @@ def wind_text(enu: tuple[float, float]) -> str:
 class WindLimit:
     """The wind limit of :class:`~companion.core.loop.Companion` (a mixin)."""
 
+    @property
+    def wind_enu(self) -> tuple[float, float] | None:
+        """The autopilot's last wind estimate (east, north) m/s, the way the air moves, or None."""
+        return self._wind_samples[-1][1] if self._wind_samples else None
+
     def _take_wind(self, env: M.Envelope) -> None:
         msg = env.msg
         if isinstance(msg, M.Wind) and msg.speed == 0.0:
@@ -62,9 +77,7 @@ class WindLimit:
             return
         w = wind_from_message(msg)
         if w is not None:
-            self.wind_enu, self._wind_t_ns, self._wind_unestimated = w, env.t_ns, False
-            if self._wind_samples is None:
-                self._wind_samples = collections.deque()
+            self._wind_unestimated = False
             self._wind_samples.append((env.t_ns, w))
             while env.t_ns - self._wind_samples[0][0] > WIND_FRESH_S * 1e9:
                 self._wind_samples.popleft()
@@ -72,7 +85,7 @@ class WindLimit:
     def _wind(self, t_ns: int) -> tuple[tuple[float, float] | None, str]:
         """The wind (east, north) m/s the limit judges, and where it comes from ('autopilot',
         'declared'), or (None, why there is none)."""
-        fresh = [w for t, w in (self._wind_samples or ()) if t_ns - t <= WIND_FRESH_S * 1e9]
+        fresh = [w for t, w in self._wind_samples if t_ns - t <= WIND_FRESH_S * 1e9]
         measured = max(fresh, key=lambda w: math.hypot(*w)) if fresh else None
         declared = None
         if self.s.wind_mps is not None:
@@ -97,7 +110,7 @@ class WindLimit:
         if want is None or want.given_up or want.first_ask_ns is None:
             return False
         if want.answer == "ACCEPTED":  # it comes at 2 Hz: a window of it
-            span = self._wind_t_ns - self._wind_samples[0][0] if self._wind_samples else -1
+            span = self._wind_samples[-1][0] - self._wind_samples[0][0] if self._wind_samples else -1
             return span < WIND_WINDOW_S * 1e9 and t_ns - self._first_pose_ns < WIND_WAIT_S * 1e9
         return want.answer == "no answer" and t_ns - want.first_ask_ns < WIND_ACK_WAIT_S * 1e9
 
