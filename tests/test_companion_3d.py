@@ -589,6 +589,8 @@ def test_a_ground_station_target_keeps_its_altitude_above_home(block):
         if "m" in gs:
             gs["m"].close()
     assert comp.state is State.ARRIVED
+    # the copter lags its setpoint at every trajectory's end: held at the target, never taken for short
+    assert not [e for e in comp.events if e.kind == "state" and "end of trajectory short" in e.text]
     assert comp.target.up_m == pytest.approx(40.0, abs=0.01)
     assert comp.pose.up_m == pytest.approx(40.0, abs=comp.s.target_tolerance_m)
     assert "CPG: target not understood" in wire.texts and "CPG: new target accepted" in wire.texts

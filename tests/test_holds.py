@@ -107,3 +107,21 @@ def test_a_hold_lasts_the_dwell_even_when_a_path_is_found_at_once(graph):
     first_fly = next(t for t, s in times if s is State.FLYING)
     assert HOLD_MIN_DWELL_S <= first_fly - t_hold <= HOLD_MIN_DWELL_S + 0.6
     assert np.isfinite(first_fly)
+
+
+def test_a_vehicle_lagging_its_setpoint_at_the_trajectorys_end_is_held_at_the_target(graph):
+    """The setpoint reaches the end of a trajectory that ends at the target while the vehicle, which lags
+    it (ArduCopter in wind), is 17 m from the target: that is no trajectory ending short of the target.
+    The setpoint is held at the target; the loop does not hold where the vehicle is and replan."""
+    from test_safety import setpoints, start, straight
+
+    comp, ap = start(graph, replanning=False)
+    ap.e, ap.n = 892.0, 685.0  # 15 m beside the last 8 m of the path, 17 m from the target (900, 700)
+    comp.streamer.set_trajectory(straight(860.0, 700.0, 0.0, 40.0), ap.t_ms * 1_000_000, np.array([892.0, 700.0]),
+                                 v_start=5.0)
+    sent = []
+    for _ in range(150):
+        sent += ap.step(follow=False)
+    assert comp.state is State.FLYING
+    assert not [e for e in comp.events if "end of trajectory short" in e.text]
+    assert np.allclose(setpoints(sent)[-1], (900.0, 700.0), atol=0.1)
