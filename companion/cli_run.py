@@ -42,8 +42,9 @@ def _load(config: str, zones: list[str], graph_path: str | None, out_dir: Path |
     settings = CompanionSettings.from_dict(table, source=f"{config} (with --set)" if overrides else str(config))
     if graph_path is None:  # demo: build the default graph once
         from cpgplan.graph.build import cached_graph
+        from cpgplan.query.warm import warming
 
-        return cfg, settings, cached_graph(cfg, out_dir / (Path(config).stem + ".cpg.npz"))
+        return cfg, settings, cached_graph(cfg, out_dir / (Path(config).stem + ".cpg.npz"), beside_build=warming)
     graph = load_graph(graph_path)
     graph.verify()  # every checksum before a flight
     dims = getattr(graph, "dims", 2)
@@ -181,6 +182,7 @@ def _preflight_graph(args, link, settings):
     """Config and graph for the run when the fence (or the mission) comes from the autopilot."""
     from companion import preflight as P
     from cpgplan.graph.build import cached_graph
+    from cpgplan.query.warm import warming
     from cpgplan.graph.storage3d import load_graph
 
     if not args.fence_from_autopilot:
@@ -203,7 +205,7 @@ def _preflight_graph(args, link, settings):
                                      f"{why}; rebuild it, or pass --build-if-needed")
         print(f"{args.graph} was built for another fence ({why}): building one")
     path = Path(args.graph_cache) / f"fence-{a.fingerprint()[:12]}.cpg.npz"
-    return cfg, cached_graph(cfg, path, progress=sys.stderr.isatty())
+    return cfg, cached_graph(cfg, path, progress=sys.stderr.isatty(), beside_build=warming)
 
 
 def _legs(args, link, settings, cfg, graph):

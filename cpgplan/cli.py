@@ -28,6 +28,7 @@ POSE_FLAGS = ("--from", "--to", "--via")
 def cmd_build(args) -> int:
     from cpgplan.graph.build import build_graph
     from cpgplan.config import load_config
+    from cpgplan.query.warm import warming
 
     cfg = load_config(args.config, zones_files=args.zones)
     cfg = _apply_overrides(cfg, args)
@@ -40,9 +41,11 @@ def cmd_build(args) -> int:
         if args.dask:
             raise CpgError("--dask builds 2-D graphs only: build this 3-D config ([vertical]) without it "
                            "(--workers N for a local process pool)")
-        return _build_3d(cfg, args)
-    graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=not args.no_progress,
-                             cost=cfg.cost, dask=args.dask, **_build_kwargs(args))
+        with warming(log=print):
+            return _build_3d(cfg, args)
+    with warming(log=print):  # the first query after this build loads the search compiled, not compiles it
+        graph, rep = build_graph(cfg.airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=not args.no_progress,
+                                 cost=cfg.cost, dask=args.dask, **_build_kwargs(args))
     out = graph.save(args.output)
     print(f"nodes: {rep.n_nodes} ({rep.n_positions} positions x {cfg.nodes.directions} directions, "
           f"Δ-compatible only)")
@@ -275,6 +278,13 @@ def _plot_3d(graph, args) -> int:
     return 0
 
 
+def cmd_warm(args) -> int:
+    """Fill numba's cache with the compiled search (cpgplan.query.warm)."""
+    from cpgplan.query.warm import main as warm_main
+
+    return warm_main([])
+
+
 # -- demo (the main job until the companion lands) ----------------------------
 def cmd_demo(args) -> int:
     """Build the default graph if missing, plan the config's queries, write a PNG."""
@@ -283,11 +293,12 @@ def cmd_demo(args) -> int:
     from cpgplan.config.shipped import default_config
     from cpgplan.plotting import plot_graph
     from cpgplan.query.planner import Planner
+    from cpgplan.query.warm import warming
 
     config = default_config("paper_2d") if args.config is None else Path(args.config)
     cfg = load_config(config)
     out_dir = Path(args.out)
-    graph = cached_graph(cfg, out_dir / (config.stem + ".cpg.npz"))
+    graph = cached_graph(cfg, out_dir / (config.stem + ".cpg.npz"), beside_build=warming)
     planner = Planner(graph)
     paths = []
     for q in cfg.queries:
@@ -358,6 +369,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--arcs", type=int, default=0, metavar="N", help="draw a random sample of N arcs")
     g.add_argument("-o", "--output", required=True, help="PNG to write")
     g.set_defaults(func=cmd_plot)
+
+    w = sub.add_parser("warm", help="compile the search ahead of the first query (after an install; "
+                                    "cpgplan build does it beside the build)")
+    w.set_defaults(func=cmd_warm)
 
     d = sub.add_parser("demo", help="build the default graph if missing, plan its queries, write a PNG")
     d.add_argument("--config", default=None, help="config to plan (default: the shipped configs/paper_2d.toml)")

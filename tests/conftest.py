@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# The builds of the tests run without the warm-up child of cpgplan.query.warm (a compiler process
+# per `cpgplan build`); tests/test_warm.py runs it on purpose.
+os.environ.setdefault("CPGPLAN_NO_WARM", "1")
 
 from cpgplan.graph.build import build_graph
 from scenarios import (BUILDINGS, SHARED_DATA, SMALL_RULES, SMALL_SIGMA, city_airspace, fly_lockstep,

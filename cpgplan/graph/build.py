@@ -14,6 +14,7 @@ optional ``dask`` extra), with the same graph.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import dataclass, field
@@ -289,9 +290,10 @@ def build_settings(rules: NodeRules, sigma: Sigma, arc_settings: ArcSettings, co
     return out
 
 
-def cached_graph(cfg, path, progress: bool = True, log=print) -> CoreGraph:
+def cached_graph(cfg, path, progress: bool = True, log=print, beside_build=None) -> CoreGraph:
     """The graph of config ``cfg`` stored at ``path``: loaded when it matches the config's
-    airspace and build settings, else built and saved there."""
+    airspace and build settings, else built and saved there. ``beside_build``: a context manager
+    factory the build runs inside (the front ends pass :func:`cpgplan.query.warm.warming`)."""
     from pathlib import Path
 
 
@@ -317,14 +319,15 @@ def cached_graph(cfg, path, progress: bool = True, log=print) -> CoreGraph:
         except CpgError as e:
             log(f"rebuilding {path}: {e}")
     t = time.perf_counter()
-    if three_d:
-        from cpgplan.graph.build3d import build_graph3d
+    with (beside_build or contextlib.nullcontext)():
+        if three_d:
+            from cpgplan.graph.build3d import build_graph3d
 
-        graph, rep = build_graph3d(airspace, cfg.nodes, cfg.sigma, cfg.arcs, cfg.vertical, cost=cfg.cost)
-        counts = f"{rep.n_nodes} 3-D nodes, {rep.n_arcs} 3-D arcs"
-    else:
-        graph, rep = build_graph(airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=progress, cost=cfg.cost)
-        counts = f"{rep.n_nodes} nodes, {rep.n_admissible} arcs"
+            graph, rep = build_graph3d(airspace, cfg.nodes, cfg.sigma, cfg.arcs, cfg.vertical, cost=cfg.cost)
+            counts = f"{rep.n_nodes} 3-D nodes, {rep.n_arcs} 3-D arcs"
+        else:
+            graph, rep = build_graph(airspace, cfg.nodes, cfg.sigma, cfg.arcs, progress=progress, cost=cfg.cost)
+            counts = f"{rep.n_nodes} nodes, {rep.n_admissible} arcs"
     path.parent.mkdir(parents=True, exist_ok=True)
     graph.save(path)
     log(f"built {path}: {counts} in {time.perf_counter() - t:.1f} s")
