@@ -417,3 +417,34 @@ def test_qp_horizontal_arcs_in_3d():
     assert r, r.reason
     assert_climb_ok(r.trajectory, v.tan_max)
     assert_bands_ok(r.trajectory, a3)
+
+
+def test_leg_query_by_astar_is_as_cheap_as_the_full_dijkstra(g3):
+    """A leg with a new goal runs A* with the plan-view heuristic; the reference is scipy's Dijkstra
+    over the whole graph (the goal's distance table, then a replan). Same cost on random legs, and
+    the heuristic is below every node's true cost to the goal (admissible)."""
+    rng = np.random.default_rng(5)
+    a3 = g3.airspace
+    pts = rng.uniform([20, 20, 0], [980, 780, 120], (400, 3))
+    pts = pts[a3.clearance_3d(pts) > 30.0]
+    poses = [Pose3D(x, y, float(np.round(z / 30.0) * 30.0), a) for (x, y, z), a in
+             zip(pts, rng.uniform(-np.pi, np.pi, len(pts)))]
+    fast, ref = Planner3D(g3), Planner3D(g3)
+    compared = 0
+    for a, b in zip(poses[0:40:2], poses[1:40:2]):
+        r = fast.plan(a, b)
+        assert fast._goal.dist is None  # A*: no distance table made
+        ref.set_goal(b)
+        r_ref = ref.replan(a)
+        assert r.status == r_ref.status, (a, b, r.reason, r_ref.reason)
+        if r_ref:
+            compared += 1
+            assert r.cost == pytest.approx(r_ref.cost, rel=1e-9)
+            h = fast._heuristic(fast._goal)
+            reach = np.isfinite(ref._goal.dist)
+            assert (h[reach] <= ref._goal.dist[reach] * (1 + 1e-12)).all()
+            assert (h[reach] > 0).mean() > 0.5  # and not the trivial bound
+    assert compared >= 8
+    # a replan after a leg makes the table and agrees with the reference
+    r = fast.replan(poses[0])
+    assert r and r.cost == pytest.approx(ref.replan(poses[0]).cost, rel=1e-9)

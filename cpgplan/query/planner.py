@@ -215,7 +215,7 @@ class Planner(Enlargement, CachedGoal):
             goal_w[G.node] = w[1]
             cost, k, path, _ = search.astar(self.graph.indptr, self.graph.dst, self._weight, self._enabled, self._xy,
                                             self._h_per_m, S.node[s_nodes].astype(np.int64), w[0][s_nodes], goal_w,
-                                            goal.east_m, goal.north_m)
+                                            goal.east_m, goal.north_m, search.NO_TABLE)
             d = int(direct[np.argmin(w[0][direct])]) if len(direct) else -1
             if d >= 0 and w[0][d] <= cost and np.isfinite(w[0][d]):
                 if not solved[0][d]:
@@ -323,7 +323,7 @@ class Planner(Enlargement, CachedGoal):
                                                         "(they are in parts of the graph that no arc links)")
         cost, best, path, _ = search.astar(self.graph.indptr, self.graph.dst, self._weight, self._enabled, self._xy,
                                            self._h_per_m, arcs.node.astype(np.int64), arcs.weight, g.weight_in,
-                                           g.pose.east_m, g.pose.north_m)
+                                           g.pose.east_m, g.pose.north_m, search.NO_TABLE)
         if len(direct.node) and direct.weight[0] <= cost:
             return done(QueryStatus.OK, trajectory=self._direct_route(direct, fan), cost=float(direct.weight[0]))
         if not np.isfinite(cost):

@@ -33,6 +33,7 @@ from cpgplan.graph.nodes import segment_clear
 from cpgplan.arcs.polynomials import arc_boxes
 from cpgplan.poses import Pose2D, Pose3D
 from cpgplan.query.enlargement import nodes_within
+from cpgplan.query import search
 from cpgplan.query.goal import GoalSearch
 from cpgplan.query.results import QueryResult, QueryStatus, choose_route
 from cpgplan.arcs.sides import SideZones
@@ -73,6 +74,25 @@ class _Goal:
     reason: str
 
 
+def _plan_view_lengths(graph: CoreGraph3D):
+    """The plan-view graph (n_2d, n_2d) CSR: each horizontal arc's length, m (the shortest of any
+    parallel ones); every 3-D arc lies over one of them and is at least as long."""
+    from scipy.sparse import csr_matrix
+
+    src, dst, length = graph.h_src.astype(np.int64), graph.h_dst.astype(np.int64), np.asarray(graph.h_length, float)
+    order = np.lexsort((length, dst, src))
+    src, dst, length = src[order], dst[order], length[order]
+    first = np.ones(len(src), bool)
+    first[1:] = (src[1:] != src[:-1]) | (dst[1:] != dst[:-1])
+    n = graph.n_nodes_2d
+    return csr_matrix((length[first], (src[first], dst[first])), shape=(n, n))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
 def _as_3d(pose, what: str) -> Pose3D:
     if isinstance(pose, Pose3D):
         return pose
@@ -105,11 +125,20 @@ class Planner3D:
         self._pos_start = np.searchsorted(graph.nodes.pos, np.arange(len(graph.nodes.positions) + 1))
         self._xy = graph.nodes.xy
         self._psi = graph.nodes.psi
-        self._search = GoalSearch(graph.weights())
+        w = graph.weights()
+        self._search = GoalSearch(w)
+        # A*'s arrays (cpgplan.query.search.astar), typed as a 2-D graph file's (read-only tables), so that
+        # both searches share one compiled signature; each 3-D node at its 2-D node's position
+        self._forward = (_read_only(w.indptr.astype(np.int64)), _read_only(w.indices.astype(np.int32)),
+                         _read_only(w.data.astype(np.float64)), np.ones(len(w.data), bool),
+                         np.ascontiguousarray(np.tile(self._xy, (graph.n_layers, 1)), np.float64))
         graph._arc_keys  # noqa: B018 (built once here, not in the first query)
         self._goal: _Goal | None = None
         self._cost = graph.cost_settings if graph.cost is not None else CostSettings()
         self._extra = replace(self._cost, length_per_m=0.0)  # the terms besides length, per horizontal arc
+        # every 3-D arc weighs at least this × its 3-D length ≥ × its horizontal length (shaved for rounding)
+        self._h_per_m = self._cost.length_per_m * (1 - 1e-9)
+        self._plan_view = GoalSearch(_plan_view_lengths(graph))
 
     # -- enlargement -------------------------------------------------------------------
     def _pose_ok(self, pose: Pose3D) -> tuple[bool, str]:
@@ -228,9 +257,14 @@ class Planner3D:
         return _Arcs3(np.array([-1]), x0, y0, theta, chord, coef, zc, length, weight)
 
     # -- goal, start, waypoints -----------------------------------------------------
-    def set_goal(self, goal) -> QueryStatus:
+    def set_goal(self, goal, distances: bool = True) -> QueryStatus:
+        """Enlarge with the goal (its arcs from the graph) and, with ``distances``, make every node's
+        distance to it (one Dijkstra on the transposed graph: what replans read); without, the
+        first :meth:`replan` makes them."""
         goal = _as_3d(goal, "goal")
         if self._goal is not None and self._goal.pose == goal:
+            if distances:
+                self._goal_distances()
             return self._goal.status
         N = self.graph.n_nodes
         ok, why = self._pose_ok(goal)
@@ -246,9 +280,19 @@ class Planner3D:
             status, why = QueryStatus.GOAL_BLOCKED, f"no admissible arc reaches the goal {goal}"
         else:
             arc_of_node[arcs.node] = np.arange(len(arcs.node))
-            dist, succ = self._search.distances(arcs.node, arcs.weight)
+            dist = succ = None  # (made by _goal_distances)
         self._goal = _Goal(goal, arcs, arc_of_node, dist, succ, status, why)
+        if distances:
+            self._goal_distances()
         return status
+
+    def _goal_distances(self) -> _Goal:
+        """The cached goal with its distance table, made the first time it is needed."""
+        g = self._goal
+        if g.dist is None:
+            dist, succ = self._search.distances(g.arcs.node, g.arcs.weight)
+            self._goal = g = replace(g, dist=dist, succ=succ)
+        return g
 
     @property
     def goal_reason(self) -> str:
@@ -267,6 +311,7 @@ class Planner3D:
         ok, why = self._pose_ok(start)
         if not ok:
             return done(QueryStatus.START_BLOCKED, reason=why)
+        g = self._goal_distances()
         arcs = self._arcs(self._near_nodes(start), start, outgoing=True)
         direct = self._direct(start, g.pose)
         status, reason, best, path = choose_route(arcs, direct, g, g.dist, g.succ, self.graph.n_nodes, start)
@@ -274,18 +319,66 @@ class Planner3D:
             return done(status, reason=reason)
         if best < 0:
             return done(QueryStatus.OK, trajectory=Trajectory3D(*direct.columns(0)), cost=float(direct.weight[0]))
-        p = np.asarray(path)
-        mid = self.graph.arc_columns(self.graph.arc_ids(p[:-1], p[1:]))
-        parts = [arcs.columns(best), mid, g.arcs.columns(int(g.arc_of_node[path[-1]]))]
-        traj = Trajectory3D(*(np.concatenate(col) for col in zip(*parts)))
-        return done(QueryStatus.OK, trajectory=traj, nodes=tuple(path),
+        return done(QueryStatus.OK, trajectory=self._route(arcs, best, path), nodes=tuple(path),
                     cost=float(arcs.weight[best] + g.dist[arcs.node[best]]))
 
+    def _heuristic(self, g: _Goal) -> np.ndarray:
+        """A* 's lower bound (n_nodes,) of every 3-D node's cost to the goal: the cost's length weight ×
+        its 2-D node's shortest plan-view distance to the goal (:func:`_plan_view_lengths`), from the
+        goal arcs' weights. A 3-D path projects onto a plan-view path no longer than itself, every arc
+        weighs at least the length weight × its 3-D length, so the bound is admissible and consistent;
+        it sees the buildings, which the straight line does not (one Dijkstra on the plan-view graph,
+        which has as many arcs as the 3-D graph has over one layer pair)."""
+        a, n2 = self._h_per_m, self.graph.n_nodes_2d
+        if a <= 0:
+            return np.zeros(self.graph.n_nodes)
+        seed = np.full(n2, np.inf)
+        np.minimum.at(seed, g.arcs.node % n2, g.arcs.weight / a)
+        nodes = np.flatnonzero(np.isfinite(seed))
+        dist, _ = self._plan_view.distances(nodes, seed[nodes])
+        return np.tile(dist * a, self.graph.n_layers)
+
+    def _route(self, arcs: _Arcs3, best: int, path) -> Trajectory3D:
+        """The trajectory: start arc ``best`` → graph nodes ``path`` → the goal's arc."""
+        p = np.asarray(path)
+        mid = self.graph.arc_columns(self.graph.arc_ids(p[:-1], p[1:]))
+        parts = [arcs.columns(best), mid, self._goal.arcs.columns(int(self._goal.arc_of_node[p[-1]]))]
+        return Trajectory3D(*(np.concatenate(col) for col in zip(*parts)))
+
     def plan(self, start, goal) -> QueryResult:
+        """A leg to a new goal: the goal's and the start's arcs, then A* towards the goal (its
+        heuristic: the horizontal straight line times the cost's length weight, below every 3-D
+        arc's weight), so the search grows with the part of the graph between the poses. With the
+        goal's distance table already made (the goal cached), a replan instead."""
         t0 = time.perf_counter()
-        self.set_goal(goal)
-        r = self.replan(start)
-        return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3, r.cost)
+        start = _as_3d(start, "start")
+        done = lambda status, **kw: QueryResult(status, query_ms=(time.perf_counter() - t0) * 1e3, **kw)  # noqa: E731
+        self.set_goal(goal, distances=False)
+        g = self._goal
+        if g.status is not QueryStatus.OK:
+            return done(g.status, reason=g.reason)
+        if g.dist is not None:
+            r = self.replan(start)
+            return QueryResult(r.status, r.trajectory, r.nodes, r.reason, (time.perf_counter() - t0) * 1e3, r.cost)
+        ok, why = self._pose_ok(start)
+        if not ok:
+            return done(QueryStatus.START_BLOCKED, reason=why)
+        arcs = self._arcs(self._near_nodes(start), start, outgoing=True)
+        direct = self._direct(start, g.pose)
+        if len(arcs.node) == 0 and len(direct.node) == 0:
+            return done(QueryStatus.START_BLOCKED, reason=f"no admissible arc leaves the start {start}")
+        indptr, dst, weight, enabled, xy = self._forward
+        goal_w = np.full(self.graph.n_nodes, np.inf)
+        goal_w[g.arcs.node] = g.arcs.weight
+        cost, best, path, _ = search.astar(indptr, dst, weight, enabled, xy, self._h_per_m,
+                                           arcs.node.astype(np.int64), arcs.weight, goal_w, g.pose.east_m,
+                                           g.pose.north_m, self._heuristic(g))
+        if len(direct.node) and direct.weight[0] <= cost:
+            return done(QueryStatus.OK, trajectory=Trajectory3D(*direct.columns(0)), cost=float(direct.weight[0]))
+        if not np.isfinite(cost):
+            return done(QueryStatus.UNREACHABLE, reason=f"the graph joins no arc from {start} to the goal {g.pose}")
+        nodes = tuple(path.tolist())
+        return done(QueryStatus.OK, trajectory=self._route(arcs, int(best), nodes), nodes=nodes, cost=float(cost))
 
     def plan_via(self, poses) -> QueryResult:
         """A path through ``poses`` (≥ 2 Pose3D) in order: one leg per pair, joined C1 at each waypoint."""

@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 NO_NODE = -1
+NO_TABLE = np.zeros(0)  # astar's h_table when the straight line is the heuristic
 
 
 @njit(cache=True, nogil=True)
@@ -87,13 +88,24 @@ def _seeded(n, nodes, w, link):
 
 
 @njit(cache=True, nogil=True)
-def astar(indptr, dst, weight, enabled, xy, h_per_m, start_nodes, start_w, goal_w, goal_x, goal_y):
+def _h(v, xy, h_per_m, goal_x, goal_y, h_table):
+    """The heuristic of node v: ``h_table[v]`` when a table is given, else h_per_m × the straight line to the goal."""
+    if len(h_table):
+        return h_table[v]
+    dx, dy = xy[v, 0] - goal_x, xy[v, 1] - goal_y
+    return h_per_m * np.sqrt(dx * dx + dy * dy)
+
+
+@njit(cache=True, nogil=True)
+def astar(indptr, dst, weight, enabled, xy, h_per_m, start_nodes, start_w, goal_w, goal_x, goal_y, h_table):
     """Cheapest path start pose → goal pose through the graph (A*).
 
     indptr (N+1,), dst (M,), weight (M,): the CSR arc table (arc k = row entry k); enabled (M,) bool.
     xy (N, 2) node positions, m; h_per_m: the heuristic's weight per metre of straight line.
     start_nodes/start_w (k,): the start pose's arcs (end node, weight); goal_w (N,): the weight of
-    the arc node → goal (inf: none); goal_x/goal_y: the goal position, m.
+    the arc node → goal (inf: none); goal_x/goal_y: the goal position, m. h_table (N,): a consistent
+    lower bound of each node's cost to the goal to use instead of the straight line (empty: none;
+    the 3-D planner's, from the plan-view graph).
 
     Returns (cost, first start arc index or -1, path nodes (start arc's end … goal arc's start),
     number of expansions). cost is inf when the goal cannot be reached.
@@ -105,15 +117,13 @@ def astar(indptr, dst, weight, enabled, xy, h_per_m, start_nodes, start_w, goal_
     size = 0
     for v in range(n):
         if g[v] < np.inf:
-            dx, dy = xy[v, 0] - goal_x, xy[v, 1] - goal_y
-            hk, hv, size = _push(hk, hv, size, g[v] + h_per_m * np.sqrt(dx * dx + dy * dy), v)
+            hk, hv, size = _push(hk, hv, size, g[v] + _h(v, xy, h_per_m, goal_x, goal_y, h_table), v)
     best, best_node, expanded = np.inf, -1, 0
     while size > 0:
         f, u, size = _pop(hk, hv, size)
         if f >= best:
             break  # every open path is already at least as costly as the best complete one
-        dx, dy = xy[u, 0] - goal_x, xy[u, 1] - goal_y
-        if f > g[u] + h_per_m * np.sqrt(dx * dx + dy * dy):
+        if f > g[u] + _h(u, xy, h_per_m, goal_x, goal_y, h_table):
             continue  # a stale heap entry
         expanded += 1
         gu = g[u]
@@ -127,8 +137,7 @@ def astar(indptr, dst, weight, enabled, xy, h_per_m, start_nodes, start_w, goal_
             if nv < g[v]:
                 g[v] = nv
                 pred[v] = u
-                ex, ey = xy[v, 0] - goal_x, xy[v, 1] - goal_y
-                hk, hv, size = _push(hk, hv, size, nv + h_per_m * np.sqrt(ex * ex + ey * ey), v)
+                hk, hv, size = _push(hk, hv, size, nv + _h(v, xy, h_per_m, goal_x, goal_y, h_table), v)
     if best_node < 0:
         return np.inf, -1, np.zeros(0, np.int64), expanded
     count, v = 1, best_node
