@@ -46,7 +46,8 @@ from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
 from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.airspace.shapecheck import polygon_problem, ring_problem
-from cpgplan.airspace.zonefile import AltitudeBand, GeoZones, SoftArea, _join, _json_type, _show, load_json
+from cpgplan.airspace.zonefile import (AltitudeBand, GeoZones, SoftArea, _join, _json_type, _show, load_json,
+                                      looks_like_ed318)
 
 #: Vertices farther than this (3-D, m) from the origin are refused: the local
 #: tangent plane folds the far side of the Earth onto the near side, and a
@@ -100,6 +101,10 @@ class _Reader:
                                          "read it with cpgplan.airspace.ed269.read_ed269 (read_zones and --zones accept both)")
             self.fail("type", "missing: not a GeoJSON object (expected a FeatureCollection, a Feature or a geometry)")
         t = obj["type"]
+        if looks_like_ed318(obj):
+            self.fail("features[0].properties", "this is a EUROCAE ED-318 UAS geographical zone file, not plain GeoJSON; "
+                                                "read it with cpgplan.airspace.ed318.read_ed318 (read_zones and --zones "
+                                                "accept both), which keeps its layers and schedules")
         if t == "FeatureCollection":
             feats = obj.get("features")
             if not isinstance(feats, list):

@@ -1,13 +1,13 @@
 """One entry for every zone file cpgplan reads: the format is told by the content (:func:`read_zones`).
 
-The only module that knows all the readers (GeoJSON, ED-269, the geofence files); they know
+The only module that knows all the readers (GeoJSON, ED-269, ED-318, the geofence files); they know
 none of each other.
 """
 
 from __future__ import annotations
 
-from cpgplan.airspace import ed269, fencefiles, geojson
-from cpgplan.airspace.zonefile import _ZONES_FILE, GeoZones, _show, parse_json_text
+from cpgplan.airspace import ed269, ed318, fencefiles, geojson
+from cpgplan.airspace.zonefile import _ZONES_FILE, GeoZones, _show, looks_like_ed318, parse_json_text
 from cpgplan.errors import ConfigError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.textfile import read_text
@@ -25,6 +25,10 @@ def read_zones(path, origin: GeoOrigin) -> GeoZones:
     * JSON with ``"fileType": "Plan"``: a QGroundControl plan, whose geofence
       is read by :func:`cpgplan.airspace.fencefiles.read_qgc_plan`;
     * JSON with ``UASZoneList``: EUROCAE ED-269 (:mod:`cpgplan.airspace.ed269`);
+    * a FeatureCollection whose first feature has ED-318's zone properties (``identifier`` with
+      ``zoneAuthority`` or ``variant``): EUROCAE ED-318 (:mod:`cpgplan.airspace.ed318`), whose zones carry
+      their applicability in time and whose warnings (fields read but not applied) are in
+      :attr:`GeoZones.warnings`;
     * other JSON: GeoJSON.
     """
     src = str(path)
@@ -37,11 +41,13 @@ def read_zones(path, origin: GeoOrigin) -> GeoZones:
             return fencefiles.parse_legacy_fence(text, origin, src)
         k, line = next((k, s.strip()) for k, s in enumerate(text.splitlines(), 1) if s.strip())
         raise ConfigError(src, f"line {k}", f"starts with {_show(line[:40])}: not an airspace file cpgplan reads "
-                                            "(GeoJSON, ED-269 or QGroundControl .plan JSON; a 'QGC WPL 110' fence "
+                                            "(GeoJSON, ED-269, ED-318 or QGroundControl .plan JSON; a 'QGC WPL 110' fence "
                                             "export; or a legacy fence list of 'lat lon' lines)")
     obj = parse_json_text(text, src, _ZONES_FILE)
     if isinstance(obj, dict) and "fileType" in obj and "type" not in obj:
         return fencefiles.parse_qgc_plan(obj, origin, src)
     if isinstance(obj, dict) and "UASZoneList" in obj and "type" not in obj:
         return ed269.parse_ed269(obj, origin, src)
+    if looks_like_ed318(obj):
+        return ed318.parse_ed318(obj, origin, src)
     return geojson.parse_geojson(obj, origin, src)

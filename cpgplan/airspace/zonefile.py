@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from shapely.geometry import Polygon
 
 from cpgplan.airspace.planar import CircleZone, PolygonZone
+from cpgplan.airspace.schedule import PERMANENT, Applicability
 from cpgplan.errors import ConfigError
 from cpgplan.textfile import read_text
 
@@ -39,6 +40,22 @@ class SoftArea:
 
 
 @dataclass(frozen=True, slots=True)
+class ZoneInfo:
+    """What a zone file says of one zone besides its shape and band (an ED-318 zone's properties).
+
+    ``identifier``: the file's identifier of the zone (one zone may have several volumes, each a
+    polygon or circle with the same info); ``restriction``: its type as the file gave it (ED-318
+    ``PROHIBITED``, ``REQ_AUTHORIZATION``, ...; "" when the format has none); ``applicability``: when it
+    is active (UTC, :mod:`cpgplan.airspace.schedule`).
+    """
+
+    identifier: str = ""
+    name: str = ""
+    restriction: str = ""
+    applicability: Applicability = PERMANENT
+
+
+@dataclass(frozen=True, slots=True)
 class GeoZones:
     """Zones (and optionally the domain) read from one file, in local ENU metres.
 
@@ -47,6 +64,10 @@ class GeoZones:
     set when the file was a geofence (:mod:`cpgplan.airspace.fences`): its format,
     return point, rally points; the domain is then its inclusion zone(s). ``soft``: the
     file's soft zones (GeoJSON features with ``cost_per_m``), which are not no-fly zones.
+    ``polygon_info[i]`` / ``circle_info[j]``: the zone's identifier, restriction and applicability in
+    time, from the readers that have them (ED-318); empty for the others, whose zones are permanent
+    (:attr:`infos` fills them in). ``warnings``: one line per field the reader knew but did not apply
+    or did not know (``file: zone ID: json.path: what was done``), for the caller to print.
     """
 
     domain: Polygon | None = None
@@ -56,6 +77,17 @@ class GeoZones:
     circle_bands: tuple[AltitudeBand | None, ...] = ()
     fence: FenceInfo | None = None
     soft: tuple[SoftArea, ...] = ()
+    polygon_info: tuple[ZoneInfo, ...] = ()
+    circle_info: tuple[ZoneInfo, ...] = ()
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def infos(self) -> tuple[ZoneInfo, ...]:
+        """A :class:`ZoneInfo` per zone, aligned with ``polygons + circles`` (polygons first); a reader
+        that gave none gives permanent zones identified by their names."""
+        pi = self.polygon_info or tuple(ZoneInfo(z.name, z.name) for z in self.polygons)
+        ci = self.circle_info or tuple(ZoneInfo(c.name, c.name) for c in self.circles)
+        return pi + ci
 
     @property
     def bands(self) -> tuple[AltitudeBand | None, ...]:
@@ -103,7 +135,7 @@ class FenceInfo:
 
 # -- JSON ---------------------------------------------------------------------------------
 _GEOJSON_FILE = "a GeoJSON FeatureCollection, Feature or geometry"
-_ZONES_FILE = ("an airspace file (GeoJSON, ED-269, a QGroundControl .plan, a 'QGC WPL 110' fence export or a "
+_ZONES_FILE = ("an airspace file (GeoJSON, ED-269, ED-318, a QGroundControl .plan, a 'QGC WPL 110' fence export or a "
                "legacy fence list)")
 
 
@@ -122,6 +154,17 @@ def parse_json_text(text: str, src: str, what: str = _GEOJSON_FILE):
         raise ConfigError(src, f"line {e.lineno}, column {e.colno}", f"invalid JSON: {e.msg}") from None
     except RecursionError:
         raise ConfigError(src, "file", "JSON is nested too deeply") from None
+
+
+def looks_like_ed318(obj) -> bool:
+    """True for a FeatureCollection whose first feature has ED-318's zone properties (``identifier``
+    and ``zoneAuthority`` or ``variant``, required by its schema and foreign to plain GeoJSON zones)."""
+    if not isinstance(obj, dict) or obj.get("type") != "FeatureCollection":
+        return False
+    feats = obj.get("features")
+    first = feats[0] if isinstance(feats, list) and feats else None
+    props = first.get("properties") if isinstance(first, dict) else None
+    return isinstance(props, dict) and "identifier" in props and ("zoneAuthority" in props or "variant" in props)
 
 
 def _join(prefix: str, key: str) -> str:
