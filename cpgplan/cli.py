@@ -34,6 +34,7 @@ def cmd_build(args) -> int:
     soft = f", {len(cfg.cost.soft_zones)} soft zones (cost_per_m)" if cfg.cost.soft_zones else ""
     if cfg.far_zones_note:
         print(cfg.far_zones_note)
+    _print_zone_warnings(cfg.zone_warnings)
     print(f"airspace: {cfg.airspace.n_zones} zones{soft}, margin {cfg.airspace.margin_m:g} m, "
           f"hash {cfg.airspace.fingerprint()[:12]}")
     if cfg.dims == 3:
@@ -129,6 +130,11 @@ def _plan(args):
             raise CpgError(f"{args.config} describes a {cfg.dims}-D airspace but {args.graph} is a {dims}-D graph")
         graph.check_airspace(cfg.airspace3d if dims == 3 else cfg.airspace, source=str(args.config))
         graph.check_cost(cfg.cost, source=str(args.config))
+        if args.at is not None:
+            _print_zone_warnings(cfg.zone_warnings, sys.stderr if args.json else sys.stdout)
+            args.zones_at = _zone_times(cfg.zone_info, args.at, None)
+    elif getattr(args, "at", None) is not None:
+        raise CpgError("plan --at needs --config (and its --zones): the graph file holds no zone times")
     origin = graph.airspace.origin
     start = parse_pose_nd(args.from_, dims, args.geo, origin)
     goal = parse_pose_nd(args.to, dims, args.geo, origin)
@@ -182,8 +188,13 @@ def _vias(args, graph):
 
 
 def cmd_plan(args) -> int:
+    args.zones_at = None
     graph, start, goal, res = _plan(args)
     origin = graph.airspace.origin
+    if args.zones_at is not None and not args.json:
+        print(f"zones at {args.at} (reported only: the path below avoids every zone at all times):")
+        for z in args.zones_at:
+            print(f"  {z['line']}")
     if args.json:
         out = {
             "status": res.status.value,
@@ -197,6 +208,8 @@ def cmd_plan(args) -> int:
             "path": [],
             "path_geo": [],
         }
+        if args.zones_at is not None:
+            out["zones_at"] = [{k: v for k, v in z.items() if k != "line"} for z in args.zones_at]
         if getattr(graph, "dims", 2) == 3:
             out["dims"] = 3
             out["via"] = [_pose_json(p) for p in _vias(args, graph)]
@@ -226,6 +239,86 @@ def cmd_plan(args) -> int:
     if res and args.geojson:
         Path(args.geojson).write_text(json.dumps(res.trajectory.to_geojson(origin, args.spacing)))
     return 0 if res else 1
+
+
+# -- zones in time ------------------------------------------------------------
+ZONES_HORIZON_S = 86_400.0  # without --until, the next change is looked for within this (s)
+
+
+def _print_zone_warnings(lines, out=None) -> None:
+    for w in lines:
+        print(f"warning: {w}", file=out or sys.stdout)
+
+
+def _utc_arg(text: str, flag: str) -> float:
+    from cpgplan.airspace.schedule import parse_utc
+
+    try:
+        return parse_utc(text)
+    except ValueError as e:
+        raise CpgError(f"{flag} {e}") from None
+
+
+def _zone_times(infos, at: str, until: str | None) -> list[dict]:
+    """One record per zone identifier (its volumes together): active at ``at`` or not, its next change
+    before ``until`` (default ``at`` + 24 h), and ``line``, the text of both."""
+    from cpgplan.airspace.schedule import format_utc, intervals_text, state_text
+
+    t0 = _utc_arg(at, "--at")
+    t1 = _utc_arg(until, "--until") if until is not None else t0 + ZONES_HORIZON_S
+    if until is not None and not t1 > t0:
+        raise CpgError(f"--until {until} must be after --at {at}")
+    seen, out = set(), []
+    for k, info in enumerate(infos):
+        key = info.identifier or f"(zone {k})"
+        if key in seen:
+            continue
+        seen.add(key)
+        a = info.applicability
+        label = key + (f" {info.name}" if info.name and info.name != info.identifier else "")
+        label += f" ({info.restriction})" if info.restriction else ""
+        line = f"{label}: {state_text(a, t0, t1)}"
+        if until is not None and not a.permanent:
+            line += f"; {intervals_text(a, t0, t1)}"
+        nxt = None if a.permanent else a.next_change(t0, t1 - t0)
+        out.append({"identifier": key, "name": info.name, "restriction": info.restriction,
+                    "active": bool(a.active_at(t0)), "permanent": a.permanent,
+                    "next_change": None if nxt is None else format_utc(nxt), "line": line})
+    return out
+
+
+def cmd_zones(args) -> int:
+    from datetime import datetime, timezone
+
+    from cpgplan.geodesy import GeoOrigin
+
+    at = args.at or datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    if args.config:
+        from cpgplan.config import load_config
+
+        cfg = load_config(args.config, zones_files=args.files)
+        infos, warnings = cfg.zone_info, cfg.zone_warnings
+    else:
+        from cpgplan.airspace.readers import read_zones
+
+        if not args.files or args.origin is None:
+            raise CpgError("zones: give the zone FILEs with --origin LAT,LON, or --config CONFIG (its [origin] and zones)")
+        try:
+            lat, lon = (float(v) for v in args.origin.split(","))
+        except ValueError:
+            raise CpgError(f"--origin must be LAT,LON in degrees, got {args.origin!r}") from None
+        origin = GeoOrigin(lat, lon)
+        infos, warnings = [], []
+        for f in args.files:
+            gz = read_zones(f, origin)
+            infos += gz.infos
+            warnings += gz.warnings
+    _print_zone_warnings(warnings)
+    rows = _zone_times(infos, at, args.until)
+    print(f"{len(rows)} zones at {at}" + (f" until {args.until}" if args.until else "") + " (UTC):")
+    for r in rows:
+        print(f"  {r['line']}")
+    return 0
 
 
 # -- plot ---------------------------------------------------------------------
@@ -349,7 +442,24 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--spacing", type=float, default=5.0, help="path sample spacing in m (default 5)")
     q.add_argument("--csv", metavar="FILE", help="write the path samples as CSV")
     q.add_argument("--geojson", metavar="FILE", help="write the path as a GeoJSON LineString")
+    q.add_argument("--at", metavar="ISO8601",
+                   help="with --config: also report which zones are active at this UTC time (e.g. 2025-06-01T14:30:00Z) "
+                        "and when each next changes (within 24 h); a report only: the path still avoids every zone "
+                        "at all times (avoiding a zone only while it is active is not done yet)")
     q.set_defaults(func=cmd_plan)
+
+    z = sub.add_parser("zones", help="which zones of airspace files are active at a time, and when they change")
+    z.add_argument("files", nargs="*", metavar="FILE",
+                   help="airspace files (ED-318 zones carry their times; every other zone is permanent); with "
+                        "--config they replace its zones, as build's --zones")
+    z.add_argument("--config", help="the config whose [origin] (and zones, without FILEs) to use")
+    z.add_argument("--origin", metavar="LAT,LON", help="without --config: the origin (deg) the files are read about")
+    z.add_argument("--at", metavar="ISO8601", help="the UTC time, with its offset (e.g. 2025-06-01T14:30:00Z); "
+                                                   "default: now, from this computer's clock")
+    z.add_argument("--until", metavar="ISO8601",
+                   help="the end of the window: also list each zone's active intervals until then (default: the next "
+                        "change within 24 h only)")
+    z.set_defaults(func=cmd_zones)
 
     g = sub.add_parser("plot", help="draw zones, nodes, arcs and a path to a PNG")
     g.add_argument("graph")

@@ -197,3 +197,24 @@ def format_utc(t_utc_s: float) -> str:
         return "inf" if t_utc_s > 0 else "-inf"
     dt = datetime.fromtimestamp(round(t_utc_s), tz=timezone.utc)
     return dt.strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def state_text(a: Applicability, t_utc_s: float, until_utc_s: float) -> str:
+    """One phrase on ``a`` at ``t_utc_s``: active or not and its next change before ``until_utc_s``."""
+    if a.permanent:
+        return "active, permanent"
+    now = "active" if a.active_at(t_utc_s) else "inactive"
+    nxt = a.next_change(t_utc_s, until_utc_s - t_utc_s) if until_utc_s > t_utc_s else None
+    if nxt is None:
+        return f"{now}, no change before {format_utc(until_utc_s)}"
+    return f"{now}, {'closes' if now == 'active' else 'opens'} {format_utc(nxt)}"
+
+
+def intervals_text(a: Applicability, t0_utc_s: float, t1_utc_s: float, limit: int = 6) -> str:
+    """The active intervals within [t0, t1) as ``start..end`` (UTC), at most ``limit`` and how many more."""
+    iv = a.active_intervals(t0_utc_s, t1_utc_s)
+    if not len(iv):
+        return "never active in the window"
+    parts = [f"{format_utc(s)}..{format_utc(e)}" for s, e in iv[:limit]]
+    more = f" (+{len(iv) - limit} more)" if len(iv) > limit else ""
+    return "active " + ", ".join(parts) + more

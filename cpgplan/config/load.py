@@ -67,6 +67,8 @@ class PlannerConfig:
     bands: tuple = ()  # (floor_m, ceiling_m) or None per zone, aligned with polygons + circles
     cost: CostSettings = field(default_factory=CostSettings)  # [cost]: the weights besides length
     far_zones: int = 0  # zones dropped: farther than margin_m from the domain (they cannot touch Δ)
+    zone_info: tuple = ()  # a ZoneInfo per zone (identifier, restriction, applicability in UTC), aligned with bands
+    zone_warnings: tuple[str, ...] = ()  # the zone files' fields read but not applied, one line each
 
     @property
     def far_zones_note(self) -> str:
@@ -133,7 +135,7 @@ def load_config(path, zones_files=()) -> PlannerConfig:
     d = SCHEMA.check(read_toml(path), "", ctx)
     origin = GeoOrigin(d["origin"]["lat_deg"], d["origin"]["lon_deg"], d["origin"]["alt_m"])
     a = d["airspace"] if d["airspace"] is not None else SECTIONS["airspace"].spec.check({}, "airspace", ctx)
-    airspace, bands, file_soft, far = _airspace(a, origin, path, tuple(zones_files), ctx)
+    airspace, bands, file_soft, far, zone_info, zone_warnings = _airspace(a, origin, path, tuple(zones_files), ctx)
     vertical = _vertical(d["vertical"], ctx) if d["vertical"] is not None else None
     cost = _cost(d["cost"], origin, path, ctx) if d["cost"] is not None else CostSettings()
     if file_soft:  # features with cost_per_m in the zone files: soft zones beside [cost]'s own
@@ -156,6 +158,8 @@ def load_config(path, zones_files=()) -> PlannerConfig:
         bands=bands,
         cost=cost,
         far_zones=far,
+        zone_info=zone_info,
+        zone_warnings=zone_warnings,
     )
 
 

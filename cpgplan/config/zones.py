@@ -19,7 +19,7 @@ from cpgplan.airspace.volumes import Airspace3D
 from cpgplan.errors import ConfigError, CpgError
 from cpgplan.geodesy import GeoOrigin
 from cpgplan.airspace.readers import read_zones
-from cpgplan.airspace.zonefile import GeoZones, SoftArea
+from cpgplan.airspace.zonefile import GeoZones, SoftArea, ZoneInfo
 from cpgplan.graph.cost import SoftZone, circle_zone
 from cpgplan.poses import Pose2D, Pose3D
 from cpgplan.airspace.shapecheck import polygon_problem
@@ -85,7 +85,8 @@ def _soft_zone(s: SoftArea) -> SoftZone:
 
 def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _Ctx):
     """(Airspace, bands aligned with polygons + circles, the zone files' soft zones as SoftZone s,
-    how many zones were dropped as farther than the margin from the domain)."""
+    how many zones were dropped as farther than the margin from the domain, a ZoneInfo per zone aligned
+    with the bands, the zone files' warning lines)."""
     base = cfg.parent
     dkey = _file_key(a, "domain_file", "domain_geojson", ctx)
     zkey = _file_key(a, "zones_files", "zones_geojson", ctx)
@@ -102,6 +103,21 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
     pbands: list = []
     cbands: list = []
     soft: list[SoftArea] = []  # features with cost_per_m: soft zones, for [cost]
+    pinfo: list[ZoneInfo] = []  # identifier, restriction, applicability in time (permanent but for ED-318)
+    cinfo: list[ZoneInfo] = []
+    warnings: list[str] = []  # the zone files' fields read but not applied, one line each
+
+    def take(gz: GeoZones) -> None:
+        polygons.extend(gz.polygons)
+        circles.extend(gz.circles)
+        soft.extend(gz.soft)
+        pbands.extend(_geo_band(b) for b in gz.polygon_bands)
+        cbands.extend(_geo_band(b) for b in gz.circle_bands)
+        infos = gz.infos
+        pinfo.extend(infos[:len(gz.polygons)])
+        cinfo.extend(infos[len(gz.polygons):])
+        warnings.extend(gz.warnings)
+
     domain: Polygon | None = None
     if zones_files:
         # --zones replaces every zone of the configuration, and its domain if a file has one.
@@ -114,18 +130,16 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
                                       f"has {_domain_source(gz)}, and so has {domain_from}; "
                                                           "give the domain in one --zones file only")
                 domain, domain_from = gz.domain, zf
-            polygons += gz.polygons
-            circles += gz.circles
-            soft += gz.soft
-            pbands += [_geo_band(b) for b in gz.polygon_bands]
-            cbands += [_geo_band(b) for b in gz.circle_bands]
+            take(gz)
     else:
         for i, c in enumerate(a["circle"]):
             circles.append(CircleZone(c["center"][0], c["center"][1], c["radius_m"], c["name"]))
+            cinfo.append(ZoneInfo(c["name"], c["name"]))
             cbands.append(_band(c, f"airspace.circle[{i}]", ctx))
         for i, p in enumerate(a["polygon"]):
             polygons.append(PolygonZone(_polygon(p["exterior"], p["holes"], f"airspace.polygon[{i}]", ctx),
                                         p["name"]))
+            pinfo.append(ZoneInfo(p["name"], p["name"]))
             pbands.append(_band(p, f"airspace.polygon[{i}]", ctx))
         domain_file = (base / domain_name).resolve() if domain_name is not None else None
         zone_paths = set()
@@ -136,11 +150,7 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
             if gz.domain is not None and (base / name).resolve() != domain_file:
                 ctx.fail(at, f"{name} has {_domain_source(gz)}; name it in airspace.{dname} too "
                              f"to use it as the domain ({zkey} only adds zones)")
-            polygons += gz.polygons
-            circles += gz.circles
-            soft += gz.soft
-            pbands += [_geo_band(b) for b in gz.polygon_bands]
-            cbands += [_geo_band(b) for b in gz.circle_bands]
+            take(gz)
 
     if domain is None:
         if a["domain"] is not None:
@@ -168,9 +178,11 @@ def _airspace(a: dict, origin: GeoOrigin, cfg: Path, zones_files: tuple, ctx: _C
     dropped = int((~near_p).sum() + (~near_c).sum())
     polygons, pbands = [z for z, k in zip(polygons, near_p) if k], [b for b, k in zip(pbands, near_p) if k]
     circles, cbands = [c for c, k in zip(circles, near_c) if k], [b for b, k in zip(cbands, near_c) if k]
+    infos = [i for i, k in zip(pinfo, near_p) if k] + [i for i, k in zip(cinfo, near_c) if k]
     try:
         return (Airspace(origin=origin, domain=domain, polygons=tuple(polygons), circles=tuple(circles),
-                         margin_m=a["margin_m"]), tuple(pbands + cbands), tuple(_soft_zone(z) for z in soft), dropped)
+                         margin_m=a["margin_m"]), tuple(pbands + cbands), tuple(_soft_zone(z) for z in soft), dropped,
+                tuple(infos), tuple(warnings))
     except CpgError as e:  # the checks above should have caught it; still name the section
         ctx.fail("airspace", str(e))
 
