@@ -12,7 +12,7 @@ from cpgplan.graph.storage import CoreGraph
 from cpgplan.poses import Pose2D
 from cpgplan.query.planner import Planner
 from cpgplan.query.results import QueryStatus
-from cpgplan.query.search import astar, transpose
+from cpgplan.query.search import NO_TABLE, astar, transpose
 
 MARGIN = 10.0  # the small airspace's (tests/scenarios.small_airspace)
 START, GOAL = Pose2D.from_compass(50, 60, 45), Pose2D.from_compass(950, 740, 0)
@@ -123,7 +123,7 @@ def test_astar_equals_dijkstra_on_random_queries(stored):
         goal_w = np.full(stored.n_nodes, np.inf)
         goal_w[t] = 0.0
         cost, k, path, _ = astar(ip, dst, w, enabled, xy, 1.0, np.array([s]), np.array([0.0]), goal_w,
-                                 xy[t, 0], xy[t, 1])
+                                 xy[t, 0], xy[t, 1], NO_TABLE)
         if not np.isfinite(dist[s]):
             assert not np.isfinite(cost)
             continue
