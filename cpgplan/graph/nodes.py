@@ -152,18 +152,26 @@ def direction_set(k: int) -> np.ndarray:
 
 
 def segment_clear(airspace: Airspace, xy: np.ndarray, psi: np.ndarray, length_m: float,
-                  pieces: int = 8) -> np.ndarray:
+                  pieces: int = 8, grid=None) -> np.ndarray:
     """Certified: the segments xy → xy + length·(cos ψ, sin ψ) lie in Δ → (n,) bool.
 
     A segment is clear when its ``pieces + 1`` samples have exact clearances c > 0 with
     c_i + c_{i+1} > length/pieces (the clearance is 1-Lipschitz). Most segments are decided by
     the exact clearance c0 of their start alone (:func:`_start_verdicts`); only the rest have their
-    samples evaluated, and the verdicts are those of evaluating every sample.
+    samples evaluated, and the verdicts are those of evaluating every sample. ``grid`` (a
+    :class:`~cpgplan.airspace.clearance.ClearanceGrid` of ``airspace``), for a few segments (a
+    query's pose): the test runs first on its certified lower bounds, which are below the exact
+    clearances, so a segment they prove clear is clear by the exact test too; the others take it.
     """
     if length_m <= 0:
         return airspace.is_free(xy)
     xy, psi = np.asarray(xy, float).reshape(-1, 2), np.asarray(psi, float)
     if len(xy) * (pieces + 1) < _KERNEL_MIN_POINTS:  # a few samples (a query's pose): all at once, in shapely
+        if grid is not None:
+            ok = _samples_clear(lambda pts: grid.bounds(pts)[0], xy, psi, length_m, pieces)
+            if not ok.all():
+                ok[~ok] = _samples_clear(airspace.clearance, xy[~ok], psi[~ok], length_m, pieces)
+            return ok
         return _samples_clear(airspace.clearance, xy, psi, length_m, pieces)
     ok, todo = _start_verdicts(airspace, xy, length_m)
     if len(todo):

@@ -149,7 +149,10 @@ class Enlargement:
 
     def _pose_ok(self, pose: Pose2D) -> tuple[bool, str]:
         xy = pose.xy[None, :]
-        c = float(self.graph.airspace.clearance(xy)[0])
+        g = self.graph
+        c = float(g.grid.bounds(xy)[0][0])  # a certified lower bound; the exact clearance when it is not > 0
+        if c <= 0:
+            c = float(g.airspace.clearance(xy)[0])
         if c <= 0:
             air = self.graph.airspace
             inside = bool(shapely.contains_xy(air.domain, pose.east_m, pose.north_m))
@@ -157,7 +160,7 @@ class Enlargement:
             where = ("outside the operational domain" if not inside else
                      "within the margin of the domain's edge" if near_edge else "inside a no-fly zone or its margin")
             return False, f"{pose} is {where} (clearance {c:.1f} m)"
-        if not segment_clear(self.graph.airspace, xy, np.array([pose.psi]), self.compat_distance_m)[0]:
+        if not segment_clear(g.airspace, xy, np.array([pose.psi]), self.compat_distance_m, grid=g.grid)[0]:
             return False, f"{pose} points into a zone or out of the domain within {self.compat_distance_m:.0f} m"
         for r in self._restrictions.values():
             c = float(r.clearance(xy)[0])
