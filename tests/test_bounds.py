@@ -49,23 +49,28 @@ def test_against_ompl_dubins_when_installed():
             pytest.approx(space.distance(s1, s2), rel=1e-9, abs=1e-6)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_lazy_qp_enlargement_equals_the_full_one(seed):
-    """connect_best poses QPs only while they can win, and finds the best total of a full connect."""
+def _ell_airspace():
     from shapely.geometry import Polygon, box
 
     from cpgplan.airspace.planar import Airspace, CircleZone, PolygonZone
     from cpgplan.geodesy import GeoOrigin
 
     ell = Polygon([(550, 150), (800, 150), (800, 300), (650, 300), (650, 600), (550, 600)])
-    air = Airspace(GeoOrigin(47.4, 8.5, 400), box(0, 0, 1000, 800), polygons=(PolygonZone(ell, "L"),),
-                   circles=(CircleZone(300, 450, 120, "C"),), margin_m=10)
+    return Airspace(GeoOrigin(47.4, 8.5, 400), box(0, 0, 1000, 800), polygons=(PolygonZone(ell, "L"),),
+                    circles=(CircleZone(300, 450, 120, "C"),), margin_m=10)
+
+
+@pytest.mark.parametrize("order, n", [(6, 60), (3, 400)])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_lazy_enlargement_equals_the_full_one(seed, order, n):
+    """connect_best poses QPs only while they can win (cubic arcs: checks them in order of total,
+    after passing over those the first look refuses), and finds the best total of a full connect."""
+    air = _ell_airspace()
     grid = ClearanceGrid.build(air)
-    s = ArcSettings(order=6, min_radius_m=60.0)
+    s = ArcSettings(order=order, min_radius_m=60.0 if order > 3 else 0.0)
     zones = SideZones.from_airspace(air, s.side_pad_m)
     rng = np.random.default_rng(seed)
     for _ in range(8):
-        n = 60
         x0, y0 = np.full(n, rng.uniform(50, 450)), np.full(n, rng.uniform(50, 250))
         ex, ey = rng.uniform(50, 950, n), rng.uniform(50, 750, n)
         theta, chord = np.arctan2(ey - y0, ex - x0), np.hypot(ex - x0, ey - y0)
@@ -124,3 +129,24 @@ def test_lazy_full_query_on_a_qp_graph_equals_the_full_enlargement():
             assert not shapely.intersects(zones, shapely.points(pts)).any()
             assert shapely.distance(shapely.Point(300, 450), shapely.points(pts)).min() > 130 - 1e-6
     assert n_ok >= 5 and n_fans >= 5
+
+
+def test_the_first_look_refuses_only_arcs_the_proof_refuses():
+    """surely_inadmissible (the proof's first look alone) flags only arcs that admissible() refuses,
+    and on random arcs across two zones a good share of those."""
+    from cpgplan.arcs.admissibility import admissible, surely_inadmissible
+    from cpgplan.arcs.cubic import solve_arcs
+
+    air = _ell_airspace()
+    grid = ClearanceGrid.build(air)
+    rng = np.random.default_rng(3)
+    n = 3000
+    x0, y0 = rng.uniform(0, 1000, n), rng.uniform(0, 800, n)
+    ex, ey = rng.uniform(0, 1000, n), rng.uniform(0, 800, n)
+    theta, chord = np.arctan2(ey - y0, ex - x0), np.hypot(ex - x0, ey - y0)
+    b = solve_arcs(ArcSettings(), chord, np.tan(rng.uniform(-1.2, 1.2, n)), np.tan(rng.uniform(-1.2, 1.2, n)))
+    k = np.nonzero(b.ok)[0]
+    surely = surely_inadmissible(grid, x0[k], y0[k], theta[k], chord[k], b.coef[k])
+    ok = admissible(air, grid, x0[k], y0[k], theta[k], chord[k], b.coef[k])
+    assert not (surely & ok).any()
+    assert surely.sum() > 0.5 * (~ok).sum()

@@ -101,6 +101,29 @@ def _horner_take(rows, idx, u):
     return out
 
 
+def _first_look(grid, x0, y0, cos, sin, chord, cT, u) -> np.ndarray:
+    """The first look of the proof → (n,) bool, True for arcs certainly not admissible: a few interior
+    samples (of the ``u`` grid) with the grid node value + the largest slack only."""
+    n_initial = len(u) - 1
+    first = sorted({k for k in (n_initial // 2, n_initial // 4, (3 * n_initial) // 4) if 0 < k < n_initial})
+    blocked = np.zeros(len(chord), bool)
+    for k in first:
+        yl = _horner_scalar(cT, u[k])
+        xl = chord * u[k]
+        px = x0 + cos * xl - sin * yl
+        py = y0 + sin * xl + cos * yl
+        blocked |= grid._surely_blocked(px, py)
+    return blocked
+
+
+def surely_inadmissible(grid: ClearanceGrid, x0, y0, theta, chord, coef,
+                        n_initial: int = N_INITIAL_PIECES) -> np.ndarray:
+    """(n,) bool: arcs that :func:`admissible` refuses at its first look (a sample certainly not free),
+    found alone and cheaply, e.g. to pass over them before a lazy search checks arcs in order."""
+    return _first_look(grid, x0, y0, np.cos(theta), np.sin(theta), chord, np.ascontiguousarray(coef.T),
+                       np.linspace(0.0, 1.0, n_initial + 1))
+
+
 def _first_round(grid, x0, y0, theta, chord, coef, n_initial, linear_d2):
     """Refusal passes and the first certificate round for one block of arcs.
 
@@ -108,22 +131,12 @@ def _first_round(grid, x0, y0, theta, chord, coef, n_initial, linear_d2):
     their chords (na,), world polynomials PX, PY (l+1, na), y'' coefficients (l-1, na),
     and the open pieces: arc column ``ai`` (m,) into the survivors, table T (9, m)).
     """
-    n = len(chord)
     deg = coef.shape[1] - 1
     cos, sin = np.cos(theta), np.sin(theta)
     u = np.linspace(0.0, 1.0, n_initial + 1)
     cT = np.ascontiguousarray(coef.T)  # (l+1, n)
     # (No matmul here: OpenBLAS threads cost more than they give on these thin products.)
-
-    # First look: a few interior samples, node value + the largest slack only.
-    first = sorted({k for k in (n_initial // 2, n_initial // 4, (3 * n_initial) // 4) if 0 < k < n_initial})
-    blocked = np.zeros(n, bool)
-    for k in first:
-        yl = _horner_scalar(cT, u[k])
-        xl = chord * u[k]
-        px = x0 + cos * xl - sin * yl
-        py = y0 + sin * xl + cos * yl
-        blocked |= grid._surely_blocked(px, py)
+    blocked = _first_look(grid, x0, y0, cos, sin, chord, cT, u)
     alive = np.flatnonzero(~blocked)
 
     # The survivors' world coordinates as polynomials in u: x(u) = Σ PX[k] u^k, y likewise.

@@ -24,7 +24,7 @@ from itertools import product
 
 import numpy as np
 
-from cpgplan.arcs.admissibility import admissible
+from cpgplan.arcs.admissibility import admissible, surely_inadmissible
 from cpgplan.airspace.planar import Airspace
 from cpgplan.arcs.cubic import ArcBatch, ArcSettings, ArcStatus, obstacle_nodes, solve_arcs
 from cpgplan.airspace.clearance import ClearanceGrid
@@ -168,6 +168,9 @@ def connect_best(airspace: Airspace, grid: ClearanceGrid, zones: SideZones, sett
         return _connect_best_qp(airspace, grid, zones, settings, x0, y0, theta, chord, m0, m1, extra, disks)
     batch = solve_arcs(settings, chord, m0, m1)
     idx = np.nonzero(batch.ok & np.isfinite(extra))[0]
+    # the arcs the proof refuses at its first look, passed over at once (the proof would refuse them
+    # in the same order): a round of the lazy check is then seldom spent on candidates through a zone
+    idx = idx[~surely_inadmissible(grid, x0[idx], y0[idx], theta[idx], chord[idx], batch.coef[idx])]
     length = arc_length(chord[idx], batch.coef[idx])
     order = np.argsort(length + extra[idx], kind="stable")
     idx, length = idx[order], length[order]
