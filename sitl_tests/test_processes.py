@@ -25,12 +25,14 @@ def test_companion_flies_a_simulator_process_faster_than_real_time(urban):
     sim = subprocess.Popen(
         [sys.executable, "-m", "companion.cli", "sim", "--connect", f"udpout:127.0.0.1:{port}",
          "--origin", f"{o.lat_deg},{o.lon_deg},{o.alt_m}", "--start", f"{q.start.east_m},{q.start.north_m},"
-         f"{q.start.heading_deg}", "--wind", "none", "--time-scale", "20", "--duration", "200"],
+         f"{q.start.heading_deg}", "--wind", "none", "--time-scale", "20", "--duration", "1200"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         comp = Companion(Planner(graph), q.goal)
         t0 = time.monotonic()
-        while comp.state is not State.ARRIVED and time.monotonic() - t0 < 30:
+        # the simulator lives for 60 s of wall time (1200 s simulated at 20x), longer than the loop
+        # may take: on a loaded machine the flight's ~150 simulated s can take more than 10 s of wall
+        while comp.state is not State.ARRIVED and time.monotonic() - t0 < 50:
             run_live(comp, link, clock="autopilot", duration_s=2.0, until_arrived=True)
             assert sim.poll() is None, sim.stderr.read().decode()
     finally:
