@@ -367,3 +367,40 @@ order = 3
     assert (a["order"], a["min_radius_m"], a["obstacle_samples"], a["curvature_samples"]) == (6, 300.0, 12, 18)
     assert "infeasible:" in capsys.readouterr().out
     assert main(["build", str(cfg), "-o", str(out), "--order", "11", "--no-progress"]) == 2
+
+
+def test_a_qp_graph_file_carries_the_curvature_screen_so_a_new_process_solves_no_lp(tmp_path):
+    """The curvature screen's support values and Λ (161 LPs for l = 6) are stored in a QP graph's
+    header: a fresh process's first query reads them and never imports the LP solver. They equal
+    values solved afresh here, and a header whose constants were altered is not taken."""
+    import subprocess
+    import sys
+
+    from shapely.geometry import box
+
+    from cpgplan.airspace.planar import Airspace, CircleZone
+    from cpgplan.arcs import qp
+    from cpgplan.geodesy import GeoOrigin
+    from cpgplan.graph.build import build_graph
+    from cpgplan.graph.container import read_header
+    from cpgplan.graph.nodes import NodeRules
+    from cpgplan.graph.sigma import Sigma
+
+    air = Airspace(GeoOrigin(47.4, 8.5, 400), box(0, 0, 1000, 800), circles=(CircleZone(500, 400, 120, "C"),),
+                   margin_m=10)
+    rules = NodeRules(directions=8, grid_spacing_m=250, contour_offset_m=30, contour_spacing_m=250)
+    s = ArcSettings(order=6, min_radius_m=60)
+    g, _ = build_graph(air, rules, Sigma(400, 70, 10), s, workers=1)
+    path = g.save(tmp_path / "qp.cpg.npz")
+    head = read_header(path)[0]
+    dirs, support = qp._curvature_polygon(6, s.n_curvature)
+    assert head["curvature"]["support"] == support.tolist()
+    assert head["curvature"]["lebesgue"] == qp._curvature_lebesgue(6, s.n_curvature)
+    query = ("import sys; from cpgplan.graph.storage import CoreGraph; from cpgplan.query.planner import Planner; "
+             "from cpgplan.poses import Pose2D; "
+             "r = Planner(CoreGraph.load(sys.argv[1])).plan(Pose2D(60, 60, 0.5), Pose2D(940, 740, 0.5)); "
+             "print(bool(r), 'scipy.optimize' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", query, str(path)], capture_output=True, text=True, timeout=300)
+    assert out.stdout.split() == ["True", "False"], out.stderr
+    assert not qp.seed_curvature_constants({**head["curvature"], "support": [1.0] * 3})  # wrong shape: refused
+    assert not qp.seed_curvature_constants({**head["curvature"], "lebesgue": float("nan")})

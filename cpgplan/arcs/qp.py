@@ -69,7 +69,6 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 import osqp
@@ -118,7 +117,39 @@ class ArcBatch:
         return {s.name.lower(): int(c[s]) for s in ArcStatus}
 
 
-@lru_cache(maxsize=32)
+_SCREENS: dict = {}  # (order, n_curv) → (dirs, support): curvature_polygon's, made or read once per process
+_LEBESGUE: dict = {}  # (order, n_curv) → curvature_lebesgue's Λ
+
+
+def curvature_constants(order: int, n_curv: int) -> dict:
+    """The curvature screen's support values and Λ of (order, N2) as JSON values (graph files store
+    them, so that the first query of a process need not solve their 161 LPs again)."""
+    return {"order": int(order), "n_curv": int(n_curv), "support": curvature_polygon(order, n_curv)[1].tolist(),
+            "lebesgue": curvature_lebesgue(order, n_curv)}
+
+
+def seed_curvature_constants(data: dict) -> bool:
+    """Take a graph file's :func:`curvature_constants` as this process's values; False (and nothing
+    taken) when they are malformed: then they are made again when needed."""
+    try:
+        key = (int(data["order"]), int(data["n_curv"]))
+        support = np.asarray(data["support"], np.float64)
+        lam = float(data["lebesgue"])
+    except (KeyError, TypeError, ValueError):
+        return False
+    if support.shape != (SCREEN_DIRECTIONS,) or not (np.isfinite(support).all() and (support > 0).all()) \
+            or not (np.isfinite(lam) and lam >= 1.0):
+        return False
+    _SCREENS.setdefault(key, (_screen_directions(), support))
+    _LEBESGUE.setdefault(key, lam)
+    return True
+
+
+def _screen_directions() -> np.ndarray:
+    ang = 2 * np.pi * np.arange(SCREEN_DIRECTIONS) / SCREEN_DIRECTIONS
+    return np.column_stack([np.cos(ang), np.sin(ang)])
+
+
 def curvature_polygon(order: int, n_curv: int) -> tuple[np.ndarray, np.ndarray]:
     """Outer polygon {μ : dirs·μ ≤ support} ⊇ {(m0, m1)/c feasible for |η''(u_i)| ≤ c}.
 
@@ -126,6 +157,13 @@ def curvature_polygon(order: int, n_curv: int) -> tuple[np.ndarray, np.ndarray]:
     scales linearly with c), so a point outside is certainly infeasible.
     Returns ``dirs`` (K, 2) and ``support`` (K,).
     """
+    key = (int(order), int(n_curv))
+    if key not in _SCREENS:
+        _SCREENS[key] = _curvature_polygon(*key)
+    return _SCREENS[key]
+
+
+def _curvature_polygon(order: int, n_curv: int) -> tuple[np.ndarray, np.ndarray]:
     from scipy.optimize import linprog
 
     prob = qp_problem(order, n_curv, 1, order + 1)
@@ -133,8 +171,7 @@ def curvature_polygon(order: int, n_curv: int) -> tuple[np.ndarray, np.ndarray]:
     A = prob.D2[:, 1:l]  # variables b_1..b_{l-1}; b_0 = b_l = 0
     A_ub = np.vstack([A, -A])
     b_ub = np.ones(2 * len(A))
-    ang = 2 * np.pi * np.arange(SCREEN_DIRECTIONS) / SCREEN_DIRECTIONS
-    dirs = np.column_stack([np.cos(ang), np.sin(ang)])
+    dirs = _screen_directions()
     support = np.empty(SCREEN_DIRECTIONS)
     half = SCREEN_DIRECTIONS // 2
     for k in range(half):  # the set is symmetric under μ → −μ
@@ -147,7 +184,6 @@ def curvature_polygon(order: int, n_curv: int) -> tuple[np.ndarray, np.ndarray]:
     return dirs, support * (1 + 1e-9) + 1e-12
 
 
-@lru_cache(maxsize=32)
 def curvature_lebesgue(order: int, n_curv: int) -> float:
     """Λ ≥ max_u |η''(u)| over all η'' (degree d = l − 2) with |η''(u_i)| ≤ 1 at the N2 nodes.
 
@@ -156,6 +192,13 @@ def curvature_lebesgue(order: int, n_curv: int) -> float:
     inequality |p'| ≤ 2d²‖p‖ on [0, 1] gives ‖p‖ ≤ Λ_g + h d² ‖p‖, hence the
     rigorous Λ = Λ_g / (1 − h d²) = Λ_g · 16/15.
     """
+    key = (int(order), int(n_curv))
+    if key not in _LEBESGUE:
+        _LEBESGUE[key] = _curvature_lebesgue(*key)
+    return _LEBESGUE[key]
+
+
+def _curvature_lebesgue(order: int, n_curv: int) -> float:
     from scipy.optimize import linprog
 
     d = order - 2

@@ -328,6 +328,11 @@ class CoreGraph(Weighted):
             "grid": {"x0": self.grid.x0, "y0": self.grid.y0, "cell_m": self.grid.cell_m},
             "order": self.order, "box_quantum_m": q, "box_reach_m": reach, "n_nodes": self.n_nodes, "n_arcs": self.n_arcs,
         }
+        if self.order > 3:  # the curvature screen's LP constants: a new process's first query need not solve them
+            from cpgplan.arcs.qp import curvature_constants
+
+            c = curvature_constants(self.order, int(settings["arcs"]["curvature_samples"]))
+            header["curvature"], header["curvature_hash"] = c, settings_hash(c)
         return write_mapped(path, header, arrays)
 
     @classmethod
@@ -351,6 +356,11 @@ class CoreGraph(Weighted):
         if len(ip) != n + 1 or ip[0] != 0 or ip[-1] != m or any(len(arrays[k]) != m for k in need - {
                 "positions", "pos", "psi", "grid_values", "indptr"}):
             raise GraphFileError(path, "array sizes do not agree: the graph file is corrupted; rebuild it")
+        c = header.get("curvature")
+        if isinstance(c, dict) and settings_hash(c) == header.get("curvature_hash"):
+            from cpgplan.arcs.qp import seed_curvature_constants
+
+            seed_curvature_constants(c)  # (malformed: ignored, made again when needed)
         g = header["grid"]
         graph = cls(airspace, Nodes(arrays["positions"], arrays["pos"], arrays["psi"]), arrays["dst"], arrays["length"],
                     ClearanceGrid(g["x0"], g["y0"], g["cell_m"], arrays["grid_values"]),
