@@ -340,9 +340,10 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
 
     def after_tick(self, t_ns: int) -> list:
         """The work :meth:`tick` leaves until its setpoint is out (call right after sending tick's
-        messages): the worker's finished replan taken, pop-up zones and a new target from the ground station (both here, on the loop's
-        thread, and only while the planner's worker is idle: they change the planner), and the replan
-        due, with a mission's next goal, handed to the worker (:mod:`companion.core.worker`)."""
+        messages): the worker's finished replan taken, pop-up zones and a new target from the ground
+        station (both here, on the loop's thread, and only while the planner's worker is idle: they
+        change the planner), and the replan due, with a mission's next goal, handed to the worker
+        (:mod:`companion.core.worker`)."""
         out = []
         if self.autopilot is not None and self.pose is not None and self.state is not State.STOPPED \
                 and (t_ns - self._t_pose_ns) * 1e-9 <= self.s.stale_telemetry_s:
