@@ -248,3 +248,23 @@ def test_the_build_progress_bar_has_its_total_from_the_start_and_ends_on_it(airs
     pairs = position_pairs(nodes.positions, SMALL_SIGMA.max_chord_m)[::2]
     made = candidate_arcs(nodes, SMALL_SIGMA, SMALL_RULES.directions, pairs)[0]
     assert count_candidates(nodes, SMALL_SIGMA, SMALL_RULES.directions, pairs) == len(made) > 10_000
+
+
+def test_the_file_keeps_the_components_and_they_are_the_graphs(graph, tmp_path):
+    """The weakly connected components are stored (a new process's first query need not label them):
+    two nodes share a label exactly when scipy, on the arcs read back by this test, joins them."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    p = graph.save(tmp_path / "g.npz")
+    assert "components" in _layout(p)[0]["arrays"]
+    g2 = CoreGraph.load(p)
+    g2.verify()
+    stored = g2._components
+    assert stored is not None and stored.dtype == np.int32
+    n = g2.n_nodes
+    w = coo_matrix((np.ones(g2.n_arcs), (np.asarray(g2.src), np.asarray(g2.dst))), shape=(n, n))
+    k, ref = connected_components(w, directed=True, connection="weak")
+    # the same partition: the labels map one to one (k distinct labels each, k distinct pairs)
+    assert len(np.unique(stored)) == k
+    assert len(np.unique(np.column_stack([stored, ref]), axis=0)) == k

@@ -71,7 +71,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 
 from cpgplan.arcs.polynomials import bernstein_matrix, cubic_coef, curvature_within
@@ -93,9 +92,6 @@ class ArcStatus(enum.IntEnum):
     CURVATURE = 5  # solved, but the dense check found true curvature > 1/R
 
 
-_OSQP_INFEASIBLE = {int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE),
-                    int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)}
-_OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,6 +237,11 @@ class _Template:
         self.scale = 1.0 / np.maximum(np.linalg.norm(A, axis=1), 1e-300)
         m, nf = A.shape
         self.n_free = nf
+        import osqp  # (here, not at import: a cubic graph's queries never load it, nor its jinja2)
+
+        self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
+        self._infeasible = {int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE),
+                            int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)}
         self.osqp = osqp.OSQP()
         self.osqp.setup(sp.csc_matrix(np.triu(prob.P)), np.zeros(nf), sp.csc_matrix(A * self.scale[:, None]),
                         -np.ones(m), np.ones(m), verbose=False, eps_abs=eps, eps_rel=eps, max_iter=max_iter,
@@ -273,11 +274,11 @@ class _Template:
                 info = ext.info
                 secs[i] = clock() - t0
                 iters[i], v = info.iter, info.status_val
-                if v == _OSQP_SOLVED:
+                if v == self._solved:
                     status[i] = SOLVED
                     z[i] = ext.solution.x
                 else:
-                    status[i] = INFEAS if v in _OSQP_INFEASIBLE else NOCONV
+                    status[i] = INFEAS if v in self._infeasible else NOCONV
             return z, status, iters, secs
         s = self.osqp
         for i in range(n):
@@ -288,11 +289,11 @@ class _Template:
             r = s.solve(raise_error=False)
             secs[i] = time.perf_counter() - t0
             iters[i], v = r.info.iter, r.info.status_val
-            if v == _OSQP_SOLVED:
+            if v == self._solved:
                 status[i] = ArcStatus.SOLVED
                 z[i] = r.x
             else:
-                status[i] = ArcStatus.INFEASIBLE if v in _OSQP_INFEASIBLE else ArcStatus.NOT_CONVERGED
+                status[i] = ArcStatus.INFEASIBLE if v in self._infeasible else ArcStatus.NOT_CONVERGED
         return z, status, iters, secs
 
 

@@ -123,12 +123,24 @@ class CoreGraph(Weighted):
         if box_reach_m is not None:
             self.box_reach_m = box_reach_m
         self._verifier, self._verify_error = verifier, None
+        self._components: np.ndarray | None = None  # (N,) int32: components(), stored or labelled once
         for a in (dst, length, nodes.positions, nodes.pos, nodes.psi, *(a for a in self._given.values() if a is not None),
                   *(() if cost is None else (cost,))):
             if isinstance(a, np.ndarray) and a.flags.writeable:
                 a.setflags(write=False)
 
     # -- derived views ---------------------------------------------------------
+    def components(self) -> np.ndarray:
+        """(N,) int32: each node's weakly connected component (no arc joins two of them, so no path
+        does): read from the graph file, else labelled here once (scipy; ~0.1 s per million arcs)."""
+        if self._components is None:
+            from scipy.sparse.csgraph import connected_components
+
+            labels = connected_components(self.weights(), directed=True, connection="weak")[1]
+            self._components = labels.astype(np.int32)
+            self._components.setflags(write=False)
+        return self._components
+
     @property
     def n_nodes(self) -> int:
         return len(self.nodes)
@@ -315,7 +327,7 @@ class CoreGraph(Weighted):
             box, q, reach = self._quantized_boxes()
         arrays = {"positions": self.nodes.positions, "pos": self.nodes.pos, "psi": self.nodes.psi,
                   "grid_values": self.grid.values, "indptr": self.indptr, "dst": self.dst, "length": self.length,
-                  "box": box}
+                  "box": box, "components": self.components()}
         if self.cost is not None:
             arrays["cost"] = self.cost
         if self.order != 3:
@@ -368,6 +380,9 @@ class CoreGraph(Weighted):
                     coef=arrays.get("coef"), box=arrays["box"], box_quantum_m=float(header["box_quantum_m"]),
                     box_reach_m=float(header["box_reach_m"]),
                     verifier=verifier)
+        comp = arrays.get("components")  # (older files: labelled at the first query that needs them)
+        if comp is not None and comp.shape == (n,) and comp.dtype == np.int32:
+            graph._components = comp
         errors.append(graph)  # the verifier thread reports into the graph
         return graph
 

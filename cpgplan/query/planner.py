@@ -96,7 +96,6 @@ class Planner(Enlargement, CachedGoal):
         self._version = 0  # bumped by every change of ``_enabled``
         self._transposed = None  # (GoalSearch on the transpose, arc_t, its weights, masked version): prepare()
         self._prepare_lock = threading.Lock()
-        self._components: np.ndarray | None = None  # weakly connected component of each node (first query)
         self._goal: _Goal | None = None
         self._dist: _Distances | None = None
         self._cost = graph.cost_settings if graph.cost is not None else CostSettings()
@@ -286,12 +285,9 @@ class Planner(Enlargement, CachedGoal):
     def _may_join(self, start_nodes: np.ndarray, goal_nodes: np.ndarray) -> bool:
         """False when no start node shares a weakly connected component of the graph with a goal
         node: then no path joins them (restrictions only remove arcs), and A* need not explore every
-        node it can reach to find that out. The components are labelled at the first query."""
-        if self._components is None:
-            from scipy.sparse.csgraph import connected_components
-
-            self._components = connected_components(self.graph.weights(), directed=True, connection="weak")[1]
-        c = self._components
+        node it can reach to find that out. The components come with the graph file
+        (:meth:`~cpgplan.graph.storage.CoreGraph.components`)."""
+        c = self.graph.components()
         return bool(np.isin(c[np.asarray(start_nodes, np.int64)], c[np.asarray(goal_nodes, np.int64)]).any())
 
     def _route(self, arcs: _Arcs, best: int, path, fan: _Fan | None = None) -> Trajectory:
