@@ -235,6 +235,7 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
         if self.state is State.STOPPED:
             self._set_state(t_ns, State.HOLD, "telemetry is back: replanning")
             self._hold = None
+        out += self._take_plans(t_ns)  # the worker's finished replan, at the tick boundary
         if self._control_lost() and self.state is not State.ARRIVED:
             # a pilot, a failsafe (PX4's offboard loss) or a GCS took the vehicle out of GUIDED /
             # OFFBOARD: do not fight it; hold, and replan once the mode is back
@@ -340,17 +341,10 @@ class Companion(Replanning, Holds, Output, Gate, Tracking, WindLimit, AutopilotD
 
     def after_tick(self, t_ns: int) -> list:
         """The work :meth:`tick` leaves until its setpoint is out (call right after sending tick's
-        messages): the worker's finished replan taken, pop-up zones and a new target from the ground
-        station (both here, on the loop's thread, and only while the planner's worker is idle: they
-        change the planner), and the replan due, with a mission's next goal, handed to the worker
-        (:mod:`companion.core.worker`)."""
+        messages): pop-up zones and a new target from the ground station (both here, on the loop's
+        thread, and only while the planner's worker is idle: they change the planner), and the replan
+        due, with a mission's next goal, handed to the worker (:mod:`companion.core.worker`)."""
         out = []
-        if self.autopilot is not None and self.pose is not None and self.state is not State.STOPPED \
-                and (t_ns - self._t_pose_ns) * 1e-9 <= self.s.stale_telemetry_s:
-            # the worker's finished replan, taken once this tick's setpoint is out (its speed profile,
-            # its checks and its publication cost up to ~15 ms, which would delay the setpoint): the
-            # next tick flies it
-            out += self._take_plans(t_ns)
         idle = self.worker.in_flight is None
         if self.popups is not None and t_ns >= self._next_popup_poll_ns and idle:
             self._next_popup_poll_ns = t_ns + int(POPUP_POLL_S * 1e9)

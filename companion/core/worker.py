@@ -2,8 +2,7 @@
 
 The loop (:class:`~companion.core.loop.Companion`) hands a job to the worker with :meth:`submit` only
 when nothing is in flight (it keeps the newest replan it wants itself), and takes a finished one with
-:meth:`poll` right after a tick's setpoint is out (:meth:`~companion.core.loop.Companion.after_tick`: the
-work of taking it, up to ~15 ms, delays no setpoint; the next tick flies it). So the only thing timing decides is
+:meth:`poll` at the start of a tick, before that tick's setpoint. So the only thing timing decides is
 *which tick* takes a result; the loop records it (the ``plan_id`` of the event that takes it), and a
 replay takes each result at the tick the recording says.
 
