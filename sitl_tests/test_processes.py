@@ -11,6 +11,7 @@ from companion.core.base import State
 from companion.core.loop import Companion
 from companion.link.connection import open_link
 from companion.runner import run_live
+from companion.settings import CompanionSettings
 from cpgplan.query.planner import Planner
 
 from harness import ROOT
@@ -28,7 +29,11 @@ def test_companion_flies_a_simulator_process_faster_than_real_time(urban):
          f"{q.start.heading_deg}", "--wind", "none", "--time-scale", "20", "--duration", "1200"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        comp = Companion(Planner(graph), q.goal)
+        # The worker's staleness rules are in loop time, which runs 20x wall time here: a 60 ms replan
+        # (a busy machine) comes back 1.2 s old and would be dropped by the 1 s default, again and again.
+        # Scaled by the clock's rate, as a user flying SITL at --speedup 20 would set them.
+        settings = CompanionSettings(planner_max_age_s=20.0, planner_stall_s=40.0)
+        comp = Companion(Planner(graph), q.goal, settings)
         t0 = time.monotonic()
         # the simulator lives for 60 s of wall time (1200 s simulated at 20x), longer than the loop
         # may take: on a loaded machine the flight's ~150 simulated s can take more than 10 s of wall
