@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import time
 from pathlib import Path
@@ -53,6 +55,10 @@ def cmd_demo(args) -> int:
     three_d = cfg.dims == 3
     planner = planner_for(graph)
     plan = planner.plan_via([q.start, *q.via, q.goal]) if three_d else None
+    # The worker's staleness rules count loop time, which runs time_scale × wall time here: a 60 ms
+    # replan comes back 0.6 s old at x10. Scaled, so that the demo drops what a real-time flight would.
+    settings = dataclasses.replace(settings, planner_max_age_s=settings.planner_max_age_s * max(args.time_scale, 1.0),
+                                   planner_stall_s=settings.planner_stall_s * max(args.time_scale, 1.0))
     comp = Companion(planner, q.goal, settings, replanning=not args.no_replan, waypoints=tuple(q.via))
     comp.popups = _popup_folder(args.popup_dir, graph)
     link = open_link("udpin:127.0.0.1:0", target_system=settings.target_system)
