@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 
 import math
 import time
@@ -55,10 +54,9 @@ def cmd_demo(args) -> int:
     three_d = cfg.dims == 3
     planner = planner_for(graph)
     plan = planner.plan_via([q.start, *q.via, q.goal]) if three_d else None
-    # The worker's staleness rules count loop time, which runs time_scale × wall time here: a 60 ms
-    # replan comes back 0.6 s old at x10. Scaled, so that the demo drops what a real-time flight would.
-    settings = dataclasses.replace(settings, planner_max_age_s=settings.planner_max_age_s * max(args.time_scale, 1.0),
-                                   planner_stall_s=settings.planner_stall_s * max(args.time_scale, 1.0))
+    # the loop runs on the simulator's clock, time_scale × wall time: a 60 ms replan comes back 0.6 s
+    # old at x10; the worker's staleness rules scaled, the demo drops what a real-time flight would
+    settings = settings.for_clock_rate(args.time_scale)
     comp = Companion(planner, q.goal, settings, replanning=not args.no_replan, waypoints=tuple(q.via))
     comp.popups = _popup_folder(args.popup_dir, graph)
     link = open_link("udpin:127.0.0.1:0", target_system=settings.target_system)

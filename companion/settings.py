@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 from cpgplan.errors import ConfigError
 
@@ -85,6 +85,14 @@ class CompanionSettings:
     def __post_init__(self):
         if self.stale_action not in STALE_ACTIONS:
             raise ValueError(f"stale_action must be one of {STALE_ACTIONS}")
+
+    def for_clock_rate(self, rate: float) -> "CompanionSettings":
+        """These settings for a loop clock that runs ``rate`` × wall time (the demo's --time-scale, SITL's
+        --speedup with --clock autopilot): the worker's staleness rules, which count loop time, scaled
+        by it, so that a replan's wall latency is judged as in a real-time flight. Unchanged for
+        rate ≤ 1."""
+        k = max(float(rate), 1.0)
+        return replace(self, planner_max_age_s=self.planner_max_age_s * k, planner_stall_s=self.planner_stall_s * k)
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "config") -> "CompanionSettings":

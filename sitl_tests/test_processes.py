@@ -32,7 +32,7 @@ def test_companion_flies_a_simulator_process_faster_than_real_time(urban):
         # The worker's staleness rules are in loop time, which runs 20x wall time here: a 60 ms replan
         # (a busy machine) comes back 1.2 s old and would be dropped by the 1 s default, again and again.
         # Scaled by the clock's rate, as a user flying SITL at --speedup 20 would set them.
-        settings = CompanionSettings(planner_max_age_s=20.0, planner_stall_s=40.0)
+        settings = CompanionSettings().for_clock_rate(20.0)
         comp = Companion(Planner(graph), q.goal, settings)
         t0 = time.monotonic()
         # the simulator lives for 60 s of wall time (1200 s simulated at 20x), longer than the loop

@@ -239,3 +239,13 @@ def test_the_setpoint_keeps_its_lead_over_the_vehicle_across_the_workers_replans
     assert not [e for e in comp.events if e.data.get("dropped")]
     losses = [a[1] - b[1] for a, b in taken]
     assert max(losses) < 0.4 and np.median(losses) < 0.1, (max(losses), np.median(losses))  # (0.8, 0.7 lost)
+
+
+def test_staleness_rules_scale_with_a_fast_loop_clock():
+    """A loop clock at N × wall time (the demo's --time-scale, SITL's --speedup) scales the worker's
+    staleness rules N-fold, and only those; a clock at or below real time leaves them."""
+    s = CompanionSettings(planner_max_age_s=1.5, planner_stall_s=2.5, replan_distance_m=40.0)
+    fast = s.for_clock_rate(10.0)
+    assert (fast.planner_max_age_s, fast.planner_stall_s) == (15.0, 25.0)
+    assert fast.replan_distance_m == 40.0 and fast.planner_reanchor_m == s.planner_reanchor_m
+    assert s.for_clock_rate(1.0) == s and s.for_clock_rate(0.5) == s
