@@ -250,12 +250,22 @@ def test_the_build_progress_bar_has_its_total_from_the_start_and_ends_on_it(airs
     assert count_candidates(nodes, SMALL_SIGMA, SMALL_RULES.directions, pairs) == len(made) > 10_000
 
 
-def test_the_file_keeps_the_components_and_they_are_the_graphs(graph, tmp_path):
+def test_the_file_keeps_the_components_and_they_are_the_graphs(tmp_path):
     """The weakly connected components are stored (a new process's first query need not label them):
-    two nodes share a label exactly when scipy, on the arcs read back by this test, joins them."""
+    two nodes share a label exactly when scipy, on the arcs read back by this test, joins them. The
+    graph is two rooms that a wall across the whole domain parts: two components."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
+    from shapely.geometry import box
 
+    from cpgplan.airspace.planar import Airspace, PolygonZone
+    from cpgplan.geodesy import GeoOrigin
+    from cpgplan.graph.build import build_graph
+    from scenarios import SMALL_RULES, SMALL_SIGMA
+
+    air = Airspace(GeoOrigin(47.4, 8.5, 400), box(0, 0, 1000, 400), (PolygonZone(box(470, -50, 530, 450), "wall"),),
+                   (), 10.0)
+    graph, _ = build_graph(air, SMALL_RULES, SMALL_SIGMA, workers=1)
     p = graph.save(tmp_path / "g.npz")
     assert "components" in _layout(p)[0]["arrays"]
     g2 = CoreGraph.load(p)
@@ -265,6 +275,7 @@ def test_the_file_keeps_the_components_and_they_are_the_graphs(graph, tmp_path):
     n = g2.n_nodes
     w = coo_matrix((np.ones(g2.n_arcs), (np.asarray(g2.src), np.asarray(g2.dst))), shape=(n, n))
     k, ref = connected_components(w, directed=True, connection="weak")
+    assert k == 2
     # the same partition: the labels map one to one (k distinct labels each, k distinct pairs)
     assert len(np.unique(stored)) == k
     assert len(np.unique(np.column_stack([stored, ref]), axis=0)) == k
