@@ -185,7 +185,8 @@ def planner_figures(path: Path, n_queries: int, n_replans: int, seed: int) -> di
     three_d = getattr(graph, "dims", 2) == 3
     full, ok, routes = [], 0, []
     for a, b in zip(poses[2::2], poses[3::2]):
-        pl._goal = None if three_d else pl._goal  # 3-D: a leg with a new goal each time
+        if three_d:
+            pl._goal = None  # a leg with a new goal each time
         r = pl.plan(a, b)
         full.append(r.query_ms)
         ok += bool(r)
